@@ -1,0 +1,1 @@
+"""Reading and writing data: flow files, benchmark layouts, video, events."""

@@ -1,0 +1,54 @@
+"""The tracker interface and its registry."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar
+
+from flowavoid.registry import Registry
+from flowavoid.settings import Configurable
+from flowavoid.types import Detections, Track
+
+__all__ = ["Tracker", "TRACKERS", "NoTracker"]
+
+TRACKERS: Registry[Tracker] = Registry(
+    "tracker", builtin_modules=("flowavoid.tracking.base", "flowavoid.tracking.kalman"),
+)
+
+
+class Tracker(Configurable, ABC):
+    """Base class of multi-object trackers."""
+
+    summary: ClassVar[str] = ""
+
+    @abstractmethod
+    def update(self, detections: Detections, timestamp_s: float) -> tuple[Track, ...]:
+        """Feed one frame's detections; return the live tracks."""
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Drop every track; identities restart."""
+
+
+@TRACKERS.register("none")
+class NoTracker(Tracker):
+    """Every detection is a fresh one-frame track (the study had no tracking)."""
+
+    summary = "no tracking: each detection becomes a one-frame track"
+
+    def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(settings, **overrides)
+        self._next_id = 1
+
+    def update(self, detections: Detections, timestamp_s: float) -> tuple[Track, ...]:
+        import numpy as np
+
+        tracks = []
+        for det in detections:
+            tracks.append(Track(self._next_id, det.box.copy(), np.zeros(2, np.float32), kind=det.kind,
+                                score=det.score, mask=det.mask))
+            self._next_id += 1
+        return tuple(tracks)
+
+    def reset(self) -> None:
+        self._next_id = 1

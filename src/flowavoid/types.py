@@ -1,0 +1,641 @@
+"""Typed values handed between the pipeline's stages.
+
+Every hand-off between stages is one of these dataclasses.  They validate themselves on
+construction and raise :class:`~flowavoid.errors.ShapeError` ("expected X, got Y") for bad
+arrays.  Conventions, used everywhere in the package:
+
+* Images are ``(H, W, 3)`` ``uint8`` **BGR** (OpenCV order); sources convert at their edge.
+* Image coordinates: x to the right, y down, origin at the top-left pixel's centre, in pixels.
+* Flow fields are ``(H, W, 2)`` ``float32``; channel 0 is x, channel 1 is y, in pixels per frame
+  (from this frame to the next).
+* Boxes are ``xyxy`` float32 pixels: ``(x_min, y_min, x_max, y_max)``.
+* Vehicle body frame: forward (+), right (+), up (+); yaw rate positive turning right
+  (clockwise seen from above), in degrees per second.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from flowavoid.errors import ShapeError
+
+__all__ = [
+    "Frame",
+    "FlowField",
+    "SparseFlow",
+    "CameraModel",
+    "EgoMotion",
+    "Detection",
+    "Detections",
+    "Track",
+    "Threat",
+    "CommandLabel",
+    "Command",
+    "Telemetry",
+]
+
+
+def _check_array(name: str, value: Any, *, ndim: int | None = None, shape: tuple[int | None, ...] | None = None,
+                 dtype: Any = None) -> np.ndarray:
+    if not isinstance(value, np.ndarray):
+        raise ShapeError(f"{name}: expected a numpy array, got {type(value).__name__}")
+    if ndim is not None and value.ndim != ndim:
+        raise ShapeError(f"{name}: expected {ndim} dimensions, got shape {value.shape}")
+    if shape is not None:
+        if value.ndim != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape)):
+            want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+            raise ShapeError(f"{name}: expected shape {want}, got {value.shape}")
+    if dtype is not None and value.dtype != np.dtype(dtype):
+        raise ShapeError(f"{name}: expected dtype {np.dtype(dtype)}, got {value.dtype}")
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# Frames and flow
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One video frame.
+
+    Attributes
+    ----------
+    image:
+        ``(H, W, 3)`` uint8, BGR.
+    timestamp_s:
+        Capture time in seconds (monotonic within a stream; need not start at zero).
+    index:
+        Position in the stream, counting every frame the source decoded (skipped corrupt
+        frames keep their number, so gaps show).
+    """
+
+    image: np.ndarray
+    timestamp_s: float = 0.0
+    index: int = 0
+
+    def __post_init__(self) -> None:
+        _check_array("Frame.image", self.image, ndim=3, dtype=np.uint8)
+        if self.image.shape[2] != 3:
+            raise ShapeError(f"Frame.image: expected 3 channels (BGR), got shape {self.image.shape}")
+        if self.image.shape[0] < 2 or self.image.shape[1] < 2:
+            raise ShapeError(f"Frame.image: expected at least 2x2 pixels, got {self.image.shape[:2]}")
+        if not math.isfinite(self.timestamp_s):
+            raise ShapeError(f"Frame.timestamp_s: expected a finite number, got {self.timestamp_s}")
+
+    @property
+    def height(self) -> int:
+        return int(self.image.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.image.shape[1])
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(width, height)`` in pixels."""
+        return (self.width, self.height)
+
+    @cached_property
+    def gray(self) -> np.ndarray:
+        """``(H, W)`` uint8 luminance, computed once."""
+        import cv2
+
+        return cv2.cvtColor(self.image, cv2.COLOR_BGR2GRAY)
+
+
+@dataclass(frozen=True, eq=False)
+class FlowField:
+    """Dense optical flow from one frame to the next.
+
+    Attributes
+    ----------
+    flow:
+        ``(H, W, 2)`` float32, channel 0 = x (right), channel 1 = y (down), pixels per frame.
+    confidence:
+        Optional ``(H, W)`` float32 in ``[0, 1]``; 1 = trusted.
+    backend:
+        Name of the backend that computed it.
+    """
+
+    flow: np.ndarray
+    confidence: np.ndarray | None = None
+    backend: str = ""
+
+    def __post_init__(self) -> None:
+        _check_array("FlowField.flow", self.flow, ndim=3, dtype=np.float32)
+        if self.flow.shape[2] != 2:
+            raise ShapeError(f"FlowField.flow: expected shape (H, W, 2), got {self.flow.shape}")
+        if self.confidence is not None:
+            _check_array("FlowField.confidence", self.confidence, shape=self.flow.shape[:2], dtype=np.float32)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return (int(self.flow.shape[0]), int(self.flow.shape[1]))
+
+    @cached_property
+    def magnitude(self) -> np.ndarray:
+        """``(H, W)`` float32 flow length in pixels per frame."""
+        return np.sqrt(self.flow[..., 0] ** 2 + self.flow[..., 1] ** 2)
+
+    def sample(self, points: np.ndarray) -> np.ndarray:
+        """Flow at integer-rounded ``(N, 2)`` x, y positions, ``(N, 2)`` float32."""
+        pts = np.asarray(points)
+        h, w = self.shape
+        xi = np.clip(np.rint(pts[:, 0]).astype(np.intp), 0, w - 1)
+        yi = np.clip(np.rint(pts[:, 1]).astype(np.intp), 0, h - 1)
+        return self.flow[yi, xi]
+
+
+@dataclass(frozen=True, eq=False)
+class SparseFlow:
+    """Tracked points from one frame to the next.
+
+    Attributes
+    ----------
+    points:
+        ``(N, 2)`` float32 x, y in the earlier frame.
+    next_points:
+        ``(N, 2)`` float32 x, y in the later frame.
+    status:
+        ``(N,)`` bool, True where the point was tracked (and passed any consistency check).
+    error:
+        ``(N,)`` float32 tracking error (backend specific; for pyramidal LK the mean absolute
+        patch difference; NaN where unknown).
+    """
+
+    points: np.ndarray
+    next_points: np.ndarray
+    status: np.ndarray
+    error: np.ndarray | None = None
+    backend: str = ""
+
+    def __post_init__(self) -> None:
+        _check_array("SparseFlow.points", self.points, shape=(None, 2), dtype=np.float32)
+        n = self.points.shape[0]
+        _check_array("SparseFlow.next_points", self.next_points, shape=(n, 2), dtype=np.float32)
+        _check_array("SparseFlow.status", self.status, shape=(n,), dtype=bool)
+        if self.error is not None:
+            _check_array("SparseFlow.error", self.error, shape=(n,), dtype=np.float32)
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def displacement(self) -> np.ndarray:
+        """``(N, 2)`` float32 ``next_points - points``."""
+        return self.next_points - self.points
+
+    def valid(self) -> SparseFlow:
+        """Only the points whose status is True."""
+        keep = self.status
+        return SparseFlow(
+            self.points[keep], self.next_points[keep], self.status[keep],
+            None if self.error is None else self.error[keep], self.backend,
+        )
+
+    @classmethod
+    def empty(cls, backend: str = "") -> SparseFlow:
+        z = np.zeros((0, 2), np.float32)
+        return cls(z, z.copy(), np.zeros(0, bool), np.zeros(0, np.float32), backend)
+
+
+# --------------------------------------------------------------------------------------------
+# Camera and ego-motion
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """A pinhole camera with square pixels and the principal point at the image centre.
+
+    ``hfov_deg`` defaults to the DJI Tello's 82.6 degrees.
+    """
+
+    width: int
+    height: int
+    hfov_deg: float = 82.6
+
+    def __post_init__(self) -> None:
+        if self.width < 2 or self.height < 2:
+            raise ShapeError(f"CameraModel: expected a size of at least 2x2, got {self.width}x{self.height}")
+        if not 1.0 <= self.hfov_deg < 179.0:
+            raise ShapeError(f"CameraModel.hfov_deg: expected 1 to 179 degrees, got {self.hfov_deg}")
+
+    @property
+    def fx(self) -> float:
+        """Focal length in pixels."""
+        return (self.width / 2.0) / math.tan(math.radians(self.hfov_deg) / 2.0)
+
+    @property
+    def fy(self) -> float:
+        return self.fx
+
+    @property
+    def cx(self) -> float:
+        return (self.width - 1) / 2.0
+
+    @property
+    def cy(self) -> float:
+        return (self.height - 1) / 2.0
+
+    @property
+    def vfov_deg(self) -> float:
+        return math.degrees(2.0 * math.atan((self.height / 2.0) / self.fy))
+
+    @property
+    def K(self) -> np.ndarray:
+        """``(3, 3)`` float64 intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def scaled(self, width: int, height: int) -> CameraModel:
+        """The same optics at another resolution."""
+        return CameraModel(width, height, self.hfov_deg)
+
+    def bearing_deg(self, x: float | np.ndarray) -> float | np.ndarray:
+        """Horizontal bearing of image column ``x``; positive to the right of the optical axis."""
+        return np.degrees(np.arctan2(np.asarray(x, dtype=np.float64) - self.cx, self.fx))
+
+    def elevation_deg(self, y: float | np.ndarray) -> float | np.ndarray:
+        """Vertical angle of image row ``y``; positive above the optical axis."""
+        return np.degrees(np.arctan2(self.cy - np.asarray(y, dtype=np.float64), self.fy))
+
+
+@dataclass(frozen=True, eq=False)
+class EgoMotion:
+    """The camera's own motion between two frames, as estimated from the background.
+
+    Attributes
+    ----------
+    model:
+        ``"none"``, ``"homography"``, ``"affine"`` or ``"essential"``: which model explains the
+        background.
+    matrix:
+        ``(3, 3)`` float64 homography (pixel coordinates, earlier -> later frame) for the
+        global models; for ``"essential"`` the *infinite homography* (rotation part,
+        ``K R K^-1``), so background flow = rotation flow + translation flow along the FOE
+        radial direction.
+    foe:
+        Focus of expansion ``(x, y)`` in pixels, or None when translation is negligible or
+        unknown.  May lie outside the image.
+    inliers, n_points:
+        Background points consistent with the model, and points used.
+    residual_px:
+        Median residual of inliers in pixels.
+    valid:
+        Whether the estimate can be trusted; when False, ``reason`` says why.
+    translation:
+        Unit translation direction in the camera frame (x right, y down, z forward), for the
+        essential model; None otherwise.
+    """
+
+    model: str = "none"
+    matrix: np.ndarray | None = None
+    foe: tuple[float, float] | None = None
+    inliers: int = 0
+    n_points: int = 0
+    residual_px: float = float("nan")
+    valid: bool = False
+    reason: str = ""
+    translation: np.ndarray | None = None
+    scores: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.matrix is not None:
+            _check_array("EgoMotion.matrix", self.matrix, shape=(3, 3))
+        if self.valid and self.matrix is None and self.model != "none":
+            raise ShapeError("EgoMotion: a valid estimate of a model needs its matrix")
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.inliers / self.n_points if self.n_points else 0.0
+
+    @classmethod
+    def identity(cls, reason: str = "identity (camera assumed static)") -> EgoMotion:
+        return cls(model="homography", matrix=np.eye(3), valid=True, reason=reason, residual_px=0.0)
+
+    @classmethod
+    def invalid(cls, reason: str, n_points: int = 0) -> EgoMotion:
+        return cls(model="none", valid=False, reason=reason, n_points=n_points)
+
+
+# --------------------------------------------------------------------------------------------
+# Detections
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """One obstacle in one frame (a view of a row of :class:`Detections`)."""
+
+    box: np.ndarray
+    score: float
+    mask: np.ndarray | None = None
+    flow: np.ndarray | None = None
+    kind: str = "moving"
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return (float(self.box[0] + self.box[2]) / 2.0, float(self.box[1] + self.box[3]) / 2.0)
+
+    @property
+    def area(self) -> float:
+        return float(max(0.0, self.box[2] - self.box[0]) * max(0.0, self.box[3] - self.box[1]))
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """Obstacles found in one frame, as parallel arrays.
+
+    Attributes
+    ----------
+    xyxy:
+        ``(N, 4)`` float32 boxes in pixels.
+    scores:
+        ``(N,)`` float32 in ``[0, 1]``.
+    masks:
+        Optional ``(N, H, W)`` bool, one per detection.
+    flow:
+        Optional ``(N, 2)`` float32 mean residual flow (pixels per frame) of each detection.
+    kinds:
+        ``N`` strings: ``"moving"`` (moves independently of the camera) or ``"looming"``
+        (static but approaching).
+    """
+
+    xyxy: np.ndarray
+    scores: np.ndarray
+    masks: np.ndarray | None = None
+    flow: np.ndarray | None = None
+    kinds: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        _check_array("Detections.xyxy", self.xyxy, shape=(None, 4), dtype=np.float32)
+        n = self.xyxy.shape[0]
+        _check_array("Detections.scores", self.scores, shape=(n,), dtype=np.float32)
+        if self.masks is not None:
+            _check_array("Detections.masks", self.masks, ndim=3, dtype=bool)
+            if self.masks.shape[0] != n:
+                raise ShapeError(f"Detections.masks: expected {n} masks, got {self.masks.shape[0]}")
+        if self.flow is not None:
+            _check_array("Detections.flow", self.flow, shape=(n, 2), dtype=np.float32)
+        if self.kinds and len(self.kinds) != n:
+            raise ShapeError(f"Detections.kinds: expected {n} entries, got {len(self.kinds)}")
+        if n and np.any(self.xyxy[:, 2:] < self.xyxy[:, :2]):
+            raise ShapeError("Detections.xyxy: expected x_max >= x_min and y_max >= y_min")
+        if not self.kinds:
+            object.__setattr__(self, "kinds", ("moving",) * n)
+
+    def __len__(self) -> int:
+        return int(self.xyxy.shape[0])
+
+    def __iter__(self) -> Iterator[Detection]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def __getitem__(self, i: int) -> Detection:
+        return Detection(
+            box=self.xyxy[i], score=float(self.scores[i]),
+            mask=None if self.masks is None else self.masks[i],
+            flow=None if self.flow is None else self.flow[i], kind=self.kinds[i],
+        )
+
+    @classmethod
+    def empty(cls, shape: tuple[int, int] | None = None) -> Detections:
+        """No detections; with ``shape`` (H, W) the masks array is present but empty."""
+        masks = None if shape is None else np.zeros((0, *shape), bool)
+        return cls(np.zeros((0, 4), np.float32), np.zeros(0, np.float32), masks, np.zeros((0, 2), np.float32))
+
+    def union_mask(self, shape: tuple[int, int]) -> np.ndarray:
+        """``(H, W)`` bool: every detection's mask, or its box where it has no mask."""
+        out = np.zeros(shape, bool)
+        if self.masks is not None and self.masks.shape[1:] == shape:
+            if len(self):
+                out |= self.masks.any(axis=0)
+            return out
+        h, w = shape
+        for x0, y0, x1, y1 in self.xyxy:
+            out[max(0, int(y0)):min(h, int(math.ceil(y1)) + 1), max(0, int(x0)):min(w, int(math.ceil(x1)) + 1)] = True
+        return out
+
+    def filter(self, keep: np.ndarray | Sequence[bool]) -> Detections:
+        keep = np.asarray(keep, bool)
+        return Detections(
+            self.xyxy[keep], self.scores[keep],
+            None if self.masks is None else self.masks[keep],
+            None if self.flow is None else self.flow[keep],
+            tuple(k for k, m in zip(self.kinds, keep) if m),
+        )
+
+    def to_json(self) -> list[dict[str, Any]]:
+        return [
+            {"box": [round(float(v), 2) for v in d.box], "score": round(d.score, 4), "kind": d.kind,
+             **({"flow": [round(float(v), 3) for v in d.flow]} if d.flow is not None else {})}
+            for d in self
+        ]
+
+
+# --------------------------------------------------------------------------------------------
+# Tracks and threats
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """An obstacle followed across frames.
+
+    Attributes
+    ----------
+    track_id:
+        Stable identity, unique within a run.
+    box:
+        ``(4,)`` float32 xyxy, the filter's current estimate.
+    velocity_pxpf:
+        ``(2,)`` float32 image-plane velocity of the box centre, pixels per frame.
+    scale_rate:
+        Relative growth of the box size per second (``d(size)/dt / size``, 1/s); positive when
+        approaching.
+    ttc_s:
+        Time to contact from the scale rate (``1 / scale_rate``), ``inf`` when not approaching.
+    age, hits, misses:
+        Frames since birth, frames matched, consecutive frames unmatched.
+    kind:
+        ``"moving"`` or ``"looming"``, from the detections that fed it.
+    """
+
+    track_id: int
+    box: np.ndarray
+    velocity_pxpf: np.ndarray
+    scale_rate: float = 0.0
+    ttc_s: float = float("inf")
+    age: int = 1
+    hits: int = 1
+    misses: int = 0
+    score: float = 1.0
+    kind: str = "moving"
+    confirmed: bool = False
+    mask: np.ndarray | None = None
+    trail: tuple[tuple[float, float], ...] = ()
+
+    @property
+    def center(self) -> tuple[float, float]:
+        return (float(self.box[0] + self.box[2]) / 2.0, float(self.box[1] + self.box[3]) / 2.0)
+
+
+@dataclass(frozen=True)
+class Threat:
+    """Something the planner must consider: a tracked obstacle or a looming region.
+
+    Attributes
+    ----------
+    bearing_deg, elevation_deg:
+        Direction from the optical axis; bearing positive right, elevation positive up.
+    ttc_s:
+        Time to contact in seconds (``inf`` when not approaching).
+    in_corridor:
+        Whether it lies in the flight corridor (the region the drone will pass through).
+    confidence:
+        ``[0, 1]``.
+    source:
+        ``"track"``, ``"looming"`` or ``"flow"`` (the baseline's raw flow).
+    track_id:
+        The track it came from, or -1.
+    box:
+        xyxy pixels, for display.
+    size_deg:
+        Angular width.
+    """
+
+    bearing_deg: float
+    elevation_deg: float
+    ttc_s: float
+    in_corridor: bool
+    confidence: float
+    source: str = "track"
+    track_id: int = -1
+    box: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    size_deg: float = 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "bearing_deg": round(self.bearing_deg, 2), "elevation_deg": round(self.elevation_deg, 2),
+            "ttc_s": None if not math.isfinite(self.ttc_s) else round(self.ttc_s, 3),
+            "in_corridor": self.in_corridor, "confidence": round(self.confidence, 3),
+            "source": self.source, "track_id": self.track_id,
+            "box": [round(v, 1) for v in self.box], "size_deg": round(self.size_deg, 2),
+        }
+
+
+# --------------------------------------------------------------------------------------------
+# Commands and telemetry
+# --------------------------------------------------------------------------------------------
+
+
+class CommandLabel(str, enum.Enum):
+    """Discrete command for simple vehicles and for display."""
+
+    FORWARD = "FORWARD"
+    LEFT = "LEFT"
+    RIGHT = "RIGHT"
+    UP = "UP"
+    DOWN = "DOWN"
+    BRAKE = "BRAKE"
+    HOVER = "HOVER"
+    LAND = "LAND"
+    STOP = "STOP"  # emergency: motors off / land now
+
+
+@dataclass(frozen=True)
+class Command:
+    """A body-frame velocity command.
+
+    Attributes
+    ----------
+    forward_mps, lateral_mps, vertical_mps:
+        Velocities in metres per second; lateral positive right, vertical positive up.
+    yaw_rate_dps:
+        Degrees per second, positive turning right.
+    label:
+        The discrete decision.
+    reason:
+        Why (for the events log).
+    """
+
+    forward_mps: float = 0.0
+    lateral_mps: float = 0.0
+    vertical_mps: float = 0.0
+    yaw_rate_dps: float = 0.0
+    label: CommandLabel = CommandLabel.HOVER
+    reason: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("forward_mps", "lateral_mps", "vertical_mps", "yaw_rate_dps"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ShapeError(f"Command.{name}: expected a finite number, got {value!r}")
+        if not isinstance(self.label, CommandLabel):
+            object.__setattr__(self, "label", CommandLabel(self.label))
+
+    @classmethod
+    def hover(cls, reason: str = "") -> Command:
+        return cls(label=CommandLabel.HOVER, reason=reason)
+
+    @classmethod
+    def land(cls, reason: str = "") -> Command:
+        return cls(label=CommandLabel.LAND, reason=reason)
+
+    @property
+    def speed_mps(self) -> float:
+        return math.sqrt(self.forward_mps**2 + self.lateral_mps**2 + self.vertical_mps**2)
+
+    @property
+    def is_motion(self) -> bool:
+        """True for anything but hover / land / stop (the only safe commands without video)."""
+        return self.label not in (CommandLabel.HOVER, CommandLabel.LAND, CommandLabel.STOP)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "forward_mps": round(self.forward_mps, 4), "lateral_mps": round(self.lateral_mps, 4),
+            "vertical_mps": round(self.vertical_mps, 4), "yaw_rate_dps": round(self.yaw_rate_dps, 3),
+            "label": self.label.value, "reason": self.reason,
+        }
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """Vehicle state as reported by the vehicle (NaN where unknown).
+
+    Angles in degrees (roll right-wing-down positive, pitch nose-up positive, yaw clockwise
+    positive), height above take-off in metres, body-frame velocities in m/s, battery in
+    percent, ``timestamp_s`` on the receiver's monotonic clock.
+    """
+
+    timestamp_s: float = float("nan")
+    battery_pct: float = float("nan")
+    height_m: float = float("nan")
+    roll_deg: float = float("nan")
+    pitch_deg: float = float("nan")
+    yaw_deg: float = float("nan")
+    forward_mps: float = float("nan")
+    lateral_mps: float = float("nan")
+    vertical_mps: float = float("nan")
+    position_m: tuple[float, float, float] | None = None
+    armed: bool | None = None
+    flying: bool | None = None
+    mode: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in self.__dict__.items():
+            if isinstance(value, float):
+                out[key] = None if not math.isfinite(value) else round(value, 4)
+            else:
+                out[key] = value
+        return out

@@ -1,0 +1,137 @@
+"""The environment / vehicle interface shared by the simulator and real drones.
+
+The lifecycle follows Gymnasium::
+
+    with VEHICLES.create("dryrun") as vehicle:
+        obs = vehicle.reset(seed=0)
+        while True:
+            result = vehicle.step(command)
+            if result.terminated or result.truncated:
+                break
+
+``reset`` connects (or builds the scene) and returns the first observation; ``step`` sends one
+command and returns the newest observation; ``close`` makes the vehicle safe (lands a real
+drone) and releases every resource.  Calling ``step`` before ``reset`` or after ``close`` raises
+:class:`~flowavoid.errors.EnvironmentStateError`.  Hardware adapters raise
+:class:`~flowavoid.errors.VehicleTimeoutError` on timeouts and never return error strings.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from flowavoid.errors import EnvironmentStateError
+from flowavoid.registry import Registry
+from flowavoid.settings import Configurable
+from flowavoid.types import Command, Frame, Telemetry
+
+__all__ = ["Vehicle", "Observation", "StepResult", "VEHICLES"]
+
+VEHICLES: Registry[Vehicle] = Registry(
+    "vehicle",
+    builtin_modules=("flowavoid.vehicles.dryrun", "flowavoid.vehicles.sim", "flowavoid.vehicles.tello",
+                     "flowavoid.vehicles.mavlink"),
+)
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What the vehicle reports after a reset or a step.
+
+    Attributes
+    ----------
+    frame:
+        The newest camera frame, or None when no video has arrived yet.
+    telemetry:
+        The newest vehicle state.
+    frame_age_s:
+        Seconds since ``frame`` was captured (``inf`` without a frame).
+    info:
+        Anything else (simulator ground truth, for example).
+    """
+
+    frame: Frame | None
+    telemetry: Telemetry = field(default_factory=Telemetry)
+    frame_age_s: float = math.inf
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class StepResult:
+    """The outcome of one :meth:`Vehicle.step`.
+
+    ``terminated``: the episode ended by itself (collision, goal reached, landed);
+    ``truncated``: it was cut short (time limit).  ``info`` holds ``collided``,
+    ``goal_reached`` and other details where the vehicle knows them.
+    """
+
+    observation: Observation
+    terminated: bool = False
+    truncated: bool = False
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Vehicle(Configurable, ABC):
+    """Base class of every environment and vehicle.
+
+    Subclasses implement :meth:`_reset`, :meth:`_step` and :meth:`_close`; the base class enforces
+    the lifecycle.
+    """
+
+    summary: ClassVar[str] = ""
+    #: True for vehicles that can move real motors (they refuse to unless armed).
+    real: ClassVar[bool] = False
+
+    def __init__(self, settings: Any = None, **overrides: Any) -> None:
+        super().__init__(settings, **overrides)
+        self._state = "new"  # new -> ready -> closed
+
+    @property
+    def is_ready(self) -> bool:
+        return self._state == "ready"
+
+    @property
+    def is_closed(self) -> bool:
+        return self._state == "closed"
+
+    def reset(self, *, seed: int | None = None) -> Observation:
+        if self._state == "closed":
+            raise EnvironmentStateError(f"{type(self).__name__}: reset() after close()")
+        obs = self._reset(seed)
+        self._state = "ready"
+        return obs
+
+    def step(self, command: Command) -> StepResult:
+        if self._state != "ready":
+            raise EnvironmentStateError(
+                f"{type(self).__name__}: step() {'after close()' if self._state == 'closed' else 'before reset()'}"
+            )
+        if not isinstance(command, Command):
+            raise TypeError(f"{type(self).__name__}.step: expected a Command, got {type(command).__name__}")
+        return self._step(command)
+
+    def close(self) -> None:
+        if self._state == "closed":
+            return
+        try:
+            self._close()
+        finally:
+            self._state = "closed"
+
+    @abstractmethod
+    def _reset(self, seed: int | None) -> Observation: ...
+
+    @abstractmethod
+    def _step(self, command: Command) -> StepResult: ...
+
+    @abstractmethod
+    def _close(self) -> None: ...
+
+    def __enter__(self) -> Vehicle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
