@@ -34,7 +34,7 @@ __all__ = ["FrameSource", "SOURCES", "open_source", "to_bgr", "VIDEO_SUFFIXES", 
 SOURCES: Registry[FrameSource] = Registry(
     "frame source",
     builtin_modules=("flowavoid.frames.video", "flowavoid.frames.folder", "flowavoid.frames.camera",
-                     "flowavoid.frames.array", "flowavoid.frames.synthetic"),
+                     "flowavoid.frames.array", "flowavoid.frames.synthetic", "flowavoid.sim.source"),
 )
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".h264", ".264", ".mjpg", ".mjpeg", ".ts", ".mpg", ".mpeg", ".wmv", ".flv"}
