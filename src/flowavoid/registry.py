@@ -58,7 +58,13 @@ class Registry(Generic[T]):
             return
         self._loaded = True
         for module in self._builtin_modules:
-            importlib.import_module(module)
+            try:
+                importlib.import_module(module)
+            except ModuleNotFoundError as exc:
+                # A built-in module that is not part of this installation (a trimmed build):
+                # its members are simply absent. Any other import error inside it propagates.
+                if exc.name != module:
+                    raise
 
     def resolve(self, name: str) -> str:
         """The canonical name for ``name`` (which may be an alias)."""
