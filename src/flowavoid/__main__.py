@@ -1,0 +1,7 @@
+"""``python -m flowavoid``."""
+
+import sys
+
+from flowavoid.cli import main
+
+sys.exit(main())

@@ -1,0 +1,222 @@
+"""The typer application behind ``flowavoid`` (see :func:`flowavoid.cli.main`)."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from flowavoid.errors import ConfigError
+
+app = typer.Typer(
+    name="flowavoid",
+    help="Unsupervised sense-and-avoid for small drones from optical flow. "
+         "Add --debug anywhere for a traceback on errors.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+console = Console()
+
+
+def _parse_sets(sets: list[str] | None) -> dict[str, Any]:
+    """``--set flow.params.finest_scale=1`` -> nested dict; values are TOML literals (or bare strings)."""
+    out: dict[str, Any] = {}
+    for item in sets or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. flow.params.finest_scale=1")
+        key, raw = item.split("=", 1)
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        node = out
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = value
+    return out
+
+
+def build_overrides(*, flow: str | None = None, detector: str | None = None, egomotion: str | None = None,
+                    tracker: str | None = None, planner: str | None = None, max_width: int | None = None,
+                    sets: list[str] | None = None) -> dict[str, Any]:
+    """Map CLI options onto config fields (one option, one field)."""
+    from flowavoid.config import merge_config
+
+    o: dict[str, Any] = {}
+    if flow:
+        o["flow"] = {"name": flow}
+    if detector:
+        o["detection"] = {"name": detector}
+    if egomotion:
+        o["egomotion"] = {"name": egomotion}
+    if tracker:
+        o["tracking"] = {"name": tracker}
+    if planner:
+        o["planner"] = {"name": planner}
+    if max_width is not None:
+        o["preprocess"] = {"max_width": max_width if max_width > 0 else None}
+    return merge_config(o, _parse_sets(sets))
+
+
+def make_pipeline(config: Path | None, pipeline: str | None, overrides: dict[str, Any]):  # type: ignore[no-untyped-def]
+    from flowavoid.config import load_config
+    from flowavoid.pipeline import Pipeline
+
+    return Pipeline(load_config(config, preset=pipeline, overrides=overrides))
+
+
+_FLOW = typer.Option(None, "--flow", help="flow backend (see `flowavoid backends`)")
+_DETECTOR = typer.Option(None, "--detector", help="detector name")
+_EGO = typer.Option(None, "--egomotion", help="ego-motion estimator name")
+_TRACKER = typer.Option(None, "--tracker", help="tracker name")
+_PLANNER = typer.Option(None, "--planner", help="planner name")
+_CONFIG = typer.Option(None, "--config", help="TOML config file (sections mirror the pipeline stages)")
+_PIPELINE = typer.Option(None, "--pipeline", help="built-in preset to start from: default or baseline")
+_MAXW = typer.Option(None, "--max-width", help="process frames at most this wide (0 = native)")
+_SET = typer.Option(None, "--set", help="any config field, e.g. --set flow.params.finest_scale=1 (repeatable)")
+_VIEW = typer.Option("frame", "--view", help="background of the annotated video: frame, hsv or color")
+
+
+@app.command()
+def run(
+    source: str = typer.Argument(..., help="video file, image folder, camera index, 'demo' or 'sim:SCENARIO'"),
+    flow: Optional[str] = _FLOW,
+    detector: Optional[str] = _DETECTOR,
+    egomotion: Optional[str] = _EGO,
+    tracker: Optional[str] = _TRACKER,
+    planner: Optional[str] = _PLANNER,
+    config: Optional[Path] = _CONFIG,
+    pipeline: Optional[str] = _PIPELINE,
+    max_width: Optional[int] = _MAXW,
+    sets: Optional[list[str]] = _SET,
+    out: Optional[Path] = typer.Option(None, "--out", help="annotated video to write (.mp4 H.264, or .avi MJPG)"),
+    events: Optional[Path] = typer.Option(None, "--events", help="events file (JSON Lines, one line per frame)"),
+    summary: Optional[Path] = typer.Option(None, "--summary", help="summary JSON file"),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="PNG plot of per-frame quantities"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="stop after N frames"),
+    view: str = _VIEW,
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+) -> None:
+    """Run the pipeline on any source and write an annotated video, events and a summary."""
+    from flowavoid.frames.base import open_source
+    from flowavoid.runner import RunOutputs, run_pipeline
+
+    _check_view(view)
+    pipe = make_pipeline(config, pipeline, build_overrides(flow=flow, detector=detector, egomotion=egomotion,
+                                                           tracker=tracker, planner=planner, max_width=max_width,
+                                                           sets=sets))
+    outputs = RunOutputs(video=out, events=events, summary=summary, plot=plot, view=view)
+    with open_source(source) as src:
+        result = run_pipeline(src, pipe, outputs, max_frames=max_frames, progress=not quiet)
+    _print_run(result)
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("flowavoid-out"), "--out", help="output folder"),
+    frames: int = typer.Option(120, "--frames", min=2, help="frames to generate"),
+    pipeline: str = typer.Option("default", "--pipeline", help="preset: default or baseline"),
+    view: str = _VIEW,
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+) -> None:
+    """Run the pipeline on a built-in scene generated in code (no download, no data folder)."""
+    from flowavoid.frames.base import SOURCES
+    from flowavoid.runner import RunOutputs, run_pipeline
+
+    _check_view(view)
+    out.mkdir(parents=True, exist_ok=True)
+    pipe = make_pipeline(None, pipeline, {})
+    outputs = RunOutputs(video=out / "annotated.mp4", events=out / "events.jsonl", summary=out / "summary.json",
+                         plot=out / "plot.png", snapshot=out / "snapshot.png", snapshot_index=frames // 2, view=view)
+    with SOURCES.create("demo", frames=frames) as src:
+        result = run_pipeline(src, pipe, outputs, progress=not quiet)
+    _print_run(result)
+
+
+@app.command()
+def compare(
+    source: str = typer.Argument(..., help="video file, image folder, camera index or 'demo'"),
+    flows: str = typer.Option("farneback,dense_lk,rlof,dis_fast", "--flows", help="comma-separated dense backends"),
+    out: Path = typer.Option(Path("compare.mp4"), "--out", help="side-by-side video to write"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="stop after N frames"),
+    max_width: int = typer.Option(320, "--max-width", help="process frames at most this wide (0 = native)"),
+    colors: str = typer.Option("hsv", "--colors", help="flow colouring: hsv (the study's) or middlebury"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+) -> None:
+    """Render several dense backends side by side with titles in one video."""
+    from flowavoid.compare import compare_backends
+
+    names = [n.strip() for n in flows.split(",") if n.strip()]
+    result = compare_backends(source, names, out, max_frames=max_frames, max_width=max_width or None,
+                              colors=colors, progress=not quiet)
+    console.print(f"wrote [bold]{out}[/bold]: {result['frames']} frames, backends {', '.join(result['backends'])}")
+    table = Table("backend", "median ms per frame")
+    for name, ms in result["ms_p50"].items():
+        table.add_row(name, f"{ms:.1f}")
+    console.print(table)
+
+
+@app.command()
+def backends(
+    role: str = typer.Argument("flow", help="flow, detection, egomotion, tracking, planner, vehicle, source or all"),
+) -> None:
+    """List every registered backend with its settings and defaults."""
+    from flowavoid.settings import describe_settings
+
+    registries = _registries()
+    roles = list(registries) if role == "all" else [role]
+    for r in roles:
+        if r not in registries:
+            raise ConfigError(f"unknown role {r!r}; expected one of: {', '.join(registries)}, all")
+        registry = registries[r]
+        table = Table(title=f"{r} ({registry.role})", show_lines=True)
+        table.add_column("name", style="bold")
+        table.add_column("what")
+        table.add_column("settings (default)")
+        for name, cls in registry.items():
+            rows = describe_settings(cls.Settings)  # type: ignore[attr-defined]
+            settings = "\n".join(f"{n} = {d!r}" for n, _, d, _ in rows) or "-"
+            what = getattr(cls, "summary", "") or (cls.__doc__ or "").strip().split("\n")[0]
+            kind = getattr(cls, "kind", None)
+            if r == "flow":
+                what = f"[{kind}{', reference only' if getattr(cls, 'reference_only', False) else ''}] {what}"
+            table.add_row(name, what, settings)
+        console.print(table)
+
+
+def _registries() -> dict[str, Any]:
+    from flowavoid.avoidance.base import PLANNERS
+    from flowavoid.detection.base import DETECTORS
+    from flowavoid.egomotion.base import EGOMOTION
+    from flowavoid.flow.base import FLOW_BACKENDS
+    from flowavoid.frames.base import SOURCES
+    from flowavoid.tracking.base import TRACKERS
+    from flowavoid.vehicles.base import VEHICLES
+
+    return {"flow": FLOW_BACKENDS, "detection": DETECTORS, "egomotion": EGOMOTION, "tracking": TRACKERS,
+            "planner": PLANNERS, "vehicle": VEHICLES, "source": SOURCES}
+
+
+def _check_view(view: str) -> None:
+    if view not in ("frame", "hsv", "color"):
+        raise ConfigError(f"--view: expected frame, hsv or color, got {view!r}")
+
+
+def _print_run(summary: dict[str, Any]) -> None:
+    console.print(f"[bold]{summary['pipeline']}[/bold] on {summary['source']}: "
+                  f"{summary['frames_processed']} frame pairs, {summary['detections']} detections, "
+                  f"{summary['frames_skipped']} skipped frames")
+    fps = summary.get("pipeline_fps_p50")
+    if fps:
+        console.print(f"pipeline speed: {fps:.1f} fps (median, this machine)")
+    if summary["commands"]:
+        console.print("commands: " + ", ".join(f"{k} {v}" for k, v in sorted(summary["commands"].items())))
+    for kind, path in summary["outputs"].items():
+        console.print(f"{kind:>8}: {path}")
