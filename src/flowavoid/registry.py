@@ -56,15 +56,16 @@ class Registry(Generic[T]):
     def _load(self) -> None:
         if self._loaded:
             return
-        self._loaded = True
         for module in self._builtin_modules:
             try:
                 importlib.import_module(module)
             except ModuleNotFoundError as exc:
-                # A built-in module that is not part of this installation (a trimmed build):
-                # its members are simply absent. Any other import error inside it propagates.
-                if exc.name != module:
+                # A built-in module (or its package) that is not part of this installation:
+                # its members are simply absent. A missing import *inside* it propagates.
+                missing = exc.name or ""
+                if not missing or not (module == missing or module.startswith(missing + ".")):
                     raise
+        self._loaded = True
 
     def resolve(self, name: str) -> str:
         """The canonical name for ``name`` (which may be an alias)."""

@@ -172,6 +172,8 @@ def open_source(spec: str | int | Path, **options: Any) -> FrameSource:
     if text.startswith("sim:") or text == "sim":
         scenario = text.split(":", 1)[1] if ":" in text else "park"
         return SOURCES.create("sim", scenario=scenario, **options)
+    if "://" in text:  # a stream URL (udp://, rtsp://, http://) goes to PyAV as it is
+        return SOURCES.create("video", path=text, **options)
     path = Path(text).expanduser()
     if not path.exists():
         raise SourceError(f"{text}: no such file or directory")
