@@ -1,0 +1,185 @@
+"""Video files decoded with PyAV (FFmpeg): any container and codec FFmpeg reads.
+
+::
+
+    with SOURCES.create("video", path="clip.mp4") as source:
+        for frame in source:
+            ...
+
+A packet the decoder rejects (or a frame FFmpeg marks corrupt) is reported and skipped; decoding
+goes on with the next packet, so one damaged frame of an MJPG or H.264 stream costs that frame
+(and, for H.264, possibly the frames that refer to it), not the rest of the flight.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from flowavoid.errors import SourceError
+from flowavoid.frames.base import SOURCES, FrameSource
+from flowavoid.settings import Settings
+
+log = logging.getLogger(__name__)
+
+__all__ = ["VideoSource", "DEFAULT_FPS"]
+
+#: Frame rate assumed when neither the container nor the settings give one.
+DEFAULT_FPS = 30.0
+
+
+def _reason(exc: BaseException) -> str:
+    """One line saying why FFmpeg (or the OS) refused, without the file name it repeats."""
+    text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+    return " ".join(str(text).split())
+
+
+@SOURCES.register("video")
+class VideoSource(FrameSource):
+    """Frames of a video file, decoded with PyAV.
+
+    Frames come out as ``(H, W, 3)`` uint8 BGR with ``timestamp_s`` from the frame's
+    presentation time (``pts * time_base``; ``index / fps`` when the container gives none) and
+    ``index`` counting every frame position of the stream, decoded or skipped.
+
+    The file is opened (and checked to hold a video stream) when the source is built, so a
+    missing or unreadable file fails at once with :class:`~flowavoid.errors.SourceError`. The
+    container is released when iteration ends or :meth:`close` is called; iterating again
+    reopens it and starts over.
+    """
+
+    class Settings(Settings):
+        path: str = Field(description="Video file to decode (any container/codec FFmpeg reads).")
+        start_frame: int = Field(0, ge=0, description="Frames to decode and drop before the first delivered one.")
+        max_frames: int | None = Field(None, ge=1, description="Stop after this many frame positions (decoded or skipped); None: the whole file.")
+        threads: int = Field(1, ge=0, description="Decoder threads; 1 keeps latency and CPU use low, 0 lets FFmpeg choose.")
+        fps: float | None = Field(None, gt=0, description="Frame rate to use when the container gives none (or a wrong one); None: the stream's rate.")
+        max_consecutive_errors: int = Field(100, ge=1, description="Give up with SourceError after this many undecodable packets in a row.")
+
+    def __init__(self, settings: Any = None, **overrides: Any) -> None:
+        super().__init__(settings, **overrides)
+        self.path = Path(self.settings.path).expanduser()
+        self._container: Any = None
+        self._stream: Any = None
+        self._open()
+
+    @property
+    def name(self) -> str:
+        return f"video {self.path}"
+
+    def _open(self) -> None:
+        import av
+
+        try:
+            container = av.open(str(self.path), mode="r")
+        except (av.FFmpegError, OSError) as exc:
+            hint = "; is it a video file?" if isinstance(exc, av.error.InvalidDataError) else ""
+            raise SourceError(f"cannot open {self.path}: {_reason(exc)}{hint}") from None
+        if not container.streams.video:
+            kinds = sorted({s.type for s in container.streams}) or ["none"]
+            container.close()
+            raise SourceError(f"cannot open {self.path}: no video stream (streams: {', '.join(kinds)})")
+        stream = container.streams.video[0]
+        ctx = stream.codec_context
+        ctx.thread_count = self.settings.threads
+        if self.settings.threads != 1:
+            ctx.thread_type = "AUTO"
+        rate = stream.average_rate or stream.guessed_rate or stream.base_rate
+        if self.settings.fps is not None:
+            self.fps = float(self.settings.fps)
+        elif rate and float(rate) > 0:
+            self.fps = float(rate)
+        else:
+            self.fps = DEFAULT_FPS
+        self._container = container
+        self._stream = stream
+
+    def _release(self) -> None:
+        container, self._container, self._stream = self._container, None, None
+        if container is not None:
+            container.close()
+
+    def close(self) -> None:
+        self._release()
+        super().close()
+
+    def _frames(self) -> Iterator[tuple[int, float, np.ndarray | None, str]]:
+        import av
+
+        if self._container is None:
+            self._open()
+        container, stream = self._container, self._stream
+        fps = float(self.fps or DEFAULT_FPS)
+        first = self.settings.start_frame
+        stop = None if self.settings.max_frames is None else first + self.settings.max_frames
+        time_base = stream.time_base
+        position = 0
+        last_ts: float | None = None
+        errors_in_row = 0
+
+        def timestamp(pts: int | None) -> float:
+            nonlocal last_ts
+            ts = float(pts * time_base) if pts is not None and time_base is not None else position / fps
+            # Stages downstream divide by frame intervals: keep time strictly increasing even
+            # where a broken file repeats or reorders timestamps.
+            if last_ts is not None and ts <= last_ts:
+                ts = last_ts + 1.0 / fps
+            last_ts = ts
+            return ts
+
+        def failed(why: str) -> None:
+            nonlocal errors_in_row
+            errors_in_row += 1
+            if errors_in_row >= self.settings.max_consecutive_errors:
+                raise SourceError(
+                    f"{self.name}: {errors_in_row} packets in a row could not be decoded after frame "
+                    f"{position} ({why}); the file is damaged from there on"
+                )
+
+        try:
+            packets = container.demux(stream)
+            while stop is None or position < stop:
+                try:
+                    packet = next(packets)
+                except StopIteration:
+                    break
+                except av.FFmpegError as exc:
+                    # The demuxer lost its place (damaged container data). Report it and ask
+                    # for the next packet; it resynchronises or ends the stream.
+                    log.warning("%s: cannot read a packet after frame %d (%s)", self.name, position, _reason(exc))
+                    failed(_reason(exc))
+                    packets = container.demux(stream)
+                    continue
+                try:
+                    decoded = packet.decode()
+                except av.FFmpegError as exc:
+                    if packet.size == 0:
+                        # The flush packet at the end: nothing more to decode.
+                        log.warning("%s: decoder failed while flushing (%s)", self.name, _reason(exc))
+                        continue
+                    failed(_reason(exc))
+                    index, position = position, position + 1
+                    if index >= first:
+                        log.debug("%s: packet at frame %d rejected: %s", self.name, index, _reason(exc))
+                        yield index, timestamp(packet.pts), None, "bgr"
+                    continue
+                for frame in decoded:
+                    if stop is not None and position >= stop:
+                        break
+                    index, position = position, position + 1
+                    if frame.is_corrupt:
+                        failed("frame marked corrupt")
+                        if index >= first:
+                            yield index, timestamp(frame.pts), None, "bgr"
+                        continue
+                    errors_in_row = 0
+                    if index < first:
+                        continue
+                    yield index, timestamp(frame.pts), frame.to_ndarray(format="bgr24"), "bgr"
+        finally:
+            self._release()
