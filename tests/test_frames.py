@@ -300,6 +300,39 @@ class TestVideoSource:
         assert indices[-1] == 11 and set(range(6, 12)) <= set(indices)
         assert len(frames) + src.skipped == 12
 
+    def test_h264_corruption_is_skipped_and_decoding_goes_on(self, tmp_path):
+        import av
+
+        path = tmp_path / "clip.mp4"
+        base = textured_image(96, 128, seed=2)
+        with VideoWriter(path, 30, crf=18) as writer:
+            for i in range(30):
+                writer.write(shift_image(base, 1.3 * i, 0.7 * i))
+        with av.open(str(path)) as container:
+            spans = [(p.pos, p.size) for p in container.demux(video=0) if p.size]
+        pos, size = spans[10]  # a predicted frame, well after the keyframe
+        data = bytearray(path.read_bytes())
+        data[pos + size // 4:pos + 3 * size // 4] = np.random.default_rng(10).integers(0, 256, size // 2, dtype=np.uint8).tobytes()
+        path.write_bytes(bytes(data))
+        src = VideoSource(path=str(path))
+        indices = [f.index for f in src]
+        assert src.skipped >= 1
+        assert indices[-1] == 29 and indices[:5] == [0, 1, 2, 3, 4]
+        assert len(indices) + src.skipped == 30
+        kept = VideoSource(path=str(path), keep_corrupt=True)
+        assert len(list(kept)) > len(indices)
+
+    def test_raw_h264_without_timestamps_uses_index_over_fps(self, tmp_path):
+        path = tmp_path / "raw.h264"  # Annex B elementary stream, like a drone's video link
+        with VideoWriter(path, 25) as writer:
+            for img in smooth_frames(6):
+                writer.write(img)
+        src = VideoSource(path=str(path))
+        frames = list(src)
+        assert src.fps == pytest.approx(25.0)
+        assert [f.index for f in frames] == list(range(6))
+        assert [f.timestamp_s for f in frames] == pytest.approx([i / 25 for i in range(6)])
+
     def test_every_packet_corrupt_raises(self, mjpg_avi):
         for k in range(12):
             corrupt_packet(mjpg_avi, k)
@@ -331,7 +364,7 @@ class TestVideoSource:
     def test_empty_file(self, tmp_path):
         empty = tmp_path / "empty.avi"
         empty.write_bytes(b"")
-        with pytest.raises(SourceError):
+        with pytest.raises(SourceError, match="empty"):
             VideoSource(path=str(empty))
 
     def test_audio_only_file(self, tmp_path):
@@ -379,8 +412,20 @@ class TestVideoSource:
         with pytest.raises(ConfigError, match="threads"):
             VideoSource(path=str(mjpg_avi), threads=-1)
 
+    def test_demuxer_options_reach_ffmpeg(self, mjpg_avi):
+        # probesize below FFmpeg's minimum of 32 bytes is refused: the option was passed on.
+        assert len(list(VideoSource(path=str(mjpg_avi), options={"probesize": "5000000"}))) == 12
+        with pytest.raises(SourceError, match="cannot open"):
+            VideoSource(path=str(mjpg_avi), options={"probesize": "1"})
+
+    def test_url_is_passed_as_written(self):
+        with pytest.raises(SourceError, match=r"cannot open udp://127\.0\.0\.1:9/x"):
+            VideoSource(path="udp://127.0.0.1:9/x", options={"timeout": "1000"})
+
     def test_fps_override(self, mjpg_avi):
-        assert VideoSource(path=str(mjpg_avi), fps=25).fps == 25.0
+        src = VideoSource(path=str(mjpg_avi), fps=25, start_frame=2, max_frames=2)
+        assert src.fps == 25.0
+        assert [f.timestamp_s for f in src] == pytest.approx([2 / 25, 3 / 25])
 
 
 # --------------------------------------------------------------------------- camera

@@ -7,8 +7,9 @@
             ...
 
 A packet the decoder rejects (or a frame FFmpeg marks corrupt) is reported and skipped; decoding
-goes on with the next packet, so one damaged frame of an MJPG or H.264 stream costs that frame
-(and, for H.264, possibly the frames that refer to it), not the rest of the flight.
+goes on with the next packet, so one damaged frame of an MJPG stream costs that frame, and one of
+an H.264 stream that frame and those predicted from it (until the next keyframe), not the rest of
+the flight. Concealed frames carry garbage motion, so they are skipped unless ``keep_corrupt``.
 """
 
 from __future__ import annotations
@@ -54,16 +55,20 @@ class VideoSource(FrameSource):
     """
 
     class Settings(Settings):
-        path: str = Field(description="Video file to decode (any container/codec FFmpeg reads).")
+        path: str = Field(description="Video file to decode (any container/codec FFmpeg reads), or a stream URL (udp://, rtsp://, http://).")
         start_frame: int = Field(0, ge=0, description="Frames to decode and drop before the first delivered one.")
         max_frames: int | None = Field(None, ge=1, description="Stop after this many frame positions (decoded or skipped); None: the whole file.")
         threads: int = Field(1, ge=0, description="Decoder threads; 1 keeps latency and CPU use low, 0 lets FFmpeg choose.")
-        fps: float | None = Field(None, gt=0, description="Frame rate to use when the container gives none (or a wrong one); None: the stream's rate.")
+        fps: float | None = Field(None, gt=0, description="Override the stream's frame rate; timestamps then are index / fps instead of the container's. None: the stream's rate and timestamps.")
+        keep_corrupt: bool = Field(False, description="Deliver frames FFmpeg decoded with concealed errors (marked corrupt) instead of skipping them.")
+        options: dict[str, str] = Field(default_factory=dict, description="FFmpeg demuxer options passed to av.open, e.g. {'rtsp_transport': 'tcp'} or {'fflags': 'nobuffer'}.")
         max_consecutive_errors: int = Field(100, ge=1, description="Give up with SourceError after this many undecodable packets in a row.")
 
     def __init__(self, settings: Any = None, **overrides: Any) -> None:
         super().__init__(settings, **overrides)
-        self.path = Path(self.settings.path).expanduser()
+        spec = self.settings.path
+        # A URL must reach FFmpeg as written: Path() would fold its "//".
+        self.path: Path | str = spec if "://" in spec else Path(spec).expanduser()
         self._container: Any = None
         self._stream: Any = None
         self._open()
@@ -75,8 +80,10 @@ class VideoSource(FrameSource):
     def _open(self) -> None:
         import av
 
+        if isinstance(self.path, Path) and self.path.is_file() and self.path.stat().st_size == 0:
+            raise SourceError(f"cannot open {self.path}: the file is empty")
         try:
-            container = av.open(str(self.path), mode="r")
+            container = av.open(str(self.path), mode="r", options=dict(self.settings.options))
         except (av.FFmpegError, OSError) as exc:
             hint = "; is it a video file?" if isinstance(exc, av.error.InvalidDataError) else ""
             raise SourceError(f"cannot open {self.path}: {_reason(exc)}{hint}") from None
@@ -117,14 +124,15 @@ class VideoSource(FrameSource):
         fps = float(self.fps or DEFAULT_FPS)
         first = self.settings.start_frame
         stop = None if self.settings.max_frames is None else first + self.settings.max_frames
-        time_base = stream.time_base
+        # An fps override means the container's clock is not to be trusted.
+        time_base = stream.time_base if self.settings.fps is None else None
         position = 0
         last_ts: float | None = None
         errors_in_row = 0
 
-        def timestamp(pts: int | None) -> float:
+        def timestamp(pts: int | None, index: int) -> float:
             nonlocal last_ts
-            ts = float(pts * time_base) if pts is not None and time_base is not None else position / fps
+            ts = float(pts * time_base) if pts is not None and time_base is not None else index / fps
             # Stages downstream divide by frame intervals: keep time strictly increasing even
             # where a broken file repeats or reorders timestamps.
             if last_ts is not None and ts <= last_ts:
@@ -166,20 +174,20 @@ class VideoSource(FrameSource):
                     index, position = position, position + 1
                     if index >= first:
                         log.debug("%s: packet at frame %d rejected: %s", self.name, index, _reason(exc))
-                        yield index, timestamp(packet.pts), None, "bgr"
+                        yield index, timestamp(packet.pts, index), None, "bgr"
                     continue
                 for frame in decoded:
                     if stop is not None and position >= stop:
                         break
                     index, position = position, position + 1
-                    if frame.is_corrupt:
+                    if frame.is_corrupt and not self.settings.keep_corrupt:
                         failed("frame marked corrupt")
                         if index >= first:
-                            yield index, timestamp(frame.pts), None, "bgr"
+                            yield index, timestamp(frame.pts, index), None, "bgr"
                         continue
                     errors_in_row = 0
                     if index < first:
                         continue
-                    yield index, timestamp(frame.pts), frame.to_ndarray(format="bgr24"), "bgr"
+                    yield index, timestamp(frame.pts, index), frame.to_ndarray(format="bgr24"), "bgr"
         finally:
             self._release()
