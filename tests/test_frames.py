@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 
 import cv2
@@ -19,12 +18,6 @@ from flowavoid.io.video import VideoWriter
 from flowavoid.testing import shift_image, textured_image
 
 
-@pytest.fixture(autouse=True)
-def _registry_without_absent_packages(monkeypatch):
-    # Registry._load re-raises ModuleNotFoundError when the *parent package* of a built-in module
-    # is absent (flowavoid.sim before the simulator is merged). Leave such modules out here.
-    present = tuple(m for m in SOURCES._builtin_modules if importlib.util.find_spec(m.rsplit(".", 1)[0]) is not None)
-    monkeypatch.setattr(SOURCES, "_builtin_modules", present)
 
 
 def gradient(h: int = 24, w: int = 32, offset: int = 0) -> np.ndarray:

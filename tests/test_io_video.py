@@ -2,26 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import struct
 
 import numpy as np
 import pytest
 
 from flowavoid.errors import ConfigError, ShapeError
-from flowavoid.frames.base import SOURCES
 from flowavoid.frames.video import VideoSource
 from flowavoid.io.video import VideoWriter
 from flowavoid.testing import shift_image, textured_image
 from flowavoid.types import Frame
 
 
-@pytest.fixture(autouse=True)
-def _registry_without_absent_packages(monkeypatch):
-    # Registry._load re-raises ModuleNotFoundError when the *parent package* of a built-in module
-    # is absent (flowavoid.sim before the simulator is merged). Leave such modules out here.
-    present = tuple(m for m in SOURCES._builtin_modules if importlib.util.find_spec(m.rsplit(".", 1)[0]) is not None)
-    monkeypatch.setattr(SOURCES, "_builtin_modules", present)
 
 
 def smooth_frames(n: int, h: int = 64, w: int = 96) -> list[np.ndarray]:
