@@ -1,0 +1,420 @@
+"""Moving-camera detection on residual flow: anything that moves independently, and anything looming.
+
+Per frame pair:
+
+1. **Residual.**  Subtract the flow the camera explains.  With a homography (rotating camera or
+   distant scene) the residual is ``flow - H-flow``.  With the essential model (translation), a
+   static point's derotated flow lies on the line through the focus of expansion whatever its
+   depth, so the score is the part of the flow that *violates* that: the component perpendicular
+   to the FOE line, plus any flow toward the FOE.  Parallax of static structure scores zero.
+2. **Adaptive threshold.**  Relative to the frame's residual statistics: the largest of a floor
+   in pixels, ``median + k * MAD`` and (optionally) Otsu.  A frame where most pixels exceed it is
+   a frame-wide change (a lighting step, an ego-motion failure), reported, not detected.
+3. **Low-cost image analysis.**  Morphology scaled to the resolution, connected components, a
+   minimum area, and components much smaller than the largest dropped.
+4. **Clustering.**  Components whose residual flow is bimodal are split by k-means on
+   (position, flow), so two objects moving differently stay two detections.
+5. **Appearance completion.**  Motion finds the moving *parts* of an object; a colour model
+   learnt from the motion seeds (foreground) and the quiet background, integrated over time, plus
+   an edge-aware (guided) filter completes the mask around each seed.
+6. **Temporal integration.**  The previous frame's object probability is carried along the flow
+   and decays, so an object that pauses is not lost at once.
+7. **Looming.**  With an FOE, the time to contact of static structure is
+   ``tau = |x - FOE| / radial flow`` frames; regions in the central field whose tau is short
+   become ``"looming"`` detections (a pole straight ahead is a threat before it fills the view).
+
+Everything runs at the processing resolution on one thread; see BENCHMARKS.md for the cost of
+each step.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from flowavoid.detection.base import DETECTORS, Detector, DetectorInput
+from flowavoid.egomotion.models import homography_flow
+from flowavoid.errors import ShapeError
+from flowavoid.settings import Settings
+from flowavoid.types import Detections, EgoMotion
+
+__all__ = ["ResidualDetector", "residual_score", "robust_threshold"]
+
+
+def residual_score(flow: np.ndarray, ego: EgoMotion | None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Independent-motion evidence per pixel.
+
+    Returns
+    -------
+    score:
+        ``(H, W)`` float32 pixels: how far the flow departs from what the camera explains.
+    residual:
+        ``(H, W, 2)`` float32 residual flow (flow minus background flow; for the essential
+        model, minus the rotational part and the FOE-consistent part), or None.
+    translational:
+        ``(H, W, 2)`` float32 derotated flow when the essential model has an FOE (for looming),
+        else None.
+    """
+    h, w = flow.shape[:2]
+    if ego is None or not ego.valid or ego.matrix is None:
+        # Static camera (or no estimate): the flow itself is the evidence.
+        mag = np.sqrt(flow[..., 0] ** 2 + flow[..., 1] ** 2)
+        return mag, flow, None
+    bg = homography_flow(ego.matrix, (h, w))
+    derot = flow - bg
+    if ego.model != "essential" or ego.foe is None:
+        return np.sqrt(derot[..., 0] ** 2 + derot[..., 1] ** 2), derot, None
+    fx, fy = ego.foe
+    xs = np.arange(w, dtype=np.float32) - np.float32(fx)
+    ys = np.arange(h, dtype=np.float32) - np.float32(fy)
+    rx = np.broadcast_to(xs[None, :], (h, w))
+    ry = np.broadcast_to(ys[:, None], (h, w))
+    rn = np.sqrt(rx * rx + ry * ry) + 1e-3
+    ux, uy = rx / rn, ry / rn
+    along = derot[..., 0] * ux + derot[..., 1] * uy
+    sign = 1.0
+    if ego.translation is not None and ego.translation[2] < 0:
+        sign = -1.0  # flying backwards: static flow contracts toward the FOE
+    perp = derot[..., 0] * (-uy) + derot[..., 1] * ux
+    wrong_way = np.maximum(0.0, -sign * along)
+    score = np.abs(perp) + wrong_way
+    residual = np.empty_like(derot)
+    consistent = np.maximum(0.0, sign * along)
+    residual[..., 0] = derot[..., 0] - consistent * ux
+    residual[..., 1] = derot[..., 1] - consistent * uy
+    return score.astype(np.float32), residual, derot
+
+
+def robust_threshold(score: np.ndarray, *, k_mad: float, floor_px: float, use_otsu: bool,
+                     sample_step: int = 2) -> tuple[float, dict[str, float]]:
+    """``max(floor, median + k * MAD, Otsu)`` of ``score`` (sampled every ``sample_step`` px)."""
+    import cv2
+
+    sample = score[::sample_step, ::sample_step]
+    med = float(np.median(sample))
+    mad = float(np.median(np.abs(sample - med))) * 1.4826
+    parts = {"median": med, "mad": mad, "floor": floor_px, "mad_threshold": med + k_mad * mad}
+    thr = max(floor_px, med + k_mad * mad)
+    if use_otsu:
+        top = float(np.percentile(sample, 99.5)) + 1e-6
+        scaled = np.clip(sample * (255.0 / top), 0, 255).astype(np.uint8)
+        t, _ = cv2.threshold(scaled, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
+        parts["otsu"] = float(t) * top / 255.0
+        thr = max(thr, parts["otsu"])
+    parts["threshold"] = thr
+    return thr, parts
+
+
+class _ColorModel:
+    """Foreground / background colour histograms in a coarse Lab cube, integrated over time."""
+
+    def __init__(self, bins: int, memory: float) -> None:
+        self.bins = bins
+        self.memory = memory
+        self.fg: np.ndarray | None = None
+        self.bg: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.fg = self.bg = None
+
+    def quantise(self, image_bgr: np.ndarray) -> np.ndarray:
+        import cv2
+
+        lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2Lab)
+        shift = 8 - int(math.log2(self.bins))
+        q = lab >> np.uint8(shift)
+        return (q[..., 0].astype(np.int32) * self.bins + q[..., 1]) * self.bins + q[..., 2]
+
+    def update(self, codes: np.ndarray, fg: np.ndarray, bg: np.ndarray) -> None:
+        n = self.bins ** 3
+        hf = np.bincount(codes[fg], minlength=n).astype(np.float32)
+        hb = np.bincount(codes[bg], minlength=n).astype(np.float32)
+        hf /= hf.sum() + 1e-6
+        hb /= hb.sum() + 1e-6
+        if self.fg is None or self.bg is None:
+            self.fg, self.bg = hf, hb
+        else:
+            m = self.memory
+            self.fg = m * self.fg + (1 - m) * hf
+            self.bg = m * self.bg + (1 - m) * hb
+
+    def probability(self, codes: np.ndarray) -> np.ndarray:
+        assert self.fg is not None and self.bg is not None
+        lut = (self.fg + 1e-4) / (self.fg + self.bg + 2e-4)
+        return lut[codes].astype(np.float32)
+
+
+@DETECTORS.register("residual")
+class ResidualDetector(Detector):
+    """Independently moving objects (and looming obstacles) from ego-motion-compensated flow."""
+
+    summary = "residual flow after ego-motion, adaptive threshold, components, clustering, colour completion, looming"
+    needs = "dense"
+
+    class Settings(Settings):
+        blur_sigma_frac: float = Field(0.004, ge=0, le=0.05, description="Gaussian blur of the score, sigma as a fraction of the width")
+        k_mad: float = Field(4.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
+        floor_px: float = Field(1.0, ge=0, description="threshold never below this many pixels per frame")
+        otsu: bool = Field(True, description="threshold at least Otsu's split of the score")
+        max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
+        morph_frac: float = Field(0.0125, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
+        min_area_frac: float = Field(0.002, ge=0, le=1, description="smallest detection, fraction of the frame area")
+        keep_frac: float = Field(0.2, ge=0, le=1, description="drop components smaller than this fraction of the largest")
+        split_motions: bool = Field(True, description="split components whose residual flow is bimodal (k-means on position + flow)")
+        split_min_separation_px: float = Field(1.5, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
+        color: bool = Field(True, description="complete masks from a colour model seeded by motion")
+        color_bins: Literal[4, 8, 16] = Field(8, description="Lab histogram bins per channel")
+        color_memory: float = Field(0.7, ge=0, lt=1, description="colour model memory per frame (temporal integration)")
+        color_weight: float = Field(0.5, ge=0, le=1, description="weight of colour against motion in the mask score")
+        roi_margin_frac: float = Field(0.3, ge=0, le=2, description="colour completion only within the seed's box grown by this fraction")
+        guided_radius_frac: float = Field(0.0125, ge=0, le=0.1, description="guided-filter radius as a fraction of the width (0 = off)")
+        guided_eps: float = Field(0.01, gt=0, description="guided-filter regularisation")
+        temporal_decay: float = Field(0.0, ge=0, lt=1, description="carry the previous mask along the flow with this weight (0 = off)")
+        looming: bool = Field(True, description="report static obstacles with a short time to contact (needs an FOE)")
+        looming_ttc_frames: float = Field(45.0, gt=0, description="looming when time to contact is below this many frames")
+        looming_central_frac: float = Field(0.5, gt=0, le=1, description="looming only within this central fraction of the frame")
+        looming_min_flow_px: float = Field(0.5, ge=0, description="radial flow below this is too small to time")
+
+    def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(settings, **overrides)
+        s = self.settings
+        self._colors = _ColorModel(s.color_bins, s.color_memory)
+        self._prev_prob: np.ndarray | None = None
+        self._prev_flow: np.ndarray | None = None
+        self.debug: dict = {}
+
+    def reset(self) -> None:
+        self._colors.reset()
+        self._prev_prob = None
+        self._prev_flow = None
+        self.debug = {}
+
+    # ------------------------------------------------------------------------------------
+    def update(self, inp: DetectorInput) -> Detections:
+        import cv2
+
+        if inp.flow is None:
+            raise ShapeError("residual detector: expected dense flow, got none")
+        s = self.settings
+        flow = inp.flow.flow
+        h, w = flow.shape[:2]
+        debug: dict = {}
+        self.debug = debug
+        ego = inp.ego
+        if ego is not None and not ego.valid and ego.model != "none":
+            debug["state"] = f"ego-motion invalid: {ego.reason}"
+        score, residual, translational = residual_score(flow, ego if ego is not None and ego.valid else None)
+        if inp.flow.confidence is not None:
+            score = score * inp.flow.confidence
+        sigma = s.blur_sigma_frac * w
+        if sigma > 0.3:
+            score = cv2.GaussianBlur(score, (0, 0), sigma)
+        debug["score"] = score
+        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu)
+        debug.update(parts)
+        fg = (score > thr).astype(np.uint8)
+        frac = float(fg.mean())
+        debug["foreground_frac"] = frac
+        if frac > s.max_foreground_frac:
+            debug["state"] = f"frame-wide residual ({frac:.0%} of the frame): lighting change or ego-motion failure"
+            self._prev_prob = None
+            return self._looming_only(translational, ego, inp, h, w)
+        k = max(1, int(round(s.morph_frac * w)))
+        if k > 1:
+            fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+            fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1)))
+        prob = fg.astype(np.float32)
+        if s.temporal_decay > 0 and self._prev_prob is not None and self._prev_flow is not None:
+            carried = _carry(self._prev_prob, self._prev_flow)
+            prob = np.maximum(prob, s.temporal_decay * carried)
+        labels, stats = self._components(prob > 0.5, h, w)
+        if s.color and len(stats):
+            prob = self._complete(inp.frame.image, prob, labels, stats, score, thr, h, w)
+            labels, stats = self._components(prob > 0.5, h, w)
+        self._prev_prob = prob
+        self._prev_flow = flow
+        dets = self._to_detections(labels, stats, score, thr, residual, h, w)
+        if s.split_motions and len(dets) and residual is not None:
+            dets = self._split(dets, residual)
+        looming = self._looming(translational, ego, inp, h, w, exclude=dets.union_mask((h, w)) if len(dets) else None)
+        return _concat(dets, looming, (h, w))
+
+    # ------------------------------------------------------------------------------------
+    def _components(self, mask: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+        import cv2
+
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        if n <= 1:
+            return labels, np.zeros((0, 5), np.int32)
+        areas = stats[1:, cv2.CC_STAT_AREA]
+        min_area = self.settings.min_area_frac * h * w
+        keep = (areas >= min_area) & (areas >= self.settings.keep_frac * areas.max())
+        ids = np.nonzero(keep)[0] + 1
+        remap = np.zeros(n, np.int32)
+        remap[ids] = np.arange(1, len(ids) + 1)
+        return remap[labels], stats[ids]
+
+    def _complete(self, image: np.ndarray, prob: np.ndarray, labels: np.ndarray, stats: np.ndarray,
+                  score: np.ndarray, thr: float, h: int, w: int) -> np.ndarray:
+        import cv2
+
+        s = self.settings
+        seeds = labels > 0
+        core = cv2.erode(seeds.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        if not core.any():
+            core = seeds
+        grow = max(3, int(round(0.05 * w)) | 1)
+        far = cv2.dilate(seeds.astype(np.uint8), np.ones((grow, grow), np.uint8)) == 0
+        codes = self._colors.quantise(image)
+        self._colors.update(codes, core, far)
+        color_p = self._colors.probability(codes)
+        roi = np.zeros((h, w), bool)
+        for x, y, bw, bh, _ in stats:
+            mx, my = int(s.roi_margin_frac * bw), int(s.roi_margin_frac * bh)
+            roi[max(0, y - my):min(h, y + bh + my), max(0, x - mx):min(w, x + bw + mx)] = True
+        motion_p = np.clip(score / (2.0 * thr), 0.0, 1.0)
+        motion_p = np.maximum(motion_p, prob)
+        a = s.color_weight
+        combined = ((1 - a) * motion_p + a * color_p) * roi
+        r = int(round(s.guided_radius_frac * w))
+        if r >= 1:
+            combined = cv2.ximgproc.guidedFilter(image, combined.astype(np.float32), r, s.guided_eps)
+        return combined.astype(np.float32)
+
+    def _to_detections(self, labels: np.ndarray, stats: np.ndarray, score: np.ndarray, thr: float,
+                       residual: np.ndarray | None, h: int, w: int) -> Detections:
+        if not len(stats):
+            return Detections.empty((h, w))
+        boxes, scores, masks, flows = [], [], [], []
+        for i, (x, y, bw, bh, _) in enumerate(stats, start=1):
+            m = labels == i
+            boxes.append([x, y, x + bw - 1, y + bh - 1])
+            scores.append(float(np.clip(np.mean(score[m]) / (2.0 * thr), 0.0, 1.0)))
+            masks.append(m)
+            flows.append(residual[m].mean(axis=0) if residual is not None else (0.0, 0.0))
+        return Detections(np.array(boxes, np.float32), np.array(scores, np.float32), np.stack(masks),
+                          np.array(flows, np.float32))
+
+    def _split(self, dets: Detections, residual: np.ndarray) -> Detections:
+        """Split detections whose residual flow holds two clearly different motions."""
+        import cv2
+
+        s = self.settings
+        out_boxes, out_scores, out_masks, out_flows = [], [], [], []
+        h, w = residual.shape[:2]
+        changed = False
+        for i in range(len(dets)):
+            m = dets.masks[i]
+            ys, xs = np.nonzero(m)
+            parts = [m]
+            if len(xs) >= 200:
+                step = max(1, len(xs) // 800)
+                sel = slice(None, None, step)
+                fl = residual[ys[sel], xs[sel]]
+                feats = np.column_stack([fl, xs[sel] / (0.1 * w), ys[sel] / (0.1 * w)]).astype(np.float32)
+                crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 10, 0.1)
+                _, lab, centers = cv2.kmeans(feats, 2, None, crit, 1, cv2.KMEANS_PP_CENTERS)
+                sep = float(np.linalg.norm(centers[0, :2] - centers[1, :2]))
+                lab = lab.ravel()
+                small = min(np.count_nonzero(lab == 0), np.count_nonzero(lab == 1))
+                if sep >= s.split_min_separation_px and small >= 0.2 * len(lab):
+                    full = residual[ys, xs]
+                    d0 = np.linalg.norm(full - centers[0, :2], axis=1)
+                    d1 = np.linalg.norm(full - centers[1, :2], axis=1)
+                    assign = d1 < d0
+                    parts = []
+                    for k in (False, True):
+                        pm = np.zeros((h, w), bool)
+                        pm[ys[assign == k], xs[assign == k]] = True
+                        pm = _largest_component(pm)
+                        if pm.sum() >= s.min_area_frac * h * w:
+                            parts.append(pm)
+                    changed = changed or len(parts) == 2
+                    if not parts:
+                        parts = [m]
+            for pm in parts:
+                py, px = np.nonzero(pm)
+                out_boxes.append([px.min(), py.min(), px.max(), py.max()])
+                out_scores.append(float(dets.scores[i]))
+                out_masks.append(pm)
+                out_flows.append(residual[pm].mean(axis=0))
+        if not changed:
+            return dets
+        return Detections(np.array(out_boxes, np.float32), np.array(out_scores, np.float32), np.stack(out_masks),
+                          np.array(out_flows, np.float32))
+
+    def _looming_only(self, translational, ego, inp, h, w) -> Detections:  # type: ignore[no-untyped-def]
+        looming = self._looming(translational, ego, inp, h, w, exclude=None)
+        return looming if looming is not None else Detections.empty((h, w))
+
+    def _looming(self, translational: np.ndarray | None, ego: EgoMotion | None, inp: DetectorInput, h: int, w: int,
+                 exclude: np.ndarray | None) -> Detections | None:
+        """Regions in the central field whose time to contact is short (needs the FOE)."""
+        import cv2
+
+        s = self.settings
+        if not s.looming or translational is None or ego is None or ego.foe is None:
+            return None
+        fx, fy = ego.foe
+        xs = np.arange(w, dtype=np.float32) - np.float32(fx)
+        ys = np.arange(h, dtype=np.float32) - np.float32(fy)
+        rx = np.broadcast_to(xs[None, :], (h, w))
+        ry = np.broadcast_to(ys[:, None], (h, w))
+        rn = np.sqrt(rx * rx + ry * ry) + 1e-3
+        radial = (translational[..., 0] * rx + translational[..., 1] * ry) / rn
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tau = np.where(radial > s.looming_min_flow_px, rn / radial, np.inf).astype(np.float32)
+        self.debug["ttc_frames"] = tau
+        cw, ch = s.looming_central_frac * w / 2.0, s.looming_central_frac * h / 2.0
+        central = (np.abs(np.arange(w) - (w - 1) / 2.0)[None, :] <= cw) & (np.abs(np.arange(h) - (h - 1) / 2.0)[:, None] <= ch)
+        near = (tau < s.looming_ttc_frames) & central
+        if exclude is not None:
+            near &= ~exclude
+        k = max(1, int(round(s.morph_frac * w)))
+        m = cv2.morphologyEx(near.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
+        labels, stats = self._components(m > 0, h, w)
+        if not len(stats):
+            return None
+        boxes, scores, masks, flows = [], [], [], []
+        for i, (x, y, bw, bh, _) in enumerate(stats, start=1):
+            mm = labels == i
+            t = float(np.median(tau[mm]))
+            boxes.append([x, y, x + bw - 1, y + bh - 1])
+            scores.append(float(np.clip(1.0 - t / s.looming_ttc_frames, 0.05, 1.0)))
+            masks.append(mm)
+            flows.append(translational[mm].mean(axis=0))
+        self.debug["looming_ttc_frames"] = [float(np.median(tau[mk])) for mk in masks]
+        return Detections(np.array(boxes, np.float32), np.array(scores, np.float32), np.stack(masks),
+                          np.array(flows, np.float32), kinds=("looming",) * len(boxes))
+
+
+def _carry(prob: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """Move ``prob`` (frame t-1) along ``flow`` (t-1 -> t) into frame t (backward sampling approximation)."""
+    import cv2
+
+    h, w = prob.shape
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return cv2.remap(prob, gx - flow[..., 0], gy - flow[..., 1], cv2.INTER_LINEAR, borderValue=0)
+
+
+def _largest_component(mask: np.ndarray) -> np.ndarray:
+    import cv2
+
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return mask
+    return labels == (1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])))
+
+
+def _concat(a: Detections, b: Detections | None, shape: tuple[int, int]) -> Detections:
+    if b is None or not len(b):
+        return a
+    if not len(a):
+        return b
+    return Detections(np.concatenate([a.xyxy, b.xyxy]), np.concatenate([a.scores, b.scores]),
+                      np.concatenate([a.masks, b.masks]) if a.masks is not None and b.masks is not None else None,
+                      np.concatenate([a.flow, b.flow]) if a.flow is not None and b.flow is not None else None,
+                      a.kinds + b.kinds)

@@ -1,0 +1,340 @@
+"""Ego-motion models fitted robustly to background correspondences.
+
+* ``homography``: one global 3x3 homography (USAC / MAGSAC).  Exact for a rotating camera or a
+  planar / distant scene; the hand-held and panning case.
+* ``essential``: the essential matrix (translation-aware).  Gives the camera rotation, the
+  translation direction and the focus of expansion; static points then flow along lines through
+  the FOE whatever their depth (parallax), which is what lets the detector tell a close pole
+  from a moving person in forward flight.
+* ``auto``: fits the homography every frame and the essential model when the homography leaves
+  structured residuals (or the vehicle reports that it is translating), and keeps whichever
+  explains the background better (a GRIC-style score: robust residual plus a penalty per
+  parameter).  The choice and both scores are in ``EgoMotion.scores``.
+
+With a gyro, pass ``rotation`` (camera rotation between the frames): the estimators then
+derotate first and fit only the translation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from flowavoid.egomotion.base import EGOMOTION, EgoMotionEstimator
+from flowavoid.settings import Settings
+from flowavoid.types import CameraModel, EgoMotion, SparseFlow
+
+__all__ = [
+    "HomographyEgoMotion", "EssentialEgoMotion", "AutoEgoMotion",
+    "homography_flow", "rotation_homography", "foe_from_homography", "estimate_foe",
+]
+
+_METHODS = {"magsac": "USAC_MAGSAC", "ransac": "RANSAC", "usac_fast": "USAC_FAST", "lmeds": "LMEDS"}
+
+
+def _method(name: str) -> int:
+    import cv2
+
+    return int(getattr(cv2, _METHODS[name]))
+
+
+def homography_flow(H: np.ndarray, shape: tuple[int, int], *, step: int = 1) -> np.ndarray:
+    """The flow that homography ``H`` induces, ``(H, W, 2)`` float32 (on a ``step`` px grid if > 1).
+
+    For ``step > 1`` the result has shape ``(ceil(H/step), ceil(W/step), 2)`` sampled at pixel
+    centres ``step//2 + k*step``.
+    """
+    h, w = shape
+    off = step // 2 if step > 1 else 0
+    xs = np.arange(off, w, step, dtype=np.float32)
+    ys = np.arange(off, h, step, dtype=np.float32)
+    Hf = H.astype(np.float32)
+    # Separable form keeps this to a few passes over the image.
+    num_x = Hf[0, 0] * xs[None, :] + (Hf[0, 1] * ys[:, None] + Hf[0, 2])
+    num_y = Hf[1, 0] * xs[None, :] + (Hf[1, 1] * ys[:, None] + Hf[1, 2])
+    out = np.empty((len(ys), len(xs), 2), np.float32)
+    if abs(Hf[2, 0]) < 1e-9 and abs(Hf[2, 1]) < 1e-9:
+        inv = 1.0 / Hf[2, 2]
+        out[..., 0] = num_x * inv - xs[None, :]
+        out[..., 1] = num_y * inv - ys[:, None]
+    else:
+        den = Hf[2, 0] * xs[None, :] + (Hf[2, 1] * ys[:, None] + Hf[2, 2])
+        np.divide(num_x, den, out=out[..., 0])
+        np.divide(num_y, den, out=out[..., 1])
+        out[..., 0] -= xs[None, :]
+        out[..., 1] -= ys[:, None]
+    return out
+
+
+def rotation_homography(R: np.ndarray, camera: CameraModel) -> np.ndarray:
+    """The infinite homography ``K R K^-1``: the image motion a pure rotation ``R`` causes."""
+    K = camera.K
+    return K @ R @ np.linalg.inv(K)
+
+
+def foe_from_homography(H: np.ndarray, *, min_expansion: float = 2e-3) -> tuple[float, float] | None:
+    """The fixed point of a near-affine homography with significant zoom, or None.
+
+    For forward flight over a distant or planar scene the homography is close to
+    ``s * I + t`` with ``s > 1``; its fixed point is the focus of expansion.
+    """
+    A = H[:2, :2] / H[2, 2]
+    t = H[:2, 2] / H[2, 2]
+    M = A - np.eye(2)
+    if abs(np.trace(M)) / 2.0 < min_expansion:
+        return None
+    try:
+        p = np.linalg.solve(M, -t)
+    except np.linalg.LinAlgError:
+        return None
+    return (float(p[0]), float(p[1]))
+
+
+def estimate_foe(points: np.ndarray, flow: np.ndarray, *, iterations: int = 64, threshold_deg: float = 5.0,
+                 min_flow_px: float = 0.3, rng: np.random.Generator | None = None) -> tuple[tuple[float, float] | None, np.ndarray]:
+    """The focus of expansion of a translational (derotated) flow field, by RANSAC on flow lines.
+
+    Every static point's translational flow lies on the line through the point and the FOE. Two
+    lines give a candidate; the consensus counts flows within ``threshold_deg`` of pointing away
+    from (or toward, for backward flight) the candidate.  Returns ``(foe or None, inlier mask)``.
+    """
+    rng = rng or np.random.default_rng(0)
+    mag = np.linalg.norm(flow, axis=1)
+    usable = mag > min_flow_px
+    n = int(usable.sum())
+    inliers = np.zeros(len(points), bool)
+    if n < 8:
+        return None, inliers
+    p = points[usable].astype(np.float64)
+    d = flow[usable].astype(np.float64) / mag[usable, None]
+    # Line through p with direction d: normal nrm, offset c = nrm . p
+    nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    c = np.sum(nrm * p, axis=1)
+    cos_thr = math.cos(math.radians(threshold_deg))
+    best, best_count = None, 0
+    for _ in range(iterations):
+        i, j = rng.choice(n, 2, replace=False)
+        A = np.stack([nrm[i], nrm[j]])
+        if abs(np.linalg.det(A)) < 1e-3:
+            continue
+        e = np.linalg.solve(A, np.array([c[i], c[j]]))
+        radial = p - e
+        rn = np.linalg.norm(radial, axis=1) + 1e-9
+        cosang = np.abs(np.sum(radial * d, axis=1)) / rn
+        count = int(np.count_nonzero(cosang > cos_thr))
+        if count > best_count:
+            best, best_count = e, count
+    if best is None or best_count < max(8, 0.3 * n):
+        return None, inliers
+    radial = p - best
+    rn = np.linalg.norm(radial, axis=1) + 1e-9
+    sel = np.abs(np.sum(radial * d, axis=1)) / rn > cos_thr
+    # Least-squares refinement on the consensus set.
+    A, b = nrm[sel], c[sel]
+    try:
+        best = np.linalg.lstsq(A, b, rcond=None)[0]
+    except np.linalg.LinAlgError:
+        pass
+    idx = np.nonzero(usable)[0]
+    inliers[idx[sel]] = True
+    return (float(best[0]), float(best[1])), inliers
+
+
+class _Common(Settings):
+    method: Literal["magsac", "ransac", "usac_fast", "lmeds"] = Field("magsac", description="robust estimator")
+    threshold_px: float = Field(1.0, gt=0, le=20, description="inlier threshold in pixels")
+    confidence: float = Field(0.995, gt=0.5, lt=1.0, description="RANSAC confidence")
+    max_iterations: int = Field(500, ge=10, le=100000, description="RANSAC iterations")
+    min_points: int = Field(16, ge=8, description="fewer tracked background points than this: invalid estimate")
+    min_inlier_ratio: float = Field(0.3, ge=0, le=1, description="fewer inliers than this fraction: invalid estimate")
+    max_points: int = Field(600, ge=16, description="subsample to at most this many points (speed)")
+
+
+def _prepare(corr: SparseFlow, max_points: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    v = corr.valid()
+    p, q = v.points, v.next_points
+    if len(p) > max_points:
+        sel = rng.choice(len(p), max_points, replace=False)
+        p, q = p[sel], q[sel]
+    return p, q
+
+
+@EGOMOTION.register("homography")
+class HomographyEgoMotion(EgoMotionEstimator):
+    """One robust global homography (rotation-dominated or distant / planar scenes)."""
+
+    summary = "robust global homography (USAC / MAGSAC); rotation-dominated or distant scenes"
+
+    class Settings(_Common):
+        pass
+
+    def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(settings, **overrides)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(0)
+
+    def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
+                 rotation: np.ndarray | None = None) -> EgoMotion:
+        import cv2
+
+        s = self.settings
+        p, q = _prepare(correspondences, s.max_points, self._rng)
+        n = len(p)
+        if n < s.min_points:
+            return EgoMotion.invalid(f"too few background points ({n} < {s.min_points})", n_points=n)
+        H, mask = cv2.findHomography(p, q, _method(s.method), s.threshold_px, maxIters=s.max_iterations,
+                                     confidence=s.confidence)
+        if H is None or mask is None or not np.all(np.isfinite(H)):
+            return EgoMotion.invalid("homography fit failed (degenerate points)", n_points=n)
+        inl = mask.ravel().astype(bool)
+        n_in = int(inl.sum())
+        pred = cv2.perspectiveTransform(p[inl][None].astype(np.float64), H)[0] if n_in else np.zeros((0, 2))
+        res = float(np.median(np.linalg.norm(pred - q[inl], axis=1))) if n_in else float("nan")
+        valid = n_in >= s.min_points and n_in / n >= s.min_inlier_ratio
+        reason = "" if valid else f"too few inliers ({n_in} of {n})"
+        return EgoMotion(model="homography", matrix=H, foe=foe_from_homography(H), inliers=n_in, n_points=n,
+                         residual_px=res, valid=valid, reason=reason)
+
+
+@EGOMOTION.register("essential")
+class EssentialEgoMotion(EgoMotionEstimator):
+    """Rotation + translation direction from the essential matrix; FOE and parallax-aware residuals."""
+
+    summary = "essential matrix (rotation + translation, FOE); forward flight near obstacles"
+
+    class Settings(_Common):
+        max_points: int = Field(200, ge=16, description="subsample to at most this many points (the 5-point solver is costly)")
+        min_translation_px: float = Field(0.3, ge=0, description="median derotated flow below this: translation too small, FOE undefined")
+
+    def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(settings, **overrides)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(0)
+
+    def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
+                 rotation: np.ndarray | None = None) -> EgoMotion:
+        s = self.settings
+        p, q = _prepare(correspondences, s.max_points, self._rng)
+        n = len(p)
+        if n < s.min_points:
+            return EgoMotion.invalid(f"too few background points ({n} < {s.min_points})", n_points=n)
+        if rotation is not None:
+            return self._with_rotation(p, q, camera, np.asarray(rotation, np.float64))
+        return self._full(p, q, camera)
+
+    def _result(self, p: np.ndarray, q: np.ndarray, camera: CameraModel, R: np.ndarray,
+                inl: np.ndarray, reason_prefix: str = "") -> EgoMotion:
+        import cv2
+
+        s = self.settings
+        n = len(p)
+        H_rot = rotation_homography(R, camera)
+        derot = q - cv2.perspectiveTransform(p[None].astype(np.float64), H_rot)[0].astype(np.float32)
+        trans_mag = float(np.median(np.linalg.norm(derot[inl], axis=1))) if inl.any() else 0.0
+        foe, foe_inl = (None, np.zeros(n, bool))
+        if trans_mag >= s.min_translation_px:
+            foe, foe_inl = estimate_foe(p[inl], derot[inl], rng=self._rng)
+        n_in = int(inl.sum())
+        translation = None
+        res = float("nan")
+        if foe is not None:
+            # Residual: distance of each inlier's derotated flow from the FOE line through it.
+            radial = p[inl] - np.array(foe, np.float32)
+            rn = np.linalg.norm(radial, axis=1) + 1e-6
+            perp = np.abs(radial[:, 0] * derot[inl][:, 1] - radial[:, 1] * derot[inl][:, 0]) / rn
+            res = float(np.median(perp))
+            ray = np.linalg.solve(camera.K, np.array([foe[0], foe[1], 1.0]))
+            # Expanding flow (forward flight) means the FOE is the direction of travel.
+            radial_sign = float(np.sign(np.median(np.sum(radial * derot[inl], axis=1))))
+            translation = (ray / np.linalg.norm(ray)) * (radial_sign or 1.0)
+        valid = n_in >= s.min_points and n_in / n >= s.min_inlier_ratio
+        reason = reason_prefix
+        if not valid:
+            reason = f"too few inliers ({n_in} of {n})"
+        elif foe is None:
+            reason = "translation too small or inconsistent: FOE undefined"
+        return EgoMotion(model="essential", matrix=H_rot, foe=foe, inliers=n_in, n_points=n, residual_px=res,
+                         valid=valid, reason=reason, translation=translation,
+                         scores={"translation_px": trans_mag})
+
+    def _with_rotation(self, p: np.ndarray, q: np.ndarray, camera: CameraModel, R: np.ndarray) -> EgoMotion:
+        inl = np.ones(len(p), bool)
+        return self._result(p, q, camera, R, inl, "derotated with the vehicle's rotation")
+
+    def _full(self, p: np.ndarray, q: np.ndarray, camera: CameraModel) -> EgoMotion:
+        import cv2
+
+        s = self.settings
+        E, mask = cv2.findEssentialMat(p.astype(np.float64), q.astype(np.float64), camera.K, _method(s.method),
+                                       s.confidence, s.threshold_px, maxIters=s.max_iterations)
+        if E is None or mask is None or E.shape != (3, 3):
+            return EgoMotion.invalid("essential fit failed (degenerate or pure rotation)", n_points=len(p))
+        inl = mask.ravel().astype(bool)
+        _, R, _, _ = cv2.recoverPose(E, p.astype(np.float64), q.astype(np.float64), camera.K, mask=mask.copy())
+        return self._result(p, q, camera, R, inl)
+
+
+@EGOMOTION.register("auto")
+class AutoEgoMotion(EgoMotionEstimator):
+    """Per frame, the model (homography or essential) that explains the background better."""
+
+    summary = "homography every frame, essential when parallax shows; keeps the better-scoring model"
+
+    class Settings(Settings):
+        homography: HomographyEgoMotion.Settings = Field(default_factory=HomographyEgoMotion.Settings)
+        essential: EssentialEgoMotion.Settings = Field(default_factory=EssentialEgoMotion.Settings)
+        parallax_trigger_px: float = Field(0.6, ge=0, description="homography 80th-percentile residual above which the essential model is tried")
+        expansion_trigger: float = Field(0.01, ge=0, description="homography zoom (relative, per frame) above which the essential model is tried")
+        penalty_px: float = Field(0.05, ge=0, description="score penalty per extra model parameter, pixels")
+
+    def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(settings, **overrides)
+        self.h = HomographyEgoMotion(self.settings.homography)
+        self.e = EssentialEgoMotion(self.settings.essential)
+
+    def reset(self) -> None:
+        self.h.reset()
+        self.e.reset()
+
+    def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
+                 rotation: np.ndarray | None = None) -> EgoMotion:
+        import cv2
+
+        s = self.settings
+        if rotation is not None:
+            return self.e.estimate(correspondences, camera, rotation=rotation)
+        hom = self.h.estimate(correspondences, camera)
+        if not hom.valid or hom.matrix is None:
+            ess = self.e.estimate(correspondences, camera)
+            return ess if ess.valid else hom
+        v = correspondences.valid()
+        pred = cv2.perspectiveTransform(v.points[None].astype(np.float64), hom.matrix)[0]
+        res = np.linalg.norm(pred - v.next_points, axis=1)
+        p80 = float(np.percentile(res, 80))
+        zoom = abs(float(np.trace(hom.matrix[:2, :2] / hom.matrix[2, 2])) / 2.0 - 1.0)
+        scores = {"homography_p80_px": p80, "zoom": zoom}
+        if p80 < s.parallax_trigger_px and zoom < s.expansion_trigger:
+            return _with_scores(hom, {**scores, "chosen": 0.0})
+        ess = self.e.estimate(correspondences, camera)
+        if not ess.valid or ess.foe is None:
+            return _with_scores(hom, {**scores, "chosen": 0.0})
+        # Robust per-model score: median residual + parameter penalty (homography 8, essential 5 + depth per point).
+        h_score = float(np.median(res)) + 8 * s.penalty_px
+        e_score = ess.residual_px + 5 * s.penalty_px
+        scores.update({"homography_score": h_score, "essential_score": e_score})
+        if e_score < h_score:
+            return _with_scores(ess, {**scores, **ess.scores, "chosen": 1.0})
+        return _with_scores(hom, {**scores, "chosen": 0.0})
+
+
+def _with_scores(ego: EgoMotion, scores: dict[str, float]) -> EgoMotion:
+    from dataclasses import replace
+
+    return replace(ego, scores={**ego.scores, **scores})
