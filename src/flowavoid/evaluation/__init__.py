@@ -1,0 +1,65 @@
+"""Measuring the pipeline against ground truth: exact benchmark metrics and where the data lives.
+
+Readers for the benchmark layouts are in :mod:`flowavoid.io.datasets`; the metrics here take
+plain arrays (or the package's typed values) and know nothing about files.
+"""
+
+from flowavoid.evaluation.data import DATA_ENV_VAR, data_root, require_data
+from flowavoid.evaluation.metrics import (
+    BoxMatch,
+    BoxScore,
+    CDnetScore,
+    Confusion,
+    FlowErrors,
+    FlowScore,
+    MaskIoUScore,
+    angular_error,
+    angular_error_map,
+    box_iou,
+    boxes_from_labels,
+    cdnet_confusion,
+    davis_j,
+    davis_j_recall,
+    endpoint_error,
+    endpoint_error_map,
+    f_measure,
+    kitti_fl_all,
+    kitti_outlier_map,
+    mask_iou,
+    match_boxes,
+    median_ttc_relative_error,
+    precision,
+    recall,
+    ttc_relative_error,
+)
+
+__all__ = [
+    "DATA_ENV_VAR",
+    "data_root",
+    "require_data",
+    "BoxMatch",
+    "BoxScore",
+    "CDnetScore",
+    "Confusion",
+    "FlowErrors",
+    "FlowScore",
+    "MaskIoUScore",
+    "angular_error",
+    "angular_error_map",
+    "box_iou",
+    "boxes_from_labels",
+    "cdnet_confusion",
+    "davis_j",
+    "davis_j_recall",
+    "endpoint_error",
+    "endpoint_error_map",
+    "f_measure",
+    "kitti_fl_all",
+    "kitti_outlier_map",
+    "mask_iou",
+    "match_boxes",
+    "median_ttc_relative_error",
+    "precision",
+    "recall",
+    "ttc_relative_error",
+]
