@@ -18,7 +18,7 @@ pixels per box by default (``inclusive=False`` for continuous boxes).
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,6 +44,7 @@ __all__ = [
     "f_measure",
     "Confusion",
     "cdnet_confusion",
+    "mask_confusion",
     "CDnetScore",
     "boxes_from_labels",
     "box_iou",
@@ -451,6 +452,27 @@ def cdnet_confusion(pred: np.ndarray, gt_labels: np.ndarray, roi_mask: np.ndarra
     tp = int(np.count_nonzero(p & positive))
     fp = int(np.count_nonzero(p & negative))
     return Confusion(tp=tp, fp=fp, fn=int(np.count_nonzero(positive)) - tp, tn=int(np.count_nonzero(negative)) - fp)
+
+
+def mask_confusion(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = None) -> Confusion:
+    """Pixel confusion counts of a predicted mask against a ground-truth mask.
+
+    ``pred`` and ``gt`` are ``(H, W)`` bool (or integer, non-zero = True); only pixels where
+    ``valid`` is True count.  For a CDnet frame, ``mask_confusion(pred, item.mask, item.valid)``
+    equals ``cdnet_confusion(pred, item.labels, seq.roi)``.
+    """
+    g = _mask("gt", gt, None)
+    p = _mask("pred", pred, g.shape)
+    v = _valid(valid, g.shape)
+    if v is not None:
+        p, g = p & v, g & v
+        n = int(np.count_nonzero(v))
+    else:
+        n = g.size
+    tp = int(np.count_nonzero(p & g))
+    fp = int(np.count_nonzero(p)) - tp
+    fn = int(np.count_nonzero(g)) - tp
+    return Confusion(tp=tp, fp=fp, fn=fn, tn=n - tp - fp - fn)
 
 
 class CDnetScore:

@@ -392,6 +392,9 @@ class MaskFrame:
         ROI" or "unknown"); None means every pixel counts.
     path:
         The image file.
+    labels:
+        The annotation exactly as stored (``(H, W)`` uint8; CDnet's raw codes, which
+        :class:`~flowavoid.evaluation.metrics.CDnetScore` takes), None where ``mask`` is None.
     """
 
     frame: Frame
@@ -399,6 +402,7 @@ class MaskFrame:
     instances: np.ndarray | None
     valid: np.ndarray | None
     path: Path
+    labels: np.ndarray | None = None
 
     @property
     def index(self) -> int:
@@ -537,9 +541,15 @@ class MaskSequence(ABC):
 
     def __getitem__(self, index: int) -> MaskFrame:
         index = self._check_index(index)
-        mask, instances, valid = self.ground_truth(index)
+        labels = self._evaluated_labels(index)
+        if labels is None:
+            mask = instances = valid = None
+        else:
+            mask = self._mask_from_labels(labels)
+            instances = self._instances_from_labels(labels)
+            valid = self._valid_from_labels(labels)
         return MaskFrame(frame=self.frame(index), mask=mask, instances=instances, valid=valid,
-                         path=self.frame_paths[index])
+                         path=self.frame_paths[index], labels=labels)
 
     def __iter__(self) -> Iterator[MaskFrame]:
         """Every frame in order (ground truth set on the evaluated ones)."""
