@@ -623,6 +623,15 @@ def test_missing_or_unrecognised_folders(tmp_path):
         open_mask_dataset(tmp_path, "sintel")
 
 
+def test_detect_format_refuses_a_folder_of_several_data_sets(tmp_path):
+    _davis(tmp_path / "davis", "cows", 1)
+    _sintel(tmp_path / "sintel")
+    _cdnet(tmp_path / "cdnet" / "street")
+    with pytest.raises(FormatError, match=r"several data sets rather than one: davis/ \(davis\), sintel/ \(sintel\)"):
+        detect_format(tmp_path)
+    assert detect_format(tmp_path / "cdnet") == "cdnet"
+
+
 def test_read_image_errors(tmp_path):
     with pytest.raises(FormatError, match="cannot read"):
         read_image(tmp_path / "none.png")

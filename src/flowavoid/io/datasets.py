@@ -689,58 +689,78 @@ def _subdirs(p: Path) -> list[Path]:
     return sorted((d for d in p.iterdir() if d.is_dir()), key=lambda d: natural_key(d.name))
 
 
+def _is_davis(p: Path) -> bool:
+    return (p / "JPEGImages").is_dir() and (p / "Annotations").is_dir()
+
+
+def _is_cdnet(p: Path) -> bool:
+    return (p / "input").is_dir() and (p / "groundtruth").is_dir()
+
+
+def _is_sintel(p: Path) -> bool:
+    return ((p / "clean").is_dir() or (p / "final").is_dir()) and (p / "flow").is_dir()
+
+
+def _is_kitti(p: Path) -> bool:
+    return (((p / "image_2").is_dir() or (p / "colored_0").is_dir())
+            and ((p / "flow_occ").is_dir() or (p / "flow_noc").is_dir()))
+
+
+def _is_middlebury(p: Path) -> bool:
+    return (p / "frame10.png").is_file() or ((p / "other-data").is_dir() and (p / "other-gt-flow").is_dir())
+
+
+def _is_folder(p: Path) -> bool:
+    return (p / "frames").is_dir()
+
+
+_SIGNATURES = (("davis", _is_davis), ("cdnet", _is_cdnet), ("sintel", _is_sintel), ("kitti", _is_kitti),
+               ("middlebury", _is_middlebury), ("folder", _is_folder))
+# Layouts whose root is itself one sequence, so a folder of them is one data set.
+_SEQUENCE_LEVEL = ("cdnet", "middlebury", "folder")
+
+
+def _signature(p: Path) -> str | None:
+    for candidate in (p, p / "training"):
+        if candidate.is_dir():
+            for name, test in _SIGNATURES:
+                if test(candidate):
+                    return name
+    return None
+
+
 def detect_format(path: str | Path) -> str:
     """Guess the layout of a data set folder: one of :data:`FORMATS`.
 
-    Looks for each layout's signature in ``path`` (and, for layouts whose root holds one
-    folder per sequence, in its sub-folders): ``JPEGImages/`` + ``Annotations/`` (davis),
+    Looks for each layout's signature in ``path``: ``JPEGImages/`` + ``Annotations/`` (davis),
     ``input/`` + ``groundtruth/`` (cdnet), ``clean/`` or ``final/`` + ``flow/`` (sintel),
     ``image_2/`` + ``flow_occ/`` or ``flow_noc/`` (kitti), ``frame10.png`` (middlebury),
-    ``frames/`` (folder).  A ``training/`` sub-folder is looked into for sintel and kitti.
+    ``frames/`` (folder), also inside a ``training/`` sub-folder.  Failing that, a folder whose
+    sub-folders are sequences of one layout (cdnet, middlebury, folder; cdnet also two levels
+    down, ``category/video``) is that layout.
 
     Raises
     ------
     SourceError
         ``path`` is not a folder.
     FormatError
-        No layout matches; the message lists what was looked for.
+        No layout matches, or the sub-folders are different data sets (such as the shared
+        data folder holding ``davis/`` and ``sintel/``): the message says which.
     """
     root = require_dir(path, "data set")
-
-    def is_davis(p: Path) -> bool:
-        return (p / "JPEGImages").is_dir() and (p / "Annotations").is_dir()
-
-    def is_cdnet(p: Path) -> bool:
-        return (p / "input").is_dir() and (p / "groundtruth").is_dir()
-
-    def is_sintel(p: Path) -> bool:
-        return ((p / "clean").is_dir() or (p / "final").is_dir()) and (p / "flow").is_dir()
-
-    def is_kitti(p: Path) -> bool:
-        return (((p / "image_2").is_dir() or (p / "colored_0").is_dir())
-                and ((p / "flow_occ").is_dir() or (p / "flow_noc").is_dir()))
-
-    def is_middlebury(p: Path) -> bool:
-        return (p / "frame10.png").is_file() or ((p / "other-data").is_dir() and (p / "other-gt-flow").is_dir())
-
-    def is_folder(p: Path) -> bool:
-        return (p / "frames").is_dir()
-
-    candidates = [root]
-    if (root / "training").is_dir():
-        candidates.append(root / "training")
-    for p in candidates:
-        for name, test in (("davis", is_davis), ("cdnet", is_cdnet), ("sintel", is_sintel), ("kitti", is_kitti),
-                           ("middlebury", is_middlebury), ("folder", is_folder)):
-            if test(p):
-                return name
+    here = _signature(root)
+    if here is not None:
+        return here
     children = _subdirs(root)
-    for name, test in (("cdnet", is_cdnet), ("middlebury", is_middlebury), ("folder", is_folder)):
-        if any(test(c) for c in children):
-            return name
-    # CDnet's full release nests category/video/input.
-    if any(is_cdnet(g) for c in children for g in _subdirs(c)):
-        return "cdnet"
+    found = {c.name: sig for c in children if (sig := _signature(c)) is not None}
+    kinds = set(found.values())
+    if len(kinds) == 1 and kinds <= set(_SEQUENCE_LEVEL):
+        return kinds.pop()
+    if kinds:
+        listing = ", ".join(f"{name}/ ({fmt})" for name, fmt in found.items())
+        raise FormatError(f"{root}: holds several data sets rather than one: {listing}; open one of them")
+    if any(_is_cdnet(g) for c in children for g in _subdirs(c)):
+        return "cdnet"  # CDnet's full release nests category/video/input
     raise FormatError(
         f"{root}: cannot tell the data set format; expected one of: davis (JPEGImages/ + Annotations/), "
         "cdnet (input/ + groundtruth/), sintel (clean/ or final/ + flow/), kitti (image_2/ + flow_occ/), "
