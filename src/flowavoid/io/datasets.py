@@ -452,7 +452,8 @@ class MaskSequence(ABC):
         """The ground-truth file of frame ``index``, or None where it has none."""
 
     def labels_for(self, index: int) -> np.ndarray | None:
-        """The annotation of frame ``index`` exactly as stored, ``(H, W)`` uint8, or None.
+        """The annotation of frame ``index`` exactly as stored, ``(H, W)`` uint8 (uint16 for a
+        16-bit file), or None where the frame has no annotation file.
 
         CDnet: the codes 0/50/85/170/255; DAVIS: 0/255 or palette indices; folder: instance
         ids with 255 = moving.
