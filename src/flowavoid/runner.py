@@ -80,7 +80,10 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
     if outputs.video is not None or outputs.snapshot is not None:
         from flowavoid.viz import Annotator
 
-        annotator = Annotator(layers=outputs.layers, view=outputs.view)
+        layers = tuple(outputs.layers)
+        if outputs.view != "frame":
+            layers = ("hsv" if outputs.view == "hsv" else "color", *layers)
+        annotator = Annotator(layers=layers)
     timings: dict[str, list[float]] = {s: [] for s in ("decode", *STAGES, "total")}
     labels: Counter[str] = Counter()
     n_read = n_results = n_detections = 0

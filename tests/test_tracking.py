@@ -1,0 +1,111 @@
+"""Tracker and threat assessment on synthetic tracks with known answers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flowavoid.config import ThreatConfig
+from flowavoid.tracking.base import TRACKERS, NoTracker
+from flowavoid.tracking.kalman import KalmanTracker, box_to_state, iou_matrix, state_to_box
+from flowavoid.tracking.threat import ThreatAssessor
+from flowavoid.types import CameraModel, Detections, Track
+
+DT = 1 / 30
+
+
+def dets(*boxes, kinds=None):
+    if not boxes:
+        return Detections.empty()
+    b = np.array(boxes, np.float32)
+    return Detections(b, np.ones(len(b), np.float32), kinds=tuple(kinds) if kinds else ())
+
+
+def box(cx, cy, w, h):
+    return [cx - (w - 1) / 2, cy - (h - 1) / 2, cx + (w - 1) / 2, cy + (h - 1) / 2]
+
+
+def test_state_round_trip_and_iou():
+    b = np.array(box(100, 50, 40, 20), np.float32)
+    np.testing.assert_allclose(state_to_box(box_to_state(b)), b, atol=1e-4)
+    m = iou_matrix(np.array([[0, 0, 9, 9]], np.float32), np.array([[0, 0, 9, 9], [5, 0, 14, 9], [20, 20, 30, 30]], np.float32))
+    np.testing.assert_allclose(m, [[1.0, 50 / 150, 0.0]])
+
+
+def test_constant_velocity_keeps_one_id_and_learns_velocity():
+    tr = KalmanTracker()
+    for k in range(20):
+        tracks = tr.update(dets(box(50 + 4 * k, 100, 30, 30)), k * DT)
+    assert len(tracks) == 1 and tracks[0].track_id == 1 and tracks[0].confirmed
+    np.testing.assert_allclose(tracks[0].velocity_pxpf, [4.0, 0.0], atol=0.3)
+    assert math.isinf(tracks[0].ttc_s)  # constant size: not approaching
+
+
+def test_two_objects_crossing_keep_their_ids():
+    tr = KalmanTracker()
+    ids = {}
+    for k in range(25):
+        a = box(40 + 8 * k, 100, 24, 24)     # moving right
+        b = box(240 - 8 * k, 100 + 30, 24, 24)  # moving left, passes below a
+        tracks = tr.update(dets(a, b), k * DT)
+        assert len(tracks) == 2
+        for t in tracks if k >= 3 else ():  # velocity known after a few frames
+            side = "a" if t.velocity_pxpf[0] > 0 else "b"
+            ids.setdefault(side, set()).add(t.track_id)
+    assert ids["a"] == {1} and ids["b"] == {2}
+
+
+def test_tracks_survive_two_misses_and_then_die():
+    tr = KalmanTracker(max_misses=2)
+    for k in range(5):
+        tr.update(dets(box(60 + 3 * k, 60, 20, 20)), k * DT)
+    t5 = tr.update(dets(), 5 * DT)
+    t6 = tr.update(dets(), 6 * DT)
+    assert [t.track_id for t in t5] == [1] and t6[0].misses == 2
+    # Coasting follows the motion: predicted centre kept moving right.
+    assert t6[0].center[0] > 60 + 3 * 4
+    back = tr.update(dets(box(60 + 3 * 7, 60, 20, 20)), 7 * DT)
+    assert [t.track_id for t in back] == [1] and back[0].misses == 0
+    for k in range(8, 11):
+        out = tr.update(dets(), k * DT)
+    assert out == ()
+    new = tr.update(dets(box(200, 60, 20, 20)), 11 * DT)
+    assert new[0].track_id == 2  # identities are never reused
+
+
+def test_ttc_from_scale_rate_of_an_approaching_object():
+    # Object at distance d(t) = 10 - 2 t metres (TTC = d / 2 m/s): image size ~ 1 / d.
+    tr = KalmanTracker()
+    for k in range(45):
+        t = k * DT
+        size = 600.0 / (10.0 - 2.0 * t)
+        tracks = tr.update(dets(box(160, 120, size, size)), t)
+    true_ttc = (10.0 - 2.0 * 44 * DT) / 2.0
+    assert tracks[0].ttc_s == pytest.approx(true_ttc, rel=0.15)
+    assert tracks[0].scale_rate > 0
+
+
+def test_kinds_are_not_mixed():
+    tr = KalmanTracker()
+    tr.update(dets(box(50, 50, 20, 20), kinds=["moving"]), 0.0)
+    out = tr.update(dets(box(50, 50, 20, 20), kinds=["looming"]), DT)
+    assert sorted(t.kind for t in out) == ["looming", "moving"]
+
+
+def test_registry_and_no_tracker():
+    assert isinstance(TRACKERS.create("kalman"), KalmanTracker)
+    nt = NoTracker()
+    a = nt.update(dets(box(10, 10, 5, 5)), 0.0)
+    b = nt.update(dets(box(10, 10, 5, 5)), DT)
+    assert a[0].track_id != b[0].track_id
+
+
+def test_threats_bearing_corridor_and_ttc():
+    cam = CameraModel(320, 240)
+    ahead = Track(1, np.array(box(160, 120, 40, 40), np.float32), np.zeros(2, np.float32), ttc_s=1.5, hits=3, score=1.0)
+    right = Track(2, np.array(box(300, 120, 20, 20), np.float32), np.zeros(2, np.float32), ttc_s=math.inf, hits=3, score=1.0)
+    far = Track(3, np.array(box(160, 120, 20, 20), np.float32), np.zeros(2, np.float32), ttc_s=30.0, hits=3, score=1.0)
+    th = ThreatAssessor(ThreatConfig()).assess((ahead, right, far), cam)
+    assert th[0].in_corridor and th[0].ttc_s == 1.5 and abs(th[0].bearing_deg) < 0.5
+    assert not th[1].in_corridor and th[1].bearing_deg == pytest.approx(float(cam.bearing_deg(300)), abs=0.01)
+    assert math.isinf(th[2].ttc_s)  # beyond max_ttc_s
