@@ -56,7 +56,7 @@ def test_sparse_flow_valid_subset():
 def test_detections_parallel_arrays():
     d = Detections(np.array([[0, 0, 2, 3]], np.float32), np.array([0.5], np.float32))
     assert len(d) == 1 and d.kinds == ("moving",)
-    assert d[0].area == 6.0
+    assert d[0].area == 12.0  # inclusive corners: 3 x 4 pixels
     m = d.union_mask((5, 5))
     assert m.sum() == 3 * 4  # inclusive box
     with pytest.raises(ShapeError, match="x_max >= x_min"):

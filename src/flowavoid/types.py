@@ -8,7 +8,8 @@ arrays.  Conventions, used everywhere in the package:
 * Image coordinates: x to the right, y down, origin at the top-left pixel's centre, in pixels.
 * Flow fields are ``(H, W, 2)`` ``float32``; channel 0 is x, channel 1 is y, in pixels per frame
   (from this frame to the next).
-* Boxes are ``xyxy`` float32 pixels: ``(x_min, y_min, x_max, y_max)``.
+* Boxes are ``xyxy`` float32 pixels: ``(x_min, y_min, x_max, y_max)`` with *inclusive* corners
+  (a box from column 0 to column 9 is 10 pixels wide), as connected components give them.
 * Vehicle body frame: forward (+), right (+), up (+); yaw rate positive turning right
   (clockwise seen from above), in degrees per second.
 """
@@ -348,7 +349,7 @@ class Detection:
 
     @property
     def area(self) -> float:
-        return float(max(0.0, self.box[2] - self.box[0]) * max(0.0, self.box[3] - self.box[1]))
+        return float(max(0.0, self.box[2] - self.box[0] + 1.0) * max(0.0, self.box[3] - self.box[1] + 1.0))
 
 
 @dataclass(frozen=True, eq=False)
