@@ -169,7 +169,8 @@ class Pipeline:
         from flowavoid.errors import ConfigError
 
         needs = getattr(self.detector, "needs", "any")
-        if needs != "any" and needs != self.flow.kind:
+        self._needs_flow = needs != "image"
+        if needs not in ("any", "image") and needs != self.flow.kind:
             raise ConfigError(
                 f"detection.name: detector {self.config.detection.name!r} needs {needs} flow but flow backend "
                 f"{self.config.flow.name!r} is {self.flow.kind}; choose a {needs} backend "
@@ -223,11 +224,11 @@ class Pipeline:
         if self._camera is None or (self._camera.width, self._camera.height) != proc.size:
             self._camera = CameraModel(proc.width, proc.height, self.config.camera.hfov_deg)
             self._scale = scale
-        raw = self.flow.update(proc)
+        raw = self.flow.update(proc) if self._needs_flow else None
         t2 = time.perf_counter()
         timings["flow"] = (t2 - t1) * 1e3
         prev, self._prev = self._prev, proc
-        if prev is None or raw is None:
+        if prev is None or (raw is None and self._needs_flow):
             return None
         camera = self._camera
         flow = raw if isinstance(raw, FlowField) else None
@@ -267,11 +268,11 @@ class Pipeline:
                       rotation: np.ndarray | None) -> EgoMotion:
         if self.config.egomotion.name in ("none", "static"):
             return self.egomotion.estimate(SparseFlow.empty(), camera)
+        if sparse is None and flow is None:
+            return EgoMotion.invalid("no flow computed (the detector works on images)")
         if sparse is not None:
             corr = sparse
-        elif flow is not None:
+        else:
             step = max(4, int(round(min(camera.width, camera.height) / 30)))
             corr = dense_correspondences(flow, step)
-        else:  # pragma: no cover - update() returned neither
-            return EgoMotion.invalid("no flow")
         return self.egomotion.estimate(corr, camera, rotation=rotation)

@@ -40,7 +40,8 @@ class Detector(Configurable, ABC):
     """Base class of detectors. State across frames (if any) is cleared by :meth:`reset`."""
 
     summary: ClassVar[str] = ""
-    #: ``"dense"``, ``"sparse"`` or ``"any"``: which kind of flow the detector needs.
+    #: ``"dense"``, ``"sparse"``, ``"any"``, or ``"image"`` (no flow at all: the pipeline skips
+    #: the flow stage, as for the static-camera background subtractors).
     needs: ClassVar[str] = "dense"
 
     @abstractmethod
