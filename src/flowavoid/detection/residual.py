@@ -159,6 +159,8 @@ class ResidualDetector(Detector):
         k_mad: float = Field(4.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
         floor_px: float = Field(1.0, ge=0, description="threshold never below this many pixels per frame")
         otsu: bool = Field(True, description="threshold at least Otsu's split of the score")
+        noise_memory: float = Field(0.0, ge=0, lt=1, description="per-pixel residual noise model (carried with the camera motion); EMA memory per frame, 0 = off")
+        noise_k: float = Field(3.0, ge=0, description="a pixel is moving when its score exceeds noise_k times its own noise level")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
         morph_frac: float = Field(0.0125, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
         min_area_frac: float = Field(0.002, ge=0, le=1, description="smallest detection, fraction of the frame area")
@@ -184,9 +186,11 @@ class ResidualDetector(Detector):
         self._colors = _ColorModel(s.color_bins, s.color_memory)
         self._prev_prob: np.ndarray | None = None
         self._prev_flow: np.ndarray | None = None
+        self._noise: np.ndarray | None = None
         self.debug: dict = {}
 
     def reset(self) -> None:
+        self._noise = None
         self._colors.reset()
         self._prev_prob = None
         self._prev_flow = None
@@ -215,7 +219,10 @@ class ResidualDetector(Detector):
         debug["score"] = score
         thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu)
         debug.update(parts)
-        fg = (score > thr).astype(np.uint8)
+        if s.noise_memory > 0:
+            fg = self._noise_test(score, thr, ego, h, w)
+        else:
+            fg = (score > thr).astype(np.uint8)
         frac = float(fg.mean())
         debug["foreground_frac"] = frac
         if frac > s.max_foreground_frac:
@@ -241,6 +248,27 @@ class ResidualDetector(Detector):
             dets = self._split(dets, residual)
         looming = self._looming(translational, ego, inp, h, w, exclude=dets.union_mask((h, w)) if len(dets) else None)
         return _concat(dets, looming, (h, w))
+
+    def _noise_test(self, score: np.ndarray, thr: float, ego: EgoMotion | None, h: int, w: int) -> np.ndarray:
+        """Per-pixel test against a running, motion-compensated estimate of the residual noise."""
+        import cv2
+
+        s = self.settings
+        sq = score * score
+        if self._noise is None or self._noise.shape != (h, w):
+            self._noise = sq.copy()
+            fg = (score > thr).astype(np.uint8)
+        else:
+            level = np.sqrt(self._noise)
+            fg = ((score > thr) & (score > s.noise_k * level)).astype(np.uint8)
+        quiet = fg == 0
+        m = s.noise_memory
+        self._noise = np.where(quiet, m * self._noise + (1 - m) * sq, self._noise).astype(np.float32)
+        if ego is not None and ego.valid and ego.matrix is not None:
+            # Carry the noise map into the next frame's coordinates with the camera motion.
+            self._noise = cv2.warpPerspective(self._noise, ego.matrix, (w, h), flags=cv2.INTER_LINEAR,
+                                              borderMode=cv2.BORDER_REPLICATE)
+        return fg
 
     # ------------------------------------------------------------------------------------
     def _components(self, mask: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
