@@ -384,6 +384,21 @@ def test_close_releases_the_sockets_even_when_landing_fails(emulator: TelloEmula
         probe.close()
 
 
+def test_a_dead_receiver_thread_is_raised_not_hidden(emulator: TelloEmulator, monkeypatch: pytest.MonkeyPatch) -> None:
+    from flowavoid.vehicles.tello import H264UdpReceiver
+
+    def broken(self: H264UdpReceiver) -> None:
+        raise RuntimeError("decoder exploded")
+
+    monkeypatch.setattr(H264UdpReceiver, "_run", broken)
+    vehicle = make_vehicle(emulator)
+    start = time.monotonic()
+    with pytest.raises(VehicleError, match="tello-video receiver stopped: decoder exploded"):
+        vehicle.reset()
+    assert time.monotonic() - start < 2.0  # not the 4 s video timeout
+    vehicle.close()
+
+
 # ------------------------------------------------------------------ conformance
 
 
@@ -529,3 +544,60 @@ def test_djitellopy_bgr_option_and_conformance() -> None:
     with TelloVehicle.from_djitellopy(fake, djitellopy_channel_order="bgr") as vehicle:
         assert tuple(vehicle.reset().frame.image[0, 0]) == (200, 0, 0)
     check_vehicle(lambda: TelloVehicle.from_djitellopy(FakeTello()), steps=3)
+
+
+# ------------------------------------------------------------------ the decoder on its own
+
+
+def test_last_sps_offset() -> None:
+    from flowavoid.vehicles.tello import _annexb_last_sps
+
+    stream = b"\x00\x00\x00\x01\x67AAA\x00\x00\x01\x68BB\x00\x00\x00\x01\x65CCC\x00\x00\x00\x01\x67DD\x00\x00\x01\x41E"
+    assert _annexb_last_sps(stream) == stream.rindex(b"\x00\x00\x00\x01\x67")
+    assert _annexb_last_sps(b"\x00\x00\x01\x41\x00\x00\x01\x65") == -1
+    assert _annexb_last_sps(b"\x00\x00\x01") == -1
+
+
+def test_decoder_skips_a_backlog_to_the_newest_key_frame() -> None:
+    """A burst far larger than max_backlog_bytes: old frames are thrown away, the newest shown."""
+    import av
+
+    from flowavoid.vehicles.tello import H264UdpReceiver
+
+    emu = TelloEmulator(width=160, height=96, gop_frames=10)  # used only as an encoder, never started
+    encoder = emu.make_encoder()
+    chunks = []
+    n_frames = 30
+    for n in range(n_frames):
+        picture = av.VideoFrame.from_ndarray(emu.frame_image(n), format="bgr24").reformat(format="yuv420p")
+        picture.pts = n
+        payload = b"".join(bytes(p) for p in encoder.encode(picture))
+        chunks += [payload[i:i + 1460] for i in range(0, len(payload), 1460)]
+    receiver_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    receiver_sock.bind(("127.0.0.1", 0))
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for chunk in chunks:  # all waiting before the receiver starts: a decoder that fell behind
+        sender.sendto(chunk, receiver_sock.getsockname())
+    total = sum(len(c) for c in chunks)
+    receiver = H264UdpReceiver(receiver_sock, max_backlog_bytes=10_000)
+    assert total > 10_000
+    try:
+        receiver.start()
+        assert receiver.wait(3.0)
+        # The parser holds back a picture until the next one starts: send two more frames (the
+        # first a key frame, so the backlog rule may also jump straight to it).
+        for n in (n_frames, n_frames + 1):
+            picture = av.VideoFrame.from_ndarray(emu.frame_image(n), format="bgr24").reformat(format="yuv420p")
+            picture.pts = n
+            for packet in encoder.encode(picture):
+                payload = bytes(packet)
+                for i in range(0, len(payload), 1460):
+                    sender.sendto(payload[i:i + 1460], receiver_sock.getsockname())
+        assert _wait_for(lambda: read_marker(receiver.latest()[0].image) >= n_frames - 1)
+        assert receiver.bytes_discarded > 0
+        assert receiver.frames_decoded < n_frames  # frames before a later key frame were never decoded
+    finally:
+        receiver.close()
+        receiver_sock.close()
+        sender.close()

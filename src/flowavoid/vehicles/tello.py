@@ -34,7 +34,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from pydantic import Field
@@ -237,9 +237,17 @@ class _Receiver:
             if not self._stop.is_set():
                 self.error = exc
                 log.error("%s stopped: %s", self.name, exc)
+        except Exception as exc:  # recorded and raised by the vehicle's next step: never silent
+            self.error = exc
+            log.exception("%s thread failed", self.name)
 
     def _run(self) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
+
+    def raise_if_failed(self) -> None:
+        """Raise :class:`VehicleError` if the thread died (its error is the cause)."""
+        if self.error is not None:
+            raise VehicleError(f"Tello: the {self.name} receiver stopped: {self.error}") from self.error
 
     def close(self, timeout_s: float = 2.0) -> None:
         self._stop.set()
@@ -302,7 +310,7 @@ class TelloStateReceiver(_Receiver):
         with self._arrived:
             while self._fields is None:
                 left = deadline - time.monotonic()
-                if left <= 0.0:
+                if left <= 0.0 or self.error is not None:
                     return False
                 self._arrived.wait(min(left, RECEIVER_POLL_S))
             return True
@@ -418,7 +426,7 @@ class H264UdpReceiver(_Receiver):
         with self._arrived:
             while self._frame is None:
                 left = deadline - time.monotonic()
-                if left <= 0.0:
+                if left <= 0.0 or self.error is not None:
                     return False
                 self._arrived.wait(min(left, RECEIVER_POLL_S))
             return True
@@ -506,6 +514,7 @@ class _UdpLink:
             self.state_rx = TelloStateReceiver(self._state_sock)
             self.state_rx.start()
         if not self.state_rx.wait(s.state_timeout_s):
+            self.state_rx.raise_if_failed()
             raise VehicleTimeoutError(f"Tello: no state packet on UDP port {self.state_port} within "
                                       f"{s.state_timeout_s} s; check the firewall and the Wi-Fi link")
 
@@ -602,13 +611,21 @@ class _UdpLink:
     # ---------------------------------------------------------------- streams
 
     def state(self) -> tuple[dict[str, float] | None, float]:
+        for rx in (self.state_rx, self.video_rx):
+            if rx is not None:
+                rx.raise_if_failed()
         return self.state_rx.latest() if self.state_rx else (None, math.nan)
 
     def newest_frame(self) -> tuple[Frame | None, float]:
         return self.video_rx.latest() if self.video_rx else (None, math.nan)
 
     def wait_frame(self, timeout_s: float) -> bool:
-        return self.video_rx is not None and self.video_rx.wait(timeout_s)
+        if self.video_rx is None:
+            return False
+        if not self.video_rx.wait(timeout_s):
+            self.video_rx.raise_if_failed()
+            return False
+        return True
 
     def stats(self) -> dict[str, Any]:
         out: dict[str, Any] = {"command_timeouts": self.timeouts}
@@ -797,8 +814,8 @@ class TelloVehicle(Vehicle):
             (1.0, 1.0, -1.0), description="Multipliers taking state (vgx, vgy, vgz) to (forward, right, up)")
         max_video_backlog_bytes: int = Field(2_000_000, ge=10_000,
                                              description="Skip to the newest key frame when this much video is waiting")
-        djitellopy_channel_order: str = Field(
-            "rgb", pattern="^(rgb|bgr)$",
+        djitellopy_channel_order: Literal["rgb", "bgr"] = Field(
+            "rgb",
             description="Channel order of djitellopy frames (its BackgroundFrameRead gives RGB since 2.5)")
 
     def __init__(self, settings: Any = None, **overrides: Any) -> None:

@@ -443,7 +443,8 @@ class TelloEmulator:
             with self._lock:
                 self.state_packets_sent += 1
 
-    def _make_image(self, n: int) -> np.ndarray:
+    def frame_image(self, n: int) -> np.ndarray:
+        """Video frame ``n``: ``(H, W, 3)`` uint8 BGR texture scrolled 4 px per frame, marker ``n``."""
         if self._texture is None:
             from flowavoid.testing import textured_image
 
@@ -452,7 +453,8 @@ class TelloEmulator:
         view = np.roll(self._texture, -shift, axis=1)[:, : self.width]
         return draw_marker(np.ascontiguousarray(view), n)
 
-    def _new_encoder(self) -> Any:
+    def make_encoder(self) -> Any:
+        """A fresh libx264 encoder (baseline, zero latency) of the emulator's size and rate."""
         import av
 
         encoder = av.CodecContext.create("libx264", "w")
@@ -482,9 +484,9 @@ class TelloEmulator:
             if dest is None or self._out_sock is None:
                 continue
             if encoder is None or gen != generation:
-                encoder, generation, pts = self._new_encoder(), gen, 0  # a fresh stream starts with SPS + IDR
+                encoder, generation, pts = self.make_encoder(), gen, 0  # a fresh stream starts with SPS + IDR
             n = self.frames_sent
-            picture = av.VideoFrame.from_ndarray(self._make_image(n), format="bgr24").reformat(format="yuv420p")
+            picture = av.VideoFrame.from_ndarray(self.frame_image(n), format="bgr24").reformat(format="yuv420p")
             picture.pts = pts
             pts += 1
             payload = b"".join(bytes(p) for p in encoder.encode(picture))
