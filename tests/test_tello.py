@@ -323,6 +323,17 @@ def test_error_replies_raise_vehicle_error() -> None:
                 vehicle.keepalive()
 
 
+def test_takeoff_without_reply_still_lands_on_close() -> None:
+    """A lost 'ok' may hide a drone that did take off: close() must try to land it."""
+    with TelloEmulator(mute={"takeoff"}) as emu:
+        vehicle = make_vehicle(emu, arm=True, video=False, motion_timeout_s=0.1, retries=0)
+        with pytest.raises(VehicleTimeoutError, match="'takeoff'"):
+            vehicle.reset()
+        assert emu.flying
+        vehicle.close()
+        assert emu.commands[-1] == "land" and not emu.flying
+
+
 def test_silent_tello_times_out_after_the_retries() -> None:
     with TelloEmulator(silent=True) as emu:
         vehicle = make_vehicle(emu, command_timeout_s=0.1, retries=2)

@@ -74,6 +74,8 @@ RECEIVER_POLL_S = 0.05
 VIDEO_SOCKET_BUFFER_BYTES = 1 << 20
 #: Sent command texts kept for inspection (about 5 minutes of rc at 30 Hz).
 SENT_HISTORY = 10_000
+#: At most this many late replies are thrown away before a command (bounds the loop).
+DRAIN_MAX_DATAGRAMS = 64
 CM_PER_M = 100.0
 DM_PER_M = 10.0
 
@@ -469,6 +471,7 @@ class _UdpLink:
         #: The most recent command texts sent (rc included), for the events log and the tests.
         self.sent: deque[str] = deque(maxlen=SENT_HISTORY)
         self.timeouts = 0
+        self._peer: tuple[str, int] = (settings.host, settings.command_port)
 
     # ---------------------------------------------------------------- sockets
 
@@ -494,6 +497,10 @@ class _UdpLink:
 
     def connect(self) -> None:
         s = self.s
+        try:
+            self._peer = (socket.gethostbyname(s.host), s.command_port)
+        except OSError as exc:
+            raise VehicleError(f"Tello: cannot resolve host {s.host!r} ({exc})") from exc
         if self._cmd is None:
             self._cmd = self._bind(s.local_command_port)
             self._state_sock = self._bind(s.state_port)
@@ -534,7 +541,7 @@ class _UdpLink:
     def _send(self, text: str) -> None:
         assert self._cmd is not None
         try:
-            self._cmd.sendto(text.encode("ascii"), (self.s.host, self.s.command_port))
+            self._cmd.sendto(text.encode("ascii"), self._peer)
         except OSError as exc:
             raise VehicleError(f"Tello: cannot send {text!r} to {self.s.host}:{self.s.command_port} ({exc})") from exc
         self.sent.append(text)
@@ -542,7 +549,9 @@ class _UdpLink:
     def _drain(self) -> None:
         """Throw away late replies to earlier commands, so they are not taken for this one's."""
         assert self._cmd is not None
-        while select.select([self._cmd], [], [], 0.0)[0]:
+        for _ in range(DRAIN_MAX_DATAGRAMS):
+            if not select.select([self._cmd], [], [], 0.0)[0]:
+                return
             try:
                 stale = self._cmd.recv(UDP_RECV_BYTES)
             except OSError:  # e.g. ICMP port unreachable from an earlier send
@@ -573,9 +582,12 @@ class _UdpLink:
                     if not select.select([self._cmd], [], [], left)[0]:
                         break
                     try:
-                        data = self._cmd.recv(UDP_RECV_BYTES)
+                        data, sender = self._cmd.recvfrom(UDP_RECV_BYTES)
                     except ConnectionRefusedError:
                         continue  # ICMP unreachable: nobody listens yet; keep waiting / retry
+                    if sender != self._peer:
+                        log.warning("Tello: ignored a datagram from %s:%d (expected %s:%d)", *sender, *self._peer)
+                        continue
                     reply = data.decode("ascii", errors="replace").strip()
                 if reply is not None:
                     break
@@ -902,15 +914,26 @@ class TelloVehicle(Vehicle):
             self._last_sent_s = time.monotonic()
         if s.video and not self._link.wait_frame(s.video_timeout_s):
             raise VehicleTimeoutError(f"Tello: no video frame decoded within {s.video_timeout_s} s of streamon")
+        sent = None
         if self.armed:
             if not self._flying:
-                self._link.takeoff()
+                # Assume airborne until the Tello says otherwise: a lost "ok" must still get a
+                # landing from close().  Only an explicit refusal means it stayed on the ground.
                 self._flying = True
+                try:
+                    self._link.takeoff()
+                except VehicleTimeoutError:
+                    raise
+                except VehicleError:
+                    self._flying = False
+                    raise
+                sent = "takeoff"
             else:
                 self._link.rc((0, 0, 0, 0))
+                sent = "rc 0 0 0 0"
             self._last_rc = (0, 0, 0, 0)
             self._last_sent_s = time.monotonic()
-        return self._observation({"sent": "takeoff" if self.armed else None})
+        return self._observation({"sent": sent})
 
     def _step(self, command: Command) -> StepResult:
         s = self.settings

@@ -17,7 +17,8 @@ never sprays packets at the standard ports.
 
 Fault injection: ``drop_rate`` (each incoming command, reply and state packet is lost with that
 probability), ``video_drop_rate`` (same for video datagrams), ``reply_delay_s``, ``silent``
-(receive and record but never reply), ``refuse`` (answer ``error``), :meth:`stop_video` (cut
+(receive and record but never reply), ``refuse`` (answer ``error``), ``mute`` (obey, never
+answer), :meth:`stop_video` (cut
 the stream), :meth:`pause_state` (no state packets: a lost link).
 
 Emulated flight: ``takeoff`` lifts to 0.8 m; ``rc`` sticks set velocities (stick 100 =
@@ -133,6 +134,8 @@ class TelloEmulator:
         Fault injection.
     refuse:
         Commands (a verb such as ``"takeoff"`` or a whole text) answered with ``error``.
+    mute:
+        Commands carried out but never answered (the reply is lost).
     gop_frames:
         Key-frame interval of the encoder.
     seed:
@@ -155,6 +158,7 @@ class TelloEmulator:
                  state_hz: float = 10.0, battery_pct: int = 87, speed_mps_at_full_stick: float = 1.0,
                  yaw_dps_at_full_stick: float = 100.0, drop_rate: float = 0.0, video_drop_rate: float = 0.0,
                  reply_delay_s: float = 0.0, silent: bool = False, refuse: Collection[str] = (),
+                 mute: Collection[str] = (),
                  gop_frames: int = 15, seed: int = 0) -> None:
         _check_loopback(host)
         if width < 32 or height < 32 or width % 2 or height % 2:
@@ -178,6 +182,7 @@ class TelloEmulator:
         self.reply_delay_s = reply_delay_s
         self.silent = silent
         self.refuse = set(refuse)
+        self.mute = set(mute)
         self.gop_frames = gop_frames
         self.seed = seed
         #: Fields merged into every state packet (exact values for parsing tests).
@@ -400,7 +405,7 @@ class TelloEmulator:
                 self.received.append(ReceivedCommand(text, now, address))
                 self.client_host = address[0]
             reply = self._handle(text)
-            if reply is None or self.silent:
+            if reply is None or self.silent or text in self.mute or text.split(" ")[0] in self.mute:
                 continue
             if self._rng_cmd.random() < self.drop_rate:
                 continue  # lost on the way out
