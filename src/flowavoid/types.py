@@ -615,7 +615,9 @@ class Telemetry:
 
     Angles in degrees (roll right-wing-down positive, pitch nose-up positive, yaw clockwise
     positive), height above take-off in metres, body-frame velocities in m/s, battery in
-    percent, ``timestamp_s`` on the receiver's monotonic clock.
+    percent, ``timestamp_s`` on the receiver's monotonic clock.  ``position_m`` is
+    ``(x forward-at-reset / north, y right / east, z up)`` in metres from the take-off point, where
+    the vehicle knows it (the simulator and dry-run: the heading at reset; MAVLink: north, east).
     """
 
     timestamp_s: float = float("nan")

@@ -121,6 +121,13 @@ class Vehicle(Configurable, ABC):
         finally:
             self._state = "closed"
 
+    def needs_keepalive(self, now: float | None = None) -> bool:
+        """Whether the vehicle needs a keep-alive now (a Tello auto-lands after 15 s of silence)."""
+        return False
+
+    def keepalive(self) -> None:
+        """Send whatever keeps the link alive without moving (no-op for most vehicles)."""
+
     @abstractmethod
     def _reset(self, seed: int | None) -> Observation: ...
 
