@@ -161,6 +161,10 @@ class ResidualDetector(Detector):
         otsu: bool = Field(True, description="threshold at least Otsu's split of the score")
         noise_memory: float = Field(0.0, ge=0, lt=1, description="per-pixel residual noise model (carried with the camera motion); EMA memory per frame, 0 = off")
         noise_k: float = Field(3.0, ge=0, description="a pixel is moving when its score exceeds noise_k times its own noise level")
+        photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
+        photometric_margin: float = Field(2.0, ge=0, description="gray levels by which the background hypothesis must be worse")
+        photometric_window_frac: float = Field(0.02, ge=0, le=0.2, description="window over which photometric errors are averaged, fraction of the width")
+        fill_holes: bool = Field(True, description="fill holes inside detected components (uniform object interiors)")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
         morph_frac: float = Field(0.0125, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
         min_area_frac: float = Field(0.002, ge=0, le=1, description="smallest detection, fraction of the frame area")
@@ -223,6 +227,10 @@ class ResidualDetector(Detector):
             fg = self._noise_test(score, thr, ego, h, w)
         else:
             fg = (score > thr).astype(np.uint8)
+        if s.photometric and residual is not None:
+            evidence = self._photometric(inp, flow, residual, h, w)
+            debug["photometric"] = evidence
+            fg &= (evidence > s.photometric_margin).astype(np.uint8)
         frac = float(fg.mean())
         debug["foreground_frac"] = frac
         if frac > s.max_foreground_frac:
@@ -238,6 +246,8 @@ class ResidualDetector(Detector):
             carried = _carry(self._prev_prob, self._prev_flow)
             prob = np.maximum(prob, s.temporal_decay * carried)
         labels, stats = self._components(prob > 0.5, h, w)
+        if s.fill_holes and len(stats):
+            labels = _fill_holes(labels)
         if s.color and len(stats):
             prob = self._complete(inp.frame.image, prob, labels, stats, score, thr, h, w)
             labels, stats = self._components(prob > 0.5, h, w)
@@ -248,6 +258,27 @@ class ResidualDetector(Detector):
             dets = self._split(dets, residual)
         looming = self._looming(translational, ego, inp, h, w, exclude=dets.union_mask((h, w)) if len(dets) else None)
         return _concat(dets, looming, (h, w))
+
+    def _photometric(self, inp: DetectorInput, flow: np.ndarray, residual: np.ndarray, h: int, w: int) -> np.ndarray:
+        """How much worse the background hypothesis explains frame t+1 than the pixel's own flow.
+
+        Both hypotheses warp the next frame back: by the full flow (the pixel moves as measured)
+        and by the background-consistent flow (``flow - residual``: the camera explains it).
+        Where the background is textureless both errors are small and the pixel is not moving,
+        however much the flow field bleeds there.
+        """
+        import cv2
+
+        g0 = inp.frame.gray.astype(np.float32)
+        g1 = inp.next_frame.gray.astype(np.float32)
+        gx, gy = _grid(h, w)
+        own = cv2.remap(g1, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        bgf = flow - residual
+        bg = cv2.remap(g1, gx + bgf[..., 0], gy + bgf[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        k = max(3, int(round(self.settings.photometric_window_frac * w)) | 1)
+        e_own = cv2.boxFilter(np.abs(g0 - own), -1, (k, k))
+        e_bg = cv2.boxFilter(np.abs(g0 - bg), -1, (k, k))
+        return e_bg - e_own
 
     def _noise_test(self, score: np.ndarray, thr: float, ego: EgoMotion | None, h: int, w: int) -> np.ndarray:
         """Per-pixel test against a running, motion-compensated estimate of the residual noise."""
@@ -419,13 +450,41 @@ class ResidualDetector(Detector):
                           np.array(flows, np.float32), kinds=("looming",) * len(boxes))
 
 
+_GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinate grids, cached per size (the per-frame hot path reuses them)."""
+    g = _GRIDS.get((h, w))
+    if g is None:
+        if len(_GRIDS) > 8:
+            _GRIDS.clear()
+        g = tuple(np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)))  # type: ignore[assignment]
+        _GRIDS[(h, w)] = g  # type: ignore[assignment]
+    return g  # type: ignore[return-value]
+
+
 def _carry(prob: np.ndarray, flow: np.ndarray) -> np.ndarray:
     """Move ``prob`` (frame t-1) along ``flow`` (t-1 -> t) into frame t (backward sampling approximation)."""
     import cv2
 
     h, w = prob.shape
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    gx, gy = _grid(h, w)
     return cv2.remap(prob, gx - flow[..., 0], gy - flow[..., 1], cv2.INTER_LINEAR, borderValue=0)
+
+
+def _fill_holes(labels: np.ndarray) -> np.ndarray:
+    """Fill the holes of every labelled component (outer contours filled with their label)."""
+    import cv2
+
+    out = labels.copy()
+    for i in range(1, int(labels.max()) + 1):
+        m = (labels == i).astype(np.uint8)
+        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        filled = np.zeros_like(m)
+        cv2.drawContours(filled, contours, -1, 1, -1)
+        out[(filled > 0) & (out == 0)] = i
+    return out
 
 
 def _largest_component(mask: np.ndarray) -> np.ndarray:

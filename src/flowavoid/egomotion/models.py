@@ -236,26 +236,35 @@ class EssentialEgoMotion(EgoMotionEstimator):
         s = self.settings
         n = len(p)
         H_rot = rotation_homography(R, camera)
-        derot = q - cv2.perspectiveTransform(p[None].astype(np.float64), H_rot)[0].astype(np.float32)
+        # Derotated flow lives in the second camera's orientation: positions p_rot = H_rot p,
+        # translational flow q - p_rot radiates from the second image's epipole e2; the FOE in
+        # the first frame's pixels (where the detector works) is H_rot^-1 e2.
+        p_rot = cv2.perspectiveTransform(p[None].astype(np.float64), H_rot)[0].astype(np.float32)
+        derot = q - p_rot
         trans_mag = float(np.median(np.linalg.norm(derot[inl], axis=1))) if inl.any() else 0.0
-        foe, foe_inl = (None, np.zeros(n, bool))
+        foe2 = None
         if trans_mag >= s.min_translation_px:
-            foe, foe_inl = estimate_foe(p[inl], derot[inl], rng=self._rng)
+            foe2, _ = estimate_foe(p_rot[inl], derot[inl], rng=self._rng)
         n_in = int(inl.sum())
         translation = None
         res = float("nan")
-        if foe is not None:
-            # Residual: distance of each inlier's derotated flow from the FOE line through it.
-            radial = p[inl] - np.array(foe, np.float32)
+        foe = None
+        if foe2 is not None:
+            radial = p_rot[inl] - np.array(foe2, np.float32)
             rn = np.linalg.norm(radial, axis=1) + 1e-6
             perp = np.abs(radial[:, 0] * derot[inl][:, 1] - radial[:, 1] * derot[inl][:, 0]) / rn
             res = float(np.median(perp))
-            ray = np.linalg.solve(camera.K, np.array([foe[0], foe[1], 1.0]))
+            e1 = np.linalg.solve(H_rot, np.array([foe2[0], foe2[1], 1.0]))
+            if abs(e1[2]) > 1e-9:
+                foe = (float(e1[0] / e1[2]), float(e1[1] / e1[2]))
+            ray = np.linalg.solve(camera.K, np.array([foe2[0], foe2[1], 1.0]))
             # Expanding flow (forward flight) means the FOE is the direction of travel.
             radial_sign = float(np.sign(np.median(np.sum(radial * derot[inl], axis=1))))
             translation = (ray / np.linalg.norm(ray)) * (radial_sign or 1.0)
         valid = n_in >= s.min_points and n_in / n >= s.min_inlier_ratio
         reason = reason_prefix
+        if foe2 is not None and foe is None:
+            reason = "FOE at infinity in the first frame"
         if not valid:
             reason = f"too few inliers ({n_in} of {n})"
         elif foe is None:
