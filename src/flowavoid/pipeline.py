@@ -96,6 +96,20 @@ class FrameResult:
     def balance(self) -> tuple[float, float] | None:
         return self.planner_debug.get("balance")
 
+    def obstacles(self, kind: str | None = None) -> Detections:
+        """The detections that confirmed tracks took up this frame (what the planner acts on).
+
+        Without a tracker (``tracking.name = "none"``) every detection counts.  ``kind`` keeps only
+        ``"moving"`` or ``"looming"`` ones.
+        """
+        keep = np.zeros(len(self.detections), bool)
+        for t in self.tracks:
+            if t.confirmed and 0 <= t.detection_index < len(keep):
+                keep[t.detection_index] = True
+        if kind is not None:
+            keep &= np.array([k == kind for k in self.detections.kinds], bool)
+        return self.detections.filter(keep)
+
     def mask(self, shape: tuple[int, int] | None = None) -> np.ndarray:
         """Union of the detections' masks, ``(H, W)`` bool, resized (nearest) to ``shape`` if given."""
         import cv2

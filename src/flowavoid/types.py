@@ -469,6 +469,8 @@ class Track:
         Frames since birth, frames matched, consecutive frames unmatched.
     kind:
         ``"moving"`` or ``"looming"``, from the detections that fed it.
+    detection_index:
+        Which of this frame's detections updated it (-1 while it coasts on its prediction).
     """
 
     track_id: int
@@ -484,6 +486,7 @@ class Track:
     confirmed: bool = False
     mask: np.ndarray | None = None
     trail: tuple[tuple[float, float], ...] = ()
+    detection_index: int = -1
 
     @property
     def center(self) -> tuple[float, float]:

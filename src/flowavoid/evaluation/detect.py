@@ -11,8 +11,10 @@ of frame ``t``.  The last frame of a sequence has no successor and is therefore 
   bounding boxes of the ground-truth connected components larger than ``gt_min_area_frac`` of
   the frame (smaller fragments, such as a paraglider's loose lines, are not objects to avoid).
 
-Only detections of kind ``"moving"`` are scored: looming (static) obstacles are not in these
-data sets' ground truth.
+What is scored is the pipeline's output, :meth:`~flowavoid.pipeline.FrameResult.obstacles`: the
+detections that confirmed tracks took up in that frame (every detection when the pipeline has
+no tracker), of kind ``"moving"`` only: looming (static) obstacles are not in these data sets'
+ground truth.
 """
 
 from __future__ import annotations
@@ -101,7 +103,7 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
             gt_mask, gt_instances, gt_valid = seq.ground_truth(idx)
             if gt_mask is None:
                 continue
-            moving = result.detections.filter([k == "moving" for k in result.detections.kinds])
+            moving = result.obstacles("moving")
             shape = (h0, w0)
             pred = _mask_at(moving, result, shape)
             if cdnet is not None:

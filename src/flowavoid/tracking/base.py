@@ -44,9 +44,10 @@ class NoTracker(Tracker):
         import numpy as np
 
         tracks = []
-        for det in detections:
+        for i, det in enumerate(detections):
+            # Without tracking every detection stands on its own: confirmed at once.
             tracks.append(Track(self._next_id, det.box.copy(), np.zeros(2, np.float32), kind=det.kind,
-                                score=det.score, mask=det.mask))
+                                score=det.score, mask=det.mask, confirmed=True, detection_index=i))
             self._next_id += 1
         return tuple(tracks)
 

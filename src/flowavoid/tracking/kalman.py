@@ -70,6 +70,7 @@ class _TrackState:
     misses: int = 0
     mask: np.ndarray | None = None
     trail: list[tuple[float, float]] = field(default_factory=list)
+    detection_index: int = -1
 
 
 @TRACKERS.register("kalman", aliases=("sort",))
@@ -189,16 +190,20 @@ class KalmanTracker(Tracker):
             t.hits += 1
             t.misses = 0
             t.score = float(detections.scores[c])
+            t.detection_index = c
             t.mask = detections.masks[c] if detections.masks is not None else None
         for i, t in enumerate(self._tracks):
             if i not in matched_t:
                 t.misses += 1
                 t.mask = None
+                t.detection_index = -1
         self._tracks = [t for t in self._tracks if t.misses <= s.max_misses]
         for c in range(n_d):
             if c not in matched_d:
-                self._tracks.append(self._new_track(boxes[c], detections.kinds[c], float(detections.scores[c]),
-                                                    detections.masks[c] if detections.masks is not None else None))
+                track = self._new_track(boxes[c], detections.kinds[c], float(detections.scores[c]),
+                                        detections.masks[c] if detections.masks is not None else None)
+                track.detection_index = c
+                self._tracks.append(track)
         out = []
         for t in self._tracks:
             cx, cy = float(t.x[0]), float(t.x[1])
@@ -212,5 +217,6 @@ class KalmanTracker(Tracker):
                 velocity_pxpf=np.array([t.x[4] * dt, t.x[5] * dt], np.float32),
                 scale_rate=rate, ttc_s=ttc, age=t.age, hits=t.hits, misses=t.misses, score=t.score,
                 kind=t.kind, confirmed=t.hits >= s.min_hits, mask=t.mask, trail=tuple(t.trail),
+                detection_index=t.detection_index,
             ))
         return tuple(out)

@@ -1,0 +1,147 @@
+"""The residual-flow detector on scenes whose answer is known exactly.
+
+Flow is the scenes' true flow, so these tests check the detector and ego-motion, not a flow
+backend (the pipeline tests run real backends).
+"""
+
+import numpy as np
+import pytest
+
+from flowavoid.detection.base import DetectorInput
+from flowavoid.detection.residual import ResidualDetector, residual_score, robust_threshold
+from flowavoid.egomotion.base import dense_correspondences
+from flowavoid.egomotion.models import HomographyEgoMotion
+from flowavoid.evaluation.metrics import box_iou
+from flowavoid.frames.synthetic import SyntheticScene
+from flowavoid.testing import textured_image, warp_backward
+from flowavoid.types import CameraModel, EgoMotion, FlowField, Frame
+
+W, H = 320, 240
+CAM = CameraModel(W, H)
+
+
+def run_scene(scene, frames, detector=None):
+    det = detector or ResidualDetector()
+    ego_est = HomographyEgoMotion()
+    out = []
+    for t in frames:
+        a, _ = scene.render(t)
+        b, _ = scene.render(t + 1)
+        truth = scene.truth(t)
+        flow = FlowField(truth.flow)
+        ego = ego_est.estimate(dense_correspondences(flow, 8), CAM)
+        assert ego.valid
+        out.append((det.update(DetectorInput(Frame(a, t / 30, t), Frame(b, (t + 1) / 30, t + 1), CAM, flow, ego=ego)), truth))
+    return out
+
+
+def test_a_camera_moving_over_a_static_scene_gives_no_detections():
+    scene = SyntheticScene(W, H, n_objects=0, pan_pxpf=(3.0, 1.0), zoom_per_frame=0.004, seed=3)
+    for dets, _ in run_scene(scene, range(0, 12)):
+        assert len(dets) == 0
+
+
+def test_one_object_moving_against_the_ego_motion_gives_exactly_one():
+    scene = SyntheticScene(W, H, n_objects=1, pan_pxpf=(2.0, 0.5), zoom_per_frame=0.002, object_speed_pxpf=4.0, seed=5)
+    results = run_scene(scene, range(2, 14))
+    for dets, truth in results:
+        moving = [k for k in dets.kinds if k == "moving"]
+        assert len(moving) == 1
+        assert box_iou(dets.xyxy[:1], truth.boxes[:1])[0, 0] > 0.6
+        # The detection's residual flow is the object's own motion relative to the background.
+        assert np.linalg.norm(dets.flow[0]) > 2.0
+
+
+def _synthetic_pair(flow, seed=0):
+    img0 = textured_image(H, W, seed=seed)
+    # Frame t+1 such that img1(x + f(x)) ~ img0(x): sample img0 at y - f(y) (smooth flow).
+    img1 = warp_backward(img0, -flow)
+    return Frame(img0, 0.0, 0), Frame(img1, 1 / 30, 1)
+
+
+def test_two_adjacent_objects_moving_differently_are_two_detections():
+    flow = np.zeros((H, W, 2), np.float32)
+    flow[80:160, 60:140] = (5.0, 0.0)
+    flow[80:160, 140:220] = (-5.0, 0.0)
+    f0, f1 = _synthetic_pair(flow, seed=1)
+    dets = ResidualDetector(color=False).update(DetectorInput(f0, f1, CAM, FlowField(flow), ego=EgoMotion.identity()))
+    assert len(dets) == 2
+    xs = sorted(float(b[0] + b[2]) / 2 for b in dets.xyxy)
+    assert xs[0] == pytest.approx(100, abs=15) and xs[1] == pytest.approx(180, abs=15)
+    np.testing.assert_allclose(sorted(dets.flow[:, 0]), [-5.0, 5.0], atol=1.0)
+
+
+def _forward_flight(depth, tz=0.5):
+    """Pure forward translation by tz metres: a static point at depth Z flows radially, (x - FOE) * tz / (Z - tz)."""
+    ys, xs = np.mgrid[0:H, 0:W].astype(np.float32)
+    k = tz / (depth - tz)
+    flow = np.stack([(xs - CAM.cx) * k, (ys - CAM.cy) * k], axis=2).astype(np.float32)
+    return flow
+
+
+def _essential(foe=(CAM.cx, CAM.cy)):
+    return EgoMotion(model="essential", matrix=np.eye(3), foe=foe, inliers=500, n_points=500, residual_px=0.1,
+                     valid=True, translation=np.array([0.0, 0.0, 1.0]))
+
+
+def test_parallax_of_static_structure_is_not_motion_but_a_close_pole_looms():
+    depth = np.full((H, W), 30.0, np.float32)
+    depth[60:200, 150:190] = 4.0  # a pole straight ahead, 4 m away
+    flow = _forward_flight(depth)
+    f0, f1 = _synthetic_pair(flow, seed=2)
+    det = ResidualDetector()
+    dets = det.update(DetectorInput(f0, f1, CAM, FlowField(flow), ego=_essential()))
+    assert [k for k in dets.kinds if k == "moving"] == []
+    looming = [i for i, k in enumerate(dets.kinds) if k == "looming"]
+    assert len(looming) == 1
+    x0, y0, x1, y1 = dets.xyxy[looming[0]]
+    assert 140 <= (x0 + x1) / 2 <= 200
+    # Time to contact: (Z - tz) / tz = 7 frames for the pole.
+    assert det.debug["looming_ttc_frames"][0] == pytest.approx(7.0, rel=0.2)
+    # With a homography instead (no translation model) the same parallax would look like motion.
+    score, _, _ = residual_score(flow, EgoMotion.identity())
+    assert score[130, 170] > 1.0
+
+
+def test_an_object_crossing_in_forward_flight_is_exactly_one_moving_detection():
+    depth = np.full((H, W), 30.0, np.float32)
+    flow = _forward_flight(depth)
+    flow[100:150, 40:90] += (0.0, 4.0)  # moving down across the radial direction
+    f0, f1 = _synthetic_pair(flow, seed=3)
+    dets = ResidualDetector().update(DetectorInput(f0, f1, CAM, FlowField(flow), ego=_essential()))
+    moving = dets.filter([k == "moving" for k in dets.kinds])
+    assert len(moving) == 1
+    assert box_iou(moving.xyxy, np.array([[40, 100, 89, 149]], np.float32))[0, 0] > 0.5
+
+
+def test_frame_wide_residual_is_reported_not_detected():
+    flow = np.full((H, W, 2), 3.0, np.float32) + np.random.default_rng(0).normal(0, 1.0, (H, W, 2)).astype(np.float32)
+    f0, f1 = _synthetic_pair(np.zeros((H, W, 2), np.float32))
+    # A threshold just above the median marks about a third of this noisy frame.
+    det = ResidualDetector(photometric=False, otsu=False, k_mad=0.5, floor_px=0.5, max_foreground_frac=0.25)
+    dets = det.update(DetectorInput(f0, f1, CAM, FlowField(flow), ego=EgoMotion.identity()))
+    assert len(dets) == 0 and "frame-wide" in det.debug["state"] and det.debug["foreground_frac"] > 0.25
+
+
+def test_flow_bleeding_into_textureless_surroundings_is_rejected_photometrically():
+    img0 = np.full((H, W, 3), 128, np.uint8)
+    tex = textured_image(40, 40, seed=4)
+    img0[100:140, 100:140] = tex
+    flow = np.zeros((H, W, 2), np.float32)
+    flow[80:160, 80:160] = (4.0, 0.0)  # the flow blob is twice the object, as a patch method gives
+    img1 = np.full((H, W, 3), 128, np.uint8)
+    img1[100:140, 104:144] = tex
+    det = ResidualDetector(color=False)
+    dets = det.update(DetectorInput(Frame(img0), Frame(img1, 1 / 30, 1), CAM, FlowField(flow), ego=EgoMotion.identity()))
+    assert len(dets) == 1
+    x0, y0, x1, y1 = dets.xyxy[0]
+    assert x1 - x0 < 60 and y1 - y0 < 60  # close to the 40 px object, not the 80 px blob
+
+
+def test_robust_threshold_parts():
+    rng = np.random.default_rng(0)
+    score = np.abs(rng.normal(0, 0.2, (100, 100))).astype(np.float32)
+    thr, parts = robust_threshold(score, k_mad=4, floor_px=1.0, use_otsu=False)
+    assert thr == 1.0 and parts["mad_threshold"] < 1.0
+    thr, parts = robust_threshold(score, k_mad=20, floor_px=0.1, use_otsu=False)
+    assert thr == pytest.approx(parts["median"] + 20 * parts["mad"])
