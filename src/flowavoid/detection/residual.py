@@ -89,11 +89,20 @@ def residual_score(flow: np.ndarray, ego: EgoMotion | None) -> tuple[np.ndarray,
 
 
 def robust_threshold(score: np.ndarray, *, k_mad: float, floor_px: float, use_otsu: bool,
-                     sample_step: int = 2) -> tuple[float, dict[str, float]]:
-    """``max(floor, median + k * MAD, Otsu)`` of ``score`` (sampled every ``sample_step`` px)."""
+                     sample_step: int = 2, quiet: np.ndarray | None = None) -> tuple[float, dict[str, float]]:
+    """``max(floor, median + k * MAD, Otsu)`` of ``score`` (sampled every ``sample_step`` px).
+
+    ``quiet`` (bool, same shape) restricts the statistics to pixels known to be background
+    (for example those the background motion explains photometrically), so that flow bleeding
+    around large movers does not inflate the noise estimate.
+    """
     import cv2
 
     sample = score[::sample_step, ::sample_step]
+    if quiet is not None:
+        q = quiet[::sample_step, ::sample_step]
+        if np.count_nonzero(q) >= 0.1 * q.size:
+            sample = sample[q]
     med = float(np.median(sample))
     mad = float(np.median(np.abs(sample - med))) * 1.4826
     parts = {"median": med, "mad": mad, "floor": floor_px, "mad_threshold": med + k_mad * mad}
@@ -164,6 +173,7 @@ class ResidualDetector(Detector):
         photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
         photometric_margin: float = Field(2.0, ge=0, description="gray levels by which the background hypothesis must be worse")
         photometric_window_frac: float = Field(0.02, ge=0, le=0.2, description="window over which photometric errors are averaged, fraction of the width")
+        quiet_statistics: bool = Field(True, description="estimate the residual noise only where the background motion explains the image")
         fill_holes: bool = Field(True, description="fill holes inside detected components (uniform object interiors)")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
         morph_frac: float = Field(0.0125, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
@@ -221,15 +231,18 @@ class ResidualDetector(Detector):
         if sigma > 0.3:
             score = cv2.GaussianBlur(score, (0, 0), sigma)
         debug["score"] = score
-        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu)
+        evidence = None
+        if s.photometric and residual is not None:
+            evidence = self._photometric(inp, flow, residual, h, w)
+            debug["photometric"] = evidence
+        quiet = evidence <= s.photometric_margin if (evidence is not None and s.quiet_statistics) else None
+        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu, quiet=quiet)
         debug.update(parts)
         if s.noise_memory > 0:
             fg = self._noise_test(score, thr, ego, h, w)
         else:
             fg = (score > thr).astype(np.uint8)
-        if s.photometric and residual is not None:
-            evidence = self._photometric(inp, flow, residual, h, w)
-            debug["photometric"] = evidence
+        if evidence is not None:
             fg &= (evidence > s.photometric_margin).astype(np.uint8)
         frac = float(fg.mean())
         debug["foreground_frac"] = frac
