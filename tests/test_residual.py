@@ -145,3 +145,28 @@ def test_robust_threshold_parts():
     assert thr == 1.0 and parts["mad_threshold"] < 1.0
     thr, parts = robust_threshold(score, k_mad=20, floor_px=0.1, use_otsu=False)
     assert thr == pytest.approx(parts["median"] + 20 * parts["mad"])
+
+
+def test_sparse_mode_finds_the_one_corner_cluster_moving_against_the_camera():
+    from flowavoid.detection.sparse import SparseResidualDetector
+    from flowavoid.types import SparseFlow
+
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(10, 310, (300, 2)).astype(np.float32)
+    pts[:, 1] = pts[:, 1] * 0.75
+    nxt = pts + np.array([3.0, -1.0], np.float32)  # camera pan
+    obj = rng.uniform(0, 1, (25, 2)).astype(np.float32) * 30 + np.array([200, 100], np.float32)
+    pts = np.vstack([pts, obj])
+    nxt = np.vstack([nxt, obj + np.array([-4.0, 2.0], np.float32)])
+    sp = SparseFlow(pts, nxt, np.ones(len(pts), bool), np.zeros(len(pts), np.float32))
+    ego = HomographyEgoMotion().estimate(sp, CAM)
+    f = Frame(np.zeros((H, W, 3), np.uint8))
+    dets = SparseResidualDetector().update(DetectorInput(f, f, CAM, sparse=sp, ego=ego))
+    assert len(dets) == 1
+    x0, y0, x1, y1 = dets.xyxy[0]
+    assert 195 <= x0 and x1 <= 235 and 95 <= y0 and y1 <= 135
+    np.testing.assert_allclose(dets.flow[0], [-7.0, 3.0], atol=0.5)
+    # The same corners, all following the camera: nothing moves.
+    still = SparseFlow(pts, pts + np.array([3.0, -1.0], np.float32), np.ones(len(pts), bool), np.zeros(len(pts), np.float32))
+    ego = HomographyEgoMotion().estimate(still, CAM)
+    assert len(SparseResidualDetector().update(DetectorInput(f, f, CAM, sparse=still, ego=ego))) == 0

@@ -14,7 +14,8 @@ __all__ = ["Detector", "DetectorInput", "DETECTORS"]
 
 DETECTORS: Registry[Detector] = Registry(
     "detector",
-    builtin_modules=("flowavoid.detection.baseline", "flowavoid.detection.residual"),
+    builtin_modules=("flowavoid.detection.baseline", "flowavoid.detection.residual", "flowavoid.detection.sparse",
+                     "flowavoid.detection.background"),
 )
 
 
