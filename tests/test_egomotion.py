@@ -95,7 +95,15 @@ def test_auto_picks_homography_for_rotation_and_essential_for_parallax():
     rot, _ = correspondences(P, rot_y(2.0), np.zeros(3), rng)
     assert AutoEgoMotion().estimate(rot, CAM).model == "homography"
     fwd, _ = correspondences(P, rot_y(0.3), np.array([0.0, 0.0, -0.4]), rng)
-    ego = AutoEgoMotion().estimate(fwd, CAM)
+    from flowavoid.types import Telemetry
+
+    # Without the vehicle's word, moderate expansion keeps the homography (hand-held footage) ...
+    assert AutoEgoMotion().estimate(fwd, CAM).model == "homography"
+    # ... strong expansion brings in the essential model ...
+    fast, _ = correspondences(P, rot_y(0.3), np.array([0.0, 0.0, -1.2]), rng)
+    assert AutoEgoMotion().estimate(fast, CAM).model == "essential"
+    # ... and so does the vehicle reporting that it flies forward.
+    ego = AutoEgoMotion().estimate(fwd, CAM, telemetry=Telemetry(forward_mps=1.0))
     assert ego.model == "essential" and ego.scores["chosen"] == 1.0
     assert np.hypot(ego.foe[0] - CAM.cx, ego.foe[1] - CAM.cy) < 8.0
 

@@ -248,7 +248,7 @@ class Pipeline:
         flow = raw if isinstance(raw, FlowField) else None
         sparse = raw if isinstance(raw, SparseFlow) else None
 
-        ego = self._estimate_ego(flow, sparse, camera, rotation)
+        ego = self._estimate_ego(flow, sparse, camera, rotation, telemetry)
         t3 = time.perf_counter()
         timings["egomotion"] = (t3 - t2) * 1e3
 
@@ -279,7 +279,7 @@ class Pipeline:
         )
 
     def _estimate_ego(self, flow: FlowField | None, sparse: SparseFlow | None, camera: CameraModel,
-                      rotation: np.ndarray | None) -> EgoMotion:
+                      rotation: np.ndarray | None, telemetry: Telemetry | None) -> EgoMotion:
         if self.config.egomotion.name in ("none", "static"):
             return self.egomotion.estimate(SparseFlow.empty(), camera)
         if sparse is None and flow is None:
@@ -289,4 +289,4 @@ class Pipeline:
         else:
             step = max(4, int(round(min(camera.width, camera.height) / 30)))
             corr = dense_correspondences(flow, step)
-        return self.egomotion.estimate(corr, camera, rotation=rotation)
+        return self.egomotion.estimate(corr, camera, rotation=rotation, telemetry=telemetry)

@@ -16,7 +16,7 @@ import numpy as np
 
 from flowavoid.registry import Registry
 from flowavoid.settings import Configurable
-from flowavoid.types import CameraModel, EgoMotion, SparseFlow
+from flowavoid.types import CameraModel, EgoMotion, SparseFlow, Telemetry
 
 __all__ = ["EgoMotionEstimator", "EGOMOTION", "NoEgoMotion"]
 
@@ -32,7 +32,7 @@ class EgoMotionEstimator(Configurable, ABC):
 
     @abstractmethod
     def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
-                 rotation: np.ndarray | None = None) -> EgoMotion:
+                 rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> EgoMotion:
         """Estimate the camera motion from tracked background candidates.
 
         Parameters
@@ -44,6 +44,9 @@ class EgoMotionEstimator(Configurable, ABC):
         rotation:
             Optional ``(3, 3)`` camera rotation between the frames from the vehicle's gyro /
             attitude (earlier -> later camera frame), for derotation.
+        telemetry:
+            The vehicle's state, if known (its forward speed tells a translation-aware model
+            that the drone is flying forward).
         """
 
     def reset(self) -> None:
@@ -57,7 +60,7 @@ class NoEgoMotion(EgoMotionEstimator):
     summary = "assume a static camera (identity); the study's baseline"
 
     def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
-                 rotation: np.ndarray | None = None) -> EgoMotion:
+                 rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> EgoMotion:
         return EgoMotion.identity()
 
 

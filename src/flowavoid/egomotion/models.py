@@ -25,7 +25,7 @@ from pydantic import Field
 
 from flowavoid.egomotion.base import EGOMOTION, EgoMotionEstimator
 from flowavoid.settings import Settings
-from flowavoid.types import CameraModel, EgoMotion, SparseFlow
+from flowavoid.types import CameraModel, EgoMotion, SparseFlow, Telemetry
 
 __all__ = [
     "HomographyEgoMotion", "EssentialEgoMotion", "AutoEgoMotion",
@@ -179,7 +179,7 @@ class HomographyEgoMotion(EgoMotionEstimator):
         self._rng = np.random.default_rng(0)
 
     def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
-                 rotation: np.ndarray | None = None) -> EgoMotion:
+                 rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> EgoMotion:
         import cv2
 
         s = self.settings
@@ -219,7 +219,7 @@ class EssentialEgoMotion(EgoMotionEstimator):
         self._rng = np.random.default_rng(0)
 
     def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
-                 rotation: np.ndarray | None = None) -> EgoMotion:
+                 rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> EgoMotion:
         s = self.settings
         p, q = _prepare(correspondences, s.max_points, self._rng)
         n = len(p)
@@ -299,9 +299,11 @@ class AutoEgoMotion(EgoMotionEstimator):
     class Settings(Settings):
         homography: HomographyEgoMotion.Settings = Field(default_factory=HomographyEgoMotion.Settings)
         essential: EssentialEgoMotion.Settings = Field(default_factory=EssentialEgoMotion.Settings)
-        parallax_trigger_px: float = Field(0.6, ge=0, description="homography 80th-percentile residual above which the essential model is tried")
-        expansion_trigger: float = Field(0.01, ge=0, description="homography zoom (relative, per frame) above which the essential model is tried")
-        penalty_px: float = Field(0.05, ge=0, description="score penalty per extra model parameter, pixels")
+        parallax_trigger_px: float = Field(0.6, ge=0, description="homography 80th-percentile residual above which the essential model is tried ...")
+        expansion_trigger: float = Field(0.03, ge=0, description="... when the homography also zooms by more than this per frame (strong forward motion)")
+        min_forward_mps: float = Field(0.2, ge=0, description="when the vehicle reports flying forward at least this fast, the essential model is always tried")
+        penalty_px: float = Field(0.1, ge=0, description="margin, in pixels, the essential model's score must beat")
+        essential_ratio: float = Field(0.7, gt=0, le=1, description="the essential model is chosen when its score is below this fraction of the homography's")
 
     def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
         super().__init__(settings, **overrides)
@@ -313,7 +315,7 @@ class AutoEgoMotion(EgoMotionEstimator):
         self.e.reset()
 
     def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
-                 rotation: np.ndarray | None = None) -> EgoMotion:
+                 rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> EgoMotion:
         import cv2
 
         s = self.settings
@@ -329,16 +331,24 @@ class AutoEgoMotion(EgoMotionEstimator):
         p80 = float(np.percentile(res, 80))
         zoom = abs(float(np.trace(hom.matrix[:2, :2] / hom.matrix[2, 2])) / 2.0 - 1.0)
         scores = {"homography_p80_px": p80, "zoom": zoom}
-        if p80 < s.parallax_trigger_px and zoom < s.expansion_trigger:
+        forward = telemetry is not None and math.isfinite(telemetry.forward_mps) and telemetry.forward_mps >= s.min_forward_mps
+        # Without the vehicle's word, a translation model is only tried on strong evidence of
+        # forward motion: on hand-held or panning footage it would explain an object that the
+        # camera follows (zero flow) as a static point at infinity and miss it.
+        if not forward and (p80 < s.parallax_trigger_px or zoom < s.expansion_trigger):
             return _with_scores(hom, {**scores, "chosen": 0.0})
         ess = self.e.estimate(correspondences, camera)
         if not ess.valid or ess.foe is None:
             return _with_scores(hom, {**scores, "chosen": 0.0})
-        # Robust per-model score: median residual + parameter penalty (homography 8, essential 5 + depth per point).
-        h_score = float(np.median(res)) + 8 * s.penalty_px
-        e_score = ess.residual_px + 5 * s.penalty_px
+        # Robust per-model scores in comparable units.  The homography's residual is a 2-D
+        # endpoint error; the essential model's is the 1-D distance from the FOE line, whose
+        # median is ~1.75x smaller for the same isotropic noise, so it is scaled up.  The
+        # essential model also fits a depth per point (GRIC's structure term): it must be
+        # clearly better, by a ratio and a margin, before it is chosen.
+        h_score = float(np.median(res))
+        e_score = 1.75 * ess.residual_px + s.penalty_px
         scores.update({"homography_score": h_score, "essential_score": e_score})
-        if e_score < h_score:
+        if e_score < s.essential_ratio * h_score:
             return _with_scores(ess, {**scores, **ess.scores, "chosen": 1.0})
         return _with_scores(hom, {**scores, "chosen": 0.0})
 
