@@ -29,10 +29,12 @@ BASELINE: dict[str, Any] = {
 DEFAULT: dict[str, Any] = {
     "name": "default",
     "preprocess": {"max_width": 320, "normalize": "none"},
-    "flow": {"name": "dis_fast"},
-    "egomotion": {"name": "none"},
-    "detection": {"name": "baseline"},
-    "tracking": {"name": "none"},
+    # DIS "fast" at finest scale 1 without variational refinement: the best J per millisecond
+    # measured on the DAVIS and CDnet samples (BENCHMARKS.md, trade-off table).
+    "flow": {"name": "dis_fast", "params": {"finest_scale": 1, "variational_refinement_iterations": 0}},
+    "egomotion": {"name": "auto"},
+    "detection": {"name": "residual"},
+    "tracking": {"name": "kalman"},
     "planner": {"name": "baseline"},
 }
 

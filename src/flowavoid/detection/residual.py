@@ -165,9 +165,9 @@ class ResidualDetector(Detector):
 
     class Settings(Settings):
         blur_sigma_frac: float = Field(0.004, ge=0, le=0.05, description="Gaussian blur of the score, sigma as a fraction of the width")
-        k_mad: float = Field(4.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
-        floor_px: float = Field(1.0, ge=0, description="threshold never below this many pixels per frame")
-        otsu: bool = Field(True, description="threshold at least Otsu's split of the score")
+        k_mad: float = Field(2.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
+        floor_px: float = Field(0.4, ge=0, description="threshold never below this many pixels per frame")
+        otsu: bool = Field(False, description="threshold at least Otsu's split of the score")
         noise_memory: float = Field(0.0, ge=0, lt=1, description="per-pixel residual noise model (carried with the camera motion); EMA memory per frame, 0 = off")
         noise_k: float = Field(3.0, ge=0, description="a pixel is moving when its score exceeds noise_k times its own noise level")
         photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
@@ -180,8 +180,8 @@ class ResidualDetector(Detector):
         min_area_frac: float = Field(0.002, ge=0, le=1, description="smallest detection, fraction of the frame area")
         keep_frac: float = Field(0.2, ge=0, le=1, description="drop components smaller than this fraction of the largest")
         split_motions: bool = Field(True, description="split components whose residual flow is bimodal (k-means on position + flow)")
-        split_min_separation_px: float = Field(1.5, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
-        color: bool = Field(True, description="complete masks from a colour model seeded by motion")
+        split_min_separation_px: float = Field(3.0, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
+        color: bool = Field(False, description="complete masks from a colour model seeded by motion")
         color_bins: Literal[4, 8, 16] = Field(8, description="Lab histogram bins per channel")
         color_memory: float = Field(0.7, ge=0, lt=1, description="colour model memory per frame (temporal integration)")
         color_weight: float = Field(0.5, ge=0, le=1, description="weight of colour against motion in the mask score")
