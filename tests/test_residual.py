@@ -170,3 +170,12 @@ def test_sparse_mode_finds_the_one_corner_cluster_moving_against_the_camera():
     still = SparseFlow(pts, pts + np.array([3.0, -1.0], np.float32), np.ones(len(pts), bool), np.zeros(len(pts), np.float32))
     ego = HomographyEgoMotion().estimate(still, CAM)
     assert len(SparseResidualDetector().update(DetectorInput(f, f, CAM, sparse=still, ego=ego))) == 0
+
+
+def test_photometric_test_ignores_a_global_gain_change():
+    img0 = textured_image(H, W, seed=9)
+    flow = np.zeros((H, W, 2), np.float32)
+    img1 = np.clip(img0.astype(np.float32) * 1.4 + 10, 0, 255).astype(np.uint8)  # exposure step
+    det = ResidualDetector()
+    ev = det._photometric(DetectorInput(Frame(img0), Frame(img1, 1 / 30, 1), CAM, FlowField(flow)), flow, flow, H, W)
+    assert np.abs(ev).max() < 1.0

@@ -284,6 +284,12 @@ class ResidualDetector(Detector):
 
         g0 = inp.frame.gray.astype(np.float32)
         g1 = inp.next_frame.gray.astype(np.float32)
+        # A global gain / offset change (auto-exposure, flicker) explains nothing about motion:
+        # match the next frame's brightness mean and spread to this one's first.
+        m0, s0 = cv2.meanStdDev(g0)
+        m1, s1 = cv2.meanStdDev(g1)
+        gain = float(s0[0, 0]) / max(float(s1[0, 0]), 1e-3)
+        g1 = g1 * gain + (float(m0[0, 0]) - gain * float(m1[0, 0]))
         gx, gy = _grid(h, w)
         own = cv2.remap(g1, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         bgf = flow - residual
