@@ -172,10 +172,15 @@ def test_sparse_mode_finds_the_one_corner_cluster_moving_against_the_camera():
     assert len(SparseResidualDetector().update(DetectorInput(f, f, CAM, sparse=still, ego=ego))) == 0
 
 
-def test_photometric_test_ignores_a_global_gain_change():
-    img0 = textured_image(H, W, seed=9)
+def test_an_exposure_step_does_not_hide_or_invent_motion():
+    """Frame t+1 is 40 % brighter (auto-exposure): the object is still found, nothing else is."""
     flow = np.zeros((H, W, 2), np.float32)
-    img1 = np.clip(img0.astype(np.float32) * 1.4 + 10, 0, 255).astype(np.uint8)  # exposure step
+    flow[90:150, 120:180] = (4.0, 0.0)
+    f0, f1 = _synthetic_pair(flow, seed=9)
+    brighter = np.clip(f1.image.astype(np.float32) * 1.4 + 10, 0, 255).astype(np.uint8)
     det = ResidualDetector()
-    ev = det._photometric(DetectorInput(Frame(img0), Frame(img1, 1 / 30, 1), CAM, FlowField(flow)), flow, flow, H, W)
-    assert np.abs(ev).max() < 1.0
+    dets = det.update(DetectorInput(f0, Frame(brighter, 1 / 30, 1), CAM, FlowField(flow), ego=EgoMotion.identity()))
+    assert len(dets) == 1
+    assert box_iou(dets.xyxy, np.array([[120, 90, 179, 149]], np.float32))[0, 0] > 0.6
+    # The background's photometric evidence stays near zero despite the step.
+    assert np.abs(det.debug["photometric"][10:60, 10:60]).max() < 2.0
