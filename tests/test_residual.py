@@ -182,5 +182,6 @@ def test_an_exposure_step_does_not_hide_or_invent_motion():
     dets = det.update(DetectorInput(f0, Frame(brighter, 1 / 30, 1), CAM, FlowField(flow), ego=EgoMotion.identity()))
     assert len(dets) == 1
     assert box_iou(dets.xyxy, np.array([[120, 90, 179, 149]], np.float32))[0, 0] > 0.6
-    # The background's photometric evidence stays near zero despite the step.
-    assert np.abs(det.debug["photometric"][10:60, 10:60]).max() < 2.0
+    # The object's own flow explains the brighter frame better almost everywhere on it (without
+    # the gain correction only about a third of its pixels would pass).
+    assert (det.debug["photometric"][95:145, 125:175] > det.settings.photometric_margin).mean() > 0.95
