@@ -669,3 +669,19 @@ def test_bad_images_are_rejected():
         draw_foe(np.zeros((4, 4, 4), np.uint8), (1.0, 1.0))
     with pytest.raises(ShapeError, match="numpy array"):
         draw_foe([[0]], (1.0, 1.0))
+
+
+def test_residual_view_and_inconsistent_overlay_read_the_detector_debug():
+    from types import SimpleNamespace
+
+    from flowavoid.viz import Annotator
+
+    img = np.full((40, 60, 3), 100, np.uint8)
+    score = np.zeros((40, 60), np.float32)
+    score[10:20, 10:20] = 5.0
+    result = SimpleNamespace(debug={"score": score, "threshold": 1.0})
+    view = Annotator(layers="residual").annotate(img, result)
+    assert tuple(view[15, 15]) != tuple(view[30, 50])  # hot vs cold colours
+    over = Annotator(layers="inconsistent").annotate(img, result)
+    assert tuple(over[15, 15]) != (100, 100, 100) and tuple(over[30, 50]) == (100, 100, 100)
+    assert Annotator(layers="residual").annotate(img, SimpleNamespace()).shape == img.shape

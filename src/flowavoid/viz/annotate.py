@@ -38,11 +38,11 @@ __all__ = ["Annotator", "LAYERS", "DEFAULT_LAYERS"]
 
 #: Every layer, in the order they are drawn (later layers on top).  ``"hsv"`` and ``"color"``
 #: replace the view by a colour coding of the flow; the others draw over it.
-LAYERS: tuple[str, ...] = ("hsv", "color", "arrows", "roi", "sparse", "detections", "tracks", "threats", "foe",
-                           "command")
+LAYERS: tuple[str, ...] = ("hsv", "color", "residual", "arrows", "inconsistent", "roi", "sparse", "detections",
+                           "tracks", "threats", "foe", "command")
 #: Layers drawn when none are named: everything that overlays the camera image except arrows.
 DEFAULT_LAYERS: tuple[str, ...] = ("sparse", "detections", "tracks", "foe", "roi", "command")
-_VIEW_LAYERS = ("hsv", "color")
+_VIEW_LAYERS = ("hsv", "color", "residual")
 
 
 class Annotator(Configurable):
@@ -87,8 +87,8 @@ class Annotator(Configurable):
             unknown = [name for name in value if name not in LAYERS]
             if unknown:
                 raise ValueError(f"unknown layer {unknown[0]!r}; expected any of: {', '.join(LAYERS)}")
-            if all(v in value for v in _VIEW_LAYERS):
-                raise ValueError("expected at most one of 'hsv' and 'color' (both replace the view)")
+            if sum(v in value for v in _VIEW_LAYERS) > 1:
+                raise ValueError("expected at most one of 'hsv', 'color' and 'residual' (each replaces the view)")
             return tuple(dict.fromkeys(value))
 
     settings: Annotator.Settings
@@ -103,10 +103,20 @@ class Annotator(Configurable):
         """The layers this annotator draws, in drawing order."""
         return tuple(name for name in LAYERS if name in self.settings.layers)
 
-    def _view(self, image: np.ndarray, flow: Any) -> np.ndarray:
-        """The base canvas: a copy of the frame, or the flow coloured at the frame's size."""
+    def _view(self, image: np.ndarray, flow: Any, debug: Any = None) -> np.ndarray:
+        """The base canvas: a copy of the frame, the flow coloured, or the residual score."""
         s = self.settings
         mode = next((v for v in _VIEW_LAYERS if v in s.layers), None)
+        if mode == "residual":
+            score = debug.get("score") if isinstance(debug, dict) else None
+            if score is None:
+                return as_canvas(image)
+            thr = float(debug.get("threshold", 1.0)) or 1.0
+            # 0 (blue) .. the detection threshold (green) .. twice it and above (red).
+            scaled = np.clip(np.asarray(score, np.float32) * (127.5 / thr), 0, 255).astype(np.uint8)
+            view = cv2.applyColorMap(scaled, cv2.COLORMAP_JET)
+            h, w = image.shape[:2]
+            return view if view.shape[:2] == (h, w) else cv2.resize(view, (w, h), interpolation=cv2.INTER_NEAREST)
         if mode is None or flow is None:
             return as_canvas(image)
         if mode == "hsv":
@@ -150,7 +160,15 @@ class Annotator(Configurable):
         flow = get("flow")
         if flow is not None:
             flow = as_flow(flow, "result.flow")
-        canvas = self._view(image, flow)
+        debug = get("debug")
+        canvas = self._view(image, flow, debug)
+        if "inconsistent" in layers and isinstance(debug, dict) and debug.get("score") is not None:
+            # Pixels that violate the camera model (independent-motion evidence above threshold).
+            bad = np.asarray(debug["score"]) > float(debug.get("threshold", np.inf))
+            if bad.shape == canvas.shape[:2] and bad.any():
+                tint = canvas.copy()
+                tint[bad] = (255, 0, 255)
+                cv2.addWeighted(tint, 0.4, canvas, 0.6, 0, dst=canvas)
         if "arrows" in layers and flow is not None:
             _flow_arrows_inplace(canvas, flow, step_px=s.arrow_step_px, scale=s.arrow_scale, color=(0, 255, 0),
                                  min_magnitude=s.arrow_min_magnitude, thickness=1, tip_fraction=0.3)
