@@ -173,6 +173,10 @@ class ResidualDetector(Detector):
         photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
         photometric_margin: float = Field(2.0, ge=0, description="gray levels by which the background hypothesis must be worse")
         photometric_window_frac: float = Field(0.02, ge=0, le=0.2, description="window over which photometric errors are averaged, fraction of the width")
+        background_model: Literal["off", "and", "or"] = Field("off", description="a motion-compensated background image: 'and' keeps flow evidence only where the frame differs from it (pixel-precise masks), 'or' adds its differences too (slow movers)")
+        background_memory: float = Field(0.95, ge=0, lt=1, description="background image memory per frame")
+        background_k: float = Field(4.0, gt=0, description="a pixel differs from the background by more than k robust standard deviations")
+        background_min_gray: float = Field(12.0, ge=0, description="... and by at least this many gray levels")
         quiet_statistics: bool = Field(True, description="estimate the residual noise only where the background motion explains the image")
         fill_holes: bool = Field(True, description="fill holes inside detected components (uniform object interiors)")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
@@ -201,10 +205,12 @@ class ResidualDetector(Detector):
         self._prev_prob: np.ndarray | None = None
         self._prev_flow: np.ndarray | None = None
         self._noise: np.ndarray | None = None
+        self._bg: np.ndarray | None = None
         self.debug: dict = {}
 
     def reset(self) -> None:
         self._noise = None
+        self._bg = None
         self._colors.reset()
         self._prev_prob = None
         self._prev_flow = None
@@ -244,6 +250,8 @@ class ResidualDetector(Detector):
             fg = (score > thr).astype(np.uint8)
         if evidence is not None:
             fg &= (evidence > s.photometric_margin).astype(np.uint8)
+        if s.background_model != "off":
+            fg = self._background(inp, ego, fg, h, w)
         frac = float(fg.mean())
         debug["foreground_frac"] = frac
         if frac > s.max_foreground_frac:
@@ -298,6 +306,41 @@ class ResidualDetector(Detector):
         e_own = cv2.boxFilter(np.abs(g0 - own), -1, (k, k))
         e_bg = cv2.boxFilter(np.abs(g0 - bg), -1, (k, k))
         return e_bg - e_own
+
+    def _background(self, inp: DetectorInput, ego: EgoMotion | None, fg: np.ndarray, h: int, w: int) -> np.ndarray:
+        """Combine the flow evidence with a motion-compensated background image of the scene."""
+        import cv2
+
+        s = self.settings
+        g0 = inp.frame.gray.astype(np.float32)
+        if self._bg is None or self._bg.shape != (h, w):
+            self._bg = g0.copy()
+            out = fg
+        else:
+            m0, s0 = cv2.meanStdDev(g0)
+            mb, sb = cv2.meanStdDev(self._bg)
+            gain = float(s0[0, 0]) / max(float(sb[0, 0]), 1e-3)
+            bg = self._bg * gain + (float(m0[0, 0]) - gain * float(mb[0, 0]))
+            diff = np.abs(g0 - bg)
+            sample = diff[::2, ::2]
+            med = float(np.median(sample))
+            sigma = 1.4826 * float(np.median(np.abs(sample - med)))
+            differs = (diff > max(s.background_min_gray, med + s.background_k * sigma)).astype(np.uint8)
+            self.debug["background_diff"] = diff
+            if s.background_model == "and":
+                k = max(3, int(round(0.01 * w)) | 1)
+                out = fg & cv2.dilate(differs, np.ones((k, k), np.uint8))
+            else:
+                out = fg | cv2.morphologyEx(differs, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        # Learn the background where nothing moves, then carry it into the next frame's pixels.
+        m = s.background_memory
+        quiet = cv2.dilate(out, np.ones((5, 5), np.uint8)) == 0
+        self._bg = np.where(quiet, m * self._bg + (1 - m) * g0, self._bg).astype(np.float32)
+        if ego is not None and ego.valid and ego.matrix is not None and ego.model == "homography":
+            self._bg = cv2.warpPerspective(self._bg, ego.matrix, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        elif ego is not None and ego.model == "essential":
+            self._bg = inp.next_frame.gray.astype(np.float32)  # parallax: no image-wide warp; start over
+        return out
 
     def _noise_test(self, score: np.ndarray, thr: float, ego: EgoMotion | None, h: int, w: int) -> np.ndarray:
         """Per-pixel test against a running, motion-compensated estimate of the residual noise."""
