@@ -114,7 +114,8 @@ def _score(result: Any, backend: str, pair: Any) -> float:
 
 def evaluate_flow(path: str | Path, format: str | None = None, backends: Sequence[str] | str | None = None, *,
                   repeats: int = 1, threads: int = 1, pass_name: str | None = None,
-                  sequences: Sequence[str] | None = None, progress: bool = False) -> dict[str, Any]:
+                  sequences: Sequence[str] | None = None, max_pairs: int | None = None,
+                  progress: bool = False) -> dict[str, Any]:
     """Score flow backends on a flow data set with ground truth.
 
     Parameters
@@ -134,6 +135,8 @@ def evaluate_flow(path: str | Path, format: str | None = None, backends: Sequenc
         Sintel only: ``"clean"`` (default) or ``"final"``.
     sequences:
         Only these sequences (Middlebury, Sintel and the folder layout).
+    max_pairs:
+        Only the first this many pairs (for quick checks).
     progress:
         Print one line per pair to stderr.
 
@@ -146,7 +149,7 @@ def evaluate_flow(path: str | Path, format: str | None = None, backends: Sequenc
     Raises
     ------
     ConfigError
-        Bad ``repeats`` / ``threads``, a non-flow format, ``pass_name`` for another format, or
+        Bad ``repeats`` / ``threads`` / ``max_pairs``, a non-flow format, ``pass_name`` for another format, or
         no backend to evaluate.
     UnknownNameError
         A backend is not registered.
@@ -162,6 +165,8 @@ def evaluate_flow(path: str | Path, format: str | None = None, backends: Sequenc
         raise ConfigError(f"repeats: expected a positive integer, got {repeats!r}")
     if not isinstance(threads, int) or threads < 1:
         raise ConfigError(f"threads: expected a positive integer, got {threads!r}")
+    if max_pairs is not None and (not isinstance(max_pairs, int) or max_pairs < 1):
+        raise ConfigError(f"max_pairs: expected a positive integer, got {max_pairs!r}")
     names = parse_names(backends, "backends")
     if names is None:
         names = default_flow_backends()
@@ -190,7 +195,8 @@ def evaluate_flow(path: str | Path, format: str | None = None, backends: Sequenc
     saved_threads = cv2.getNumThreads()
     cv2.setNumThreads(threads)
     try:
-        for k, pair in enumerate(dataset):
+        for k in range(len(dataset) if max_pairs is None else min(len(dataset), max_pairs)):
+            pair = dataset[k]
             if k == 0:
                 for backend in instances.values():
                     backend.compute(pair.image1, pair.image2)  # warm-up: allocations, lazy imports

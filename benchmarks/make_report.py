@@ -1,0 +1,358 @@
+"""Regenerate BENCHMARKS.md (and its Pareto plots) from the JSON files that ``run_all.py`` wrote.
+
+::
+
+    python benchmarks/make_report.py [--results benchmarks/results] [--out BENCHMARKS.md] [--img docs/img]
+
+The report is a pure function of the JSON files: the date and the machine shown are those
+recorded when each benchmark ran, files are read in name order and tables sorted by fixed
+keys, so re-running this on the same results gives the same bytes.  Sections:
+
+* optical flow accuracy (EPE) and speed per data set, with an EPE-vs-ms Pareto plot;
+* flow backend speed at several sizes;
+* moving-object detection (DAVIS J, CDnet F, box precision / recall, fps), with J/F-vs-fps plots;
+* end-to-end pipeline speed (default vs baseline, same run);
+* simulator success rates, from ``sim_*.json`` when present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+if str(REPO_ROOT / "src") not in sys.path:  # run from a checkout without installing
+    sys.path.insert(0, str(REPO_ROOT / "src"))
+
+STAGE_ORDER = ("decode", "preprocess", "flow", "egomotion", "detection", "tracking", "threat", "planning")
+
+
+# --------------------------------------------------------------------------------------------
+# Formatting
+# --------------------------------------------------------------------------------------------
+
+
+def _num(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)):
+        v = float(value)
+        if not math.isfinite(v):
+            return "-"
+        return f"{v:.{digits}f}"
+    return _cell(value)
+
+
+def _ms(value: Any) -> str:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(float(value)):
+        return "-"
+    v = float(value)
+    return f"{v:.2f}" if v < 10 else f"{v:.1f}" if v < 1000 else f"{v:.0f}"
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, (dict, list)):
+        value = json.dumps(value, sort_keys=True)
+    return str(value).replace("|", "\\|").replace("\n", " ")
+
+
+def _table(header: Sequence[str], rows: Iterable[Sequence[str]], align: Sequence[str] | None = None) -> list[str]:
+    align = align or ["l"] + ["r"] * (len(header) - 1)
+    out = ["| " + " | ".join(_cell(h) for h in header) + " |",
+           "|" + "|".join(":---" if a == "l" else "---:" for a in align) + "|"]
+    out += ["| " + " | ".join(row) + " |" for row in rows]
+    return out
+
+
+def _machine_line(m: dict[str, Any] | None) -> str:
+    if not m:
+        return "unknown machine"
+    cores = f"{m.get('cores', '?')} cores"
+    if m.get("usable_cores") and m.get("usable_cores") != m.get("cores"):
+        cores += f" ({m['usable_cores']} usable)"
+    return f"{m.get('cpu', '?')}, {cores}, OpenCV {m.get('opencv', '?')}, Python {m.get('python', '?')}"
+
+
+def _provenance(doc: dict[str, Any]) -> list[str]:
+    lines = ["Produced by (from the repository root):", "", "```"]
+    lines += list(doc.get("commands") or []) or ["(command not recorded)"]
+    lines += ["```", ""]
+    suite = doc.get("suite_command")
+    quick = " (quick run: fewer pairs / frames / repeats)" if doc.get("quick") else ""
+    lines.append(f"Run {doc.get('date', '?')} on {_machine_line(doc.get('machine'))}"
+                 + (f", as part of `{suite}`" if suite else "") + f"{quick}.")
+    lines.append("")
+    return lines
+
+
+def _failures(doc: dict[str, Any]) -> list[str]:
+    fails = doc.get("failures") or []
+    if not fails:
+        return []
+    lines = ["Failed (left out of the table):", ""]
+    for f in fails:
+        who = f.get("backend") or f.get("pipeline") or "?"
+        where = f" at {f['size']}" if f.get("size") else ""
+        lines.append(f"- `{who}`{where}: {_cell(f.get('error', ''))}")
+    return lines + [""]
+
+
+def _img_link(path: Path, out: Path, alt: str) -> str:
+    rel = os.path.relpath(path, out.parent).replace(os.sep, "/")
+    return f"![{alt}]({rel})"
+
+
+# --------------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------------
+
+
+def _flow_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) -> list[str]:
+    res = doc.get("result") or {}
+    summary: dict[str, dict[str, Any]] = res.get("summary") or {}
+    rows = res.get("rows") or []
+    kinds = (doc.get("settings") or {}).get("kinds") or {}
+    reference = set((doc.get("settings") or {}).get("reference_only") or [])
+    pairs = list(dict.fromkeys(r["sequence"] for r in rows))
+    by = {(r["backend"], r["sequence"]): r for r in rows}
+
+    def key(name: str) -> tuple[int, float, str]:
+        epe = summary[name].get("epe")
+        sparse = kinds.get(name) == "sparse"
+        return (1 if sparse else 0, float(epe) if isinstance(epe, (int, float)) else math.inf, name)
+
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'flow'))}", ""]
+    lines += _provenance(doc)
+    header = ["backend", "EPE px (mean over pairs)", *[f"EPE {p}" for p in pairs], "ms (median, 1 thread)"]
+    table_rows = []
+    for name in sorted(summary, key=key):
+        label = name + (" (sparse\\*)" if kinds.get(name) == "sparse" else "") + (" (reference)" if name in reference else "")
+        table_rows.append([label, _num(summary[name].get("epe")),
+                           *[_num(by.get((name, p), {}).get("epe")) for p in pairs], _ms(summary[name].get("ms"))])
+    lines += _table(header, table_rows) + [""]
+    if any(kinds.get(n) == "sparse" for n in summary):
+        lines += ["\\* sparse backends are scored at the points they tracked (corners: the easy pixels); "
+                  "their EPE is not comparable with the dense ones and they are left out of the plot.", ""]
+    lines += _failures(doc)
+    if plots:
+        points = [{"label": n, "x": float(s["ms"]), "y": float(s["epe"])} for n, s in summary.items()
+                  if kinds.get(n, "dense") == "dense" and _finite(s.get("ms")) and _finite(s.get("epe"))
+                  and float(s["ms"]) > 0]
+        if points:
+            from flowavoid.viz.plots import plot_pareto
+
+            path = img_dir / f"pareto_{doc.get('benchmark', 'flow')}.png"
+            plot_pareto(points, path, "ms per pair (median, one thread, log scale)", "EPE (px, mean over pairs)",
+                        log_x=True, title=doc.get("title", ""), lower_x_is_better=True, higher_y_is_better=False)
+            lines += [_img_link(path, out, f"EPE vs time, {doc.get('title', '')}"), ""]
+    return lines
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def _generic_rows_section(doc: dict[str, Any]) -> list[str]:
+    res = doc.get("result")
+    rows = res.get("rows") if isinstance(res, dict) else res
+    lines = [f"### {doc.get('title', doc.get('benchmark', ''))}", ""] + _provenance(doc)
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, dict) for r in rows):
+        return lines + ["(no rows)", ""]
+    columns = list(dict.fromkeys(k for r in rows for k in r))
+    body = [[(_ms(r.get(c)) if c.startswith("ms") else _num(r.get(c)) if isinstance(r.get(c), float)
+              else _cell(r.get(c, "-"))) for c in columns] for r in rows]
+    return lines + _table(columns, body, ["l" if not isinstance(rows[0].get(c), (int, float)) else "r"
+                                          for c in columns]) + [""] + _failures(doc)
+
+
+def _detect_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) -> list[str]:
+    runs = (doc.get("result") or {}).get("runs") or []
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'detection'))}", ""] + _provenance(doc)
+    if not runs:
+        return lines + ["(no runs)", ""] + _failures(doc)
+    is_cdnet = any(r["result"].get("format") == "cdnet" for r in runs)
+    metric = "F" if is_cdnet else "J"
+    sequences = list(dict.fromkeys(row["sequence"] for r in runs for row in r["result"].get("rows", [])))
+    header = ["pipeline", "flow", "detector", metric, "box precision", "box recall", "fps",
+              *([f"{metric} {s}" for s in sequences] if len(sequences) > 1 else [])]
+    body = []
+    for r in runs:
+        s = r["result"].get("summary", {})
+        per = {row["sequence"]: row for row in r["result"].get("rows", [])}
+        extra = [_num(per.get(q, {}).get(metric)) for q in sequences] if len(sequences) > 1 else []
+        flow = "(none: image only)" if r.get("detector") in ("knn", "mog2") else r.get("flow", "?")
+        body.append([r["label"], flow, r.get("detector", "?"), _num(s.get(metric)), _num(s.get("precision")),
+                     _num(s.get("recall")), _num(s.get("fps"), 1), *extra])
+    lines += _table(header, body, ["l", "l", "l"] + ["r"] * (len(header) - 3)) + [""]
+    if is_cdnet:
+        lines += ["F: CDnet's F-measure from the pixel counts summed over the temporal ROI (ROI mask applied; "
+                  "85 and 170 ignored, shadow 50 counted as background). Box precision / recall at IoU >= 0.5. "
+                  "knn and mog2 are static-camera background subtractors (OpenCV), kept as references.", ""]
+    else:
+        lines += ["J: region similarity (mask IoU), mean over frames then over sequences. "
+                  "Box precision / recall at IoU >= 0.5 against the ground-truth components.", ""]
+    lines += _failures(doc)
+    if plots:
+        points = [{"label": r["label"], "x": float(r["result"]["summary"]["fps"]),
+                   "y": float(r["result"]["summary"][metric])} for r in runs
+                  if _finite(r["result"].get("summary", {}).get("fps")) and _finite(r["result"]["summary"].get(metric))]
+        if points:
+            from flowavoid.viz.plots import plot_pareto
+
+            path = img_dir / f"pareto_{doc.get('benchmark', 'detect')}.png"
+            plot_pareto(points, path, "frames per second (this machine)", f"{metric} (higher is better)",
+                        title=doc.get("title", ""), lower_x_is_better=False, higher_y_is_better=True)
+            lines += [_img_link(path, out, f"{metric} vs fps, {doc.get('title', '')}"), ""]
+    return lines
+
+
+def _bench_section(doc: dict[str, Any]) -> list[str]:
+    res = doc.get("result") or {}
+    rows = res.get("rows") or []
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'bench'))}", ""] + _provenance(doc)
+    stages = [s for s in STAGE_ORDER if any(s in r.get("stages", {}) for r in rows)]
+    header = ["pipeline", "fps", "total ms p50", "total ms p99", *[f"{s} p50" for s in stages]]
+    body = [[r["pipeline"], _num(r.get("fps"), 1), _ms(r.get("ms_p50")), _ms(r.get("ms_p99")),
+             *[_ms(r.get("stages", {}).get(s, {}).get("ms_p50")) for s in stages]] for r in rows]
+    lines += _table(header, body) + [""]
+    ratio = res.get("ratio_default_vs_baseline")
+    if _finite(ratio):
+        lines += [f"**default / baseline frame rate: {float(ratio):.2f}x** (measured in the same run, rounds "
+                  "alternating, so machine noise hits both alike).", ""]
+    lines += ["Per frame: decode (H.264 decoding of the clip, plus any resize) + every pipeline stage; "
+              "fps = 1000 / median total. Stage times in ms.", ""]
+    return lines + _failures(doc)
+
+
+def _sim_section(docs: list[tuple[str, dict[str, Any]]]) -> list[str]:
+    lines = ["## Simulator: closed-loop success rates", ""]
+    if not docs:
+        return lines + ["No simulator results yet: this section reads `results/sim_*.json` "
+                        "(`{\"rows\": [{\"scenario\", \"seed\", \"planner\", \"collided\", \"min_clearance_m\", "
+                        "\"progress\"}], \"summary\": {\"<planner>\": {\"success_rate\", \"episodes\"}}}`).", ""]
+    for name, doc in docs:
+        lines += [f"### {doc.get('title', name)}", ""]
+        if doc.get("commands") or doc.get("command"):
+            cmds = doc.get("commands") or [doc["command"]]
+            lines += ["Produced by:", "", "```", *cmds, "```", ""]
+        if doc.get("date") or doc.get("machine"):
+            lines += [f"Run {doc.get('date', '?')} on {_machine_line(doc.get('machine'))}.", ""]
+        summary = doc.get("summary") or {}
+        lines += _table(["planner", "success rate", "episodes"],
+                        [[p, _num(s.get("success_rate"), 3), _cell(s.get("episodes", "-"))]
+                         for p, s in sorted(summary.items())]) + [""]
+        rows = doc.get("rows") or []
+        groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+        for r in rows:
+            groups.setdefault((str(r.get("scenario")), str(r.get("planner"))), []).append(r)
+        if groups:
+            body = []
+            for (scenario, planner), rs in sorted(groups.items()):
+                clear = sorted(float(r["min_clearance_m"]) for r in rs if _finite(r.get("min_clearance_m")))
+                prog = [float(r["progress"]) for r in rs if _finite(r.get("progress"))]
+                body.append([scenario, planner, str(len(rs)), str(sum(bool(r.get("collided")) for r in rs)),
+                             _num(clear[len(clear) // 2] if clear else None, 2),
+                             _num(sum(prog) / len(prog) if prog else None, 3)])
+            lines += _table(["scenario", "planner", "episodes", "collisions", "median min clearance (m)",
+                             "mean progress"], body, ["l", "l", "r", "r", "r", "r"]) + [""]
+    return lines
+
+
+# --------------------------------------------------------------------------------------------
+# Driver
+# --------------------------------------------------------------------------------------------
+
+
+def load_results(results: Path) -> list[tuple[str, dict[str, Any]]]:
+    """``(stem, document)`` of every ``*.json`` in ``results``, in name order."""
+    if not results.is_dir():
+        raise SystemExit(f"error: {results}: no results folder; run python benchmarks/run_all.py first")
+    docs = []
+    for path in sorted(results.glob("*.json")):
+        try:
+            docs.append((path.stem, json.loads(path.read_text(encoding="utf-8"))))
+        except json.JSONDecodeError as exc:
+            raise SystemExit(f"error: {path}: not valid JSON ({exc})") from None
+    return docs
+
+
+def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, plots: bool = True) -> str:
+    """The whole report as Markdown (writing the plots into ``img_dir``)."""
+    by_kind: dict[str, list[dict[str, Any]]] = {}
+    sims = []
+    for name, doc in docs:
+        if name.startswith("sim_"):
+            sims.append((name, doc))
+        elif isinstance(doc, dict) and "kind" in doc:
+            by_kind.setdefault(doc["kind"], []).append(doc)
+    lines = ["# Benchmarks", "",
+             "Generated by `python benchmarks/make_report.py` from the JSON files in `benchmarks/results/`, "
+             "which `python benchmarks/run_all.py` writes (data: `../shared/data`, or `--data DIR`). "
+             "Do not edit by hand: re-run those two commands. Every table gives the `flowavoid` command "
+             "that reproduces it, the machine and the date it ran.", ""]
+    machines = []
+    for _, doc in docs:
+        m = doc.get("machine") if isinstance(doc, dict) else None
+        if m and m not in machines:
+            machines.append(m)
+    if machines:
+        lines += ["## Machines", ""]
+        lines += _table(["CPU", "cores", "usable cores", "OpenCV", "numpy", "Python", "platform"],
+                        [[_cell(m.get("cpu", "?")), _cell(m.get("cores", "?")), _cell(m.get("usable_cores", "?")),
+                          _cell(m.get("opencv", "?")), _cell(m.get("numpy", "?")), _cell(m.get("python", "?")),
+                          _cell(m.get("platform", "?"))] for m in machines],
+                        ["l", "r", "r", "l", "l", "l", "l"]) + [""]
+        dates = sorted({doc.get("date") for _, doc in docs if isinstance(doc, dict) and doc.get("date")})
+        if dates:
+            lines += [f"Runs dated {dates[0]}" + (f" to {dates[-1]}" if len(dates) > 1 else "") + " (UTC).", ""]
+    if by_kind.get("flow"):
+        lines += ["## Optical flow: accuracy and speed", "",
+                  "EPE: mean endpoint error over the valid pixels of each pair, in pixels (lower is better); "
+                  "ms: median time of one `compute(image1, image2)` call with OpenCV on one thread, after one "
+                  "warm-up call. Reference backends are too slow for flight and are timed once per pair.", ""]
+        for doc in by_kind["flow"]:
+            lines += _flow_section(doc, img_dir, out, plots)
+    if by_kind.get("flow_speed"):
+        lines += ["## Flow backend speed", ""]
+        for doc in by_kind["flow_speed"]:
+            lines += _generic_rows_section(doc)
+    if by_kind.get("detect"):
+        lines += ["## Moving-object detection", "",
+                  "The whole pipeline as configured, frame by frame; its result for frame t (available once "
+                  "t + 1 arrives) is scored against frame t's ground truth. fps: frames through the pipeline "
+                  "per second on this machine (decoding excluded).", ""]
+        for doc in by_kind["detect"]:
+            lines += _detect_section(doc, img_dir, out, plots)
+    if by_kind.get("bench"):
+        lines += ["## End-to-end pipeline speed", ""]
+        for doc in by_kind["bench"]:
+            lines += _bench_section(doc)
+    lines += _sim_section(sims)
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--results", type=Path, default=REPO_ROOT / "benchmarks" / "results", help="folder of JSON results")
+    parser.add_argument("--out", type=Path, default=REPO_ROOT / "BENCHMARKS.md", help="Markdown file to write")
+    parser.add_argument("--img", type=Path, default=REPO_ROOT / "docs" / "img", help="folder for the PNG plots")
+    parser.add_argument("--no-plots", action="store_true", help="tables only")
+    args = parser.parse_args(argv)
+    docs = load_results(args.results)
+    text = render(docs, args.out, args.img, plots=not args.no_plots)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text, encoding="utf-8")
+    print(f"wrote {args.out} ({len(docs)} result files)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
