@@ -1,0 +1,164 @@
+"""Command-line front ends of the measurements: ``flowavoid eval flow|detect`` and ``flowavoid bench``.
+
+The main CLI mounts them::
+
+    from flowavoid.evaluation.cli import bench_command, eval_app
+
+    app.add_typer(eval_app, name="eval")
+    app.command("bench")(bench_command)
+
+Every command prints rich tables and, with ``--json FILE``, writes the same numbers as JSON
+(non-finite values as null).  Bad input raises the package's errors (ConfigError, FormatError,
+SourceError...), which the main CLI prints as one line with exit code 2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+__all__ = ["eval_app", "bench_command", "flow_command", "detect_command"]
+
+eval_app = typer.Typer(
+    name="eval",
+    help="Score flow backends and whole pipelines against ground truth (benchmark data sets).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+console = Console()
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return "nan" if value != value else f"{value:.{digits}f}"
+    return str(value)
+
+
+def _kind(name: str) -> str:
+    from flowavoid.flow.base import FLOW_BACKENDS
+
+    return getattr(FLOW_BACKENDS.get(name), "kind", "dense")
+
+
+@eval_app.command("flow")
+def flow_command(
+    path: Path = typer.Argument(..., help="data set folder (Middlebury, Sintel training, KITTI or the folder layout)"),
+    format: Optional[str] = typer.Option(None, "--format", help="middlebury, sintel, kitti or folder (default: detected)"),
+    backends: Optional[str] = typer.Option(None, "--backends", help="comma-separated flow backends (default: every dense one)"),
+    pass_name: Optional[str] = typer.Option(None, "--pass", help="Sintel pass: clean (default) or final"),
+    sequences: Optional[str] = typer.Option(None, "--sequences", help="comma-separated sequences (default: all)"),
+    max_pairs: Optional[int] = typer.Option(None, "--max-pairs", min=1, help="only the first N pairs (quick checks)"),
+    repeats: int = typer.Option(1, "--repeats", min=1, help="timed calls per pair; ms is their median"),
+    threads: int = typer.Option(1, "--threads", min=1, help="OpenCV threads while timing"),
+    per_pair: bool = typer.Option(False, "--per-pair", help="also print one row per backend and pair"),
+    json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
+) -> None:
+    """Endpoint error (px) and time per call (ms, one thread) of flow backends on ground truth."""
+    from flowavoid.evaluation.bench import write_json
+    from flowavoid.evaluation.flow_eval import evaluate_flow, parse_names
+
+    result = evaluate_flow(path, format, parse_names(backends, "--backends"), repeats=repeats, threads=threads,
+                           pass_name=pass_name, sequences=parse_names(sequences, "--sequences"), max_pairs=max_pairs)
+    n_pairs = len({row["sequence"] for row in result["rows"]})
+    table = Table(title=f"optical flow on {path} ({n_pairs} pairs)")
+    for column in ("backend", "kind", "EPE (px)", "ms per pair (median)"):
+        table.add_column(column, justify="left" if column in ("backend", "kind") else "right")
+    for name, s in result["summary"].items():
+        kind = _kind(name)
+        table.add_row(name, "sparse: EPE at tracked points" if kind == "sparse" else kind,
+                      _fmt(s["epe"]), _fmt(s["ms"], 1))
+    console.print(table)
+    if per_pair:
+        pairs = Table(title="per pair")
+        for column in ("backend", "pair", "EPE (px)", "ms"):
+            pairs.add_column(column, justify="left" if column in ("backend", "pair") else "right")
+        for row in result["rows"]:
+            pairs.add_row(row["backend"], row["sequence"], _fmt(row["epe"]), _fmt(row["ms"], 1))
+        console.print(pairs)
+    if json is not None:
+        console.print(f"wrote {write_json(json, result)}")
+
+
+@eval_app.command("detect")
+def detect_command(
+    path: Path = typer.Argument(..., help="DAVIS root, CDnet sequence (or category) folder, or the folder layout"),
+    format: Optional[str] = typer.Option(None, "--format", help="davis, cdnet or folder (default: detected)"),
+    detector: Optional[str] = typer.Option(None, "--detector", help="detector name (e.g. residual, baseline, knn, mog2)"),
+    flow: Optional[str] = typer.Option(None, "--flow", help="flow backend (see `flowavoid backends`)"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML config file (sections mirror the pipeline stages)"),
+    pipeline: Optional[str] = typer.Option(None, "--pipeline", help="built-in preset to start from: default or baseline"),
+    max_width: Optional[int] = typer.Option(None, "--max-width", help="process frames at most this wide (0 = native)"),
+    sets: Optional[list[str]] = typer.Option(None, "--set", help="any config field, e.g. --set detection.params.k_mad=3 (repeatable)"),
+    every: int = typer.Option(1, "--every", min=1, help="score every N-th annotated frame (the pipeline sees all)"),
+    sequences: Optional[str] = typer.Option(None, "--sequences", help="comma-separated sequences (default: all)"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=2, help="stop each sequence after N frames"),
+    json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
+) -> None:
+    """Moving-object detection quality of the configured pipeline on sequences with masks."""
+    import flowavoid.detection.background  # noqa: F401  registers mog2 / knn
+    from flowavoid.cli.app import build_overrides, make_pipeline
+    from flowavoid.evaluation.bench import write_json
+    from flowavoid.evaluation.detect import evaluate_detection
+    from flowavoid.evaluation.flow_eval import parse_names
+
+    overrides = build_overrides(flow=flow, detector=detector, max_width=max_width, sets=sets)
+    cfg = make_pipeline(config, pipeline, overrides).config  # built once here: config errors before any data is read
+    result = evaluate_detection(path, format, config=cfg, every=every, sequences=parse_names(sequences, "--sequences"),
+                                max_frames=max_frames)
+    table = Table(title=f"detection: pipeline {cfg.name} ({cfg.flow.name} + {cfg.detection.name}) on {path}")
+    columns = ("sequence", "J", "F", "precision", "recall", "fps")
+    for column in columns:
+        table.add_column(column, justify="left" if column == "sequence" else "right")
+    for row in result["rows"]:
+        table.add_row(*(_fmt(row[c]) if c != "fps" else _fmt(row[c], 1) for c in columns))
+    s = result["summary"]
+    table.add_row("[bold]all[/bold]", *(_fmt(s[c]) if c != "fps" else _fmt(s[c], 1) for c in columns[1:]))
+    console.print(table)
+    if json is not None:
+        console.print(f"wrote {write_json(json, result)}")
+
+
+def bench_command(
+    source: Optional[str] = typer.Argument(None, help="video file or image folder (default: the demo scene, as H.264 video)"),
+    size: str = typer.Option("640x480", "--size", help="frame size given to the pipelines, WIDTHxHEIGHT"),
+    frames: int = typer.Option(120, "--frames", min=2, help="frames per pass"),
+    pipelines: str = typer.Option("default,baseline", "--pipelines", help="comma-separated presets or TOML config files"),
+    repeats: int = typer.Option(3, "--repeats", min=1, help="rounds; each pipeline processes the clip once per round"),
+    threads: int = typer.Option(1, "--threads", min=1, help="OpenCV threads"),
+    json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
+) -> None:
+    """Frames per second of whole pipelines, side by side (alternating rounds, one thread)."""
+    from flowavoid.evaluation.bench import BENCH_STAGES, bench, parse_size, write_json
+
+    wh = parse_size(size)
+    result = bench(source, wh, frames, pipelines, repeats, threads=threads)
+    table = Table(title=f"pipeline speed at {wh[0]}x{wh[1]} on {source or 'the demo clip (H.264)'}, "
+                        f"{frames} frames x {repeats} rounds, {threads} thread(s)")
+    table.add_column("pipeline")
+    table.add_column("fps", justify="right")
+    table.add_column("ms per frame p50", justify="right")
+    table.add_column("ms per frame p99", justify="right")
+    for row in result["rows"]:
+        table.add_row(row["pipeline"], _fmt(row["fps"], 1), _fmt(row["ms_p50"], 2), _fmt(row["ms_p99"], 2))
+    console.print(table)
+    stages = Table(title="per stage, ms p50 / p99")
+    stages.add_column("stage")
+    for row in result["rows"]:
+        stages.add_column(row["pipeline"], justify="right")
+    for stage in BENCH_STAGES:
+        stages.add_row(stage, *(f"{_fmt(row['stages'][stage]['ms_p50'], 2)} / {_fmt(row['stages'][stage]['ms_p99'], 2)}"
+                                for row in result["rows"]))
+    console.print(stages)
+    ratio = result["ratio_default_vs_baseline"]
+    if ratio is not None:
+        console.print(f"default is {ratio:.2f}x the baseline's frame rate (same run, same machine)")
+    if json is not None:
+        console.print(f"wrote {write_json(json, result)}")
