@@ -188,7 +188,7 @@ def _detect_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) 
         s = r["result"].get("summary", {})
         per = {row["sequence"]: row for row in r["result"].get("rows", [])}
         extra = [_num(per.get(q, {}).get(metric)) for q in sequences] if len(sequences) > 1 else []
-        flow = "(none: image only)" if r.get("detector") in ("knn", "mog2") else r.get("flow", "?")
+        flow = "(none: image only)" if r.get("flow") is None else r["flow"]
         body.append([r["label"], flow, r.get("detector", "?"), _num(s.get(metric)), _num(s.get("precision")),
                      _num(s.get("recall")), _num(s.get("fps"), 1), *extra])
     lines += _table(header, body, ["l", "l", "l"] + ["r"] * (len(header) - 3)) + [""]

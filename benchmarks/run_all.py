@@ -70,11 +70,14 @@ def machine_info() -> dict[str, Any]:
 
 
 def _rel(path: Path) -> str:
-    """``path`` relative to the repository root when that reads better (commands run from there)."""
+    """``path`` relative to the repository root (commands run from there) when it lies inside it or
+    beside it (``../shared/data``); otherwise absolute."""
     try:
-        return os.path.relpath(path, REPO_ROOT)
+        rel = os.path.relpath(path, REPO_ROOT)
     except ValueError:  # another drive on Windows
         return str(path)
+    parts = Path(rel).parts
+    return rel if parts.count("..") <= 1 else str(Path(path).resolve())
 
 
 def _command(*parts: Any) -> str:
@@ -219,8 +222,11 @@ def run_detect(suite: Suite) -> None:
                 failures.append({"pipeline": label, "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"})
                 print(f"  {label}: FAILED {failures[-1]['error']}", flush=True)
                 continue
+            from flowavoid.detection.base import DETECTORS
+
+            image_only = getattr(DETECTORS.get(config.detection.name), "needs", "dense") == "image"
             runs.append({"label": label, "preset": preset, "detector": config.detection.name,
-                         "flow": config.flow.name, "result": result})
+                         "flow": None if image_only else config.flow.name, "result": result})
         suite.write(name, "detect", title, commands,
                     {"max_frames": max_frames, "every": 1, "wall_s": round(time.perf_counter() - t0, 1)},
                     {"runs": runs}, failures)

@@ -209,6 +209,11 @@ def results(tmp_path):
         {"label": "default", "preset": "default", "detector": "baseline", "flow": "dis_fast",
          "result": {"rows": [{"sequence": "dog", "J": 0.4, "F": None, "precision": 0.6, "recall": 0.3, "fps": 80.0}],
                     "summary": {**summary, "J": 0.4, "fps": 80.0}, "pipeline": "default", "format": "davis"}}]}))
+    cdnet_summary = {"J": None, "F": 0.8, "precision": 0.7, "recall": 0.9, "fps": 200.0}
+    write_json(res / "detect_cdnet_highway.json", _meta("detect_cdnet_highway", "detect", ["flowavoid eval detect x"], {
+        "runs": [{"label": "knn", "preset": "baseline", "detector": "knn", "flow": None,
+                  "result": {"rows": [{"sequence": "highway", **cdnet_summary}], "summary": cdnet_summary,
+                             "pipeline": "baseline", "format": "cdnet"}}]}))
     stages = {s: {"ms_p50": 1.0, "ms_p99": 2.0} for s in BENCH_STAGES}
     bench_cmd = "flowavoid bench --size 640x480 --frames 120 --pipelines default,baseline --repeats 3"
     write_json(res / "bench_640x480.json", _meta("bench_640x480", "bench", [bench_cmd], {
@@ -240,9 +245,10 @@ def test_report_has_every_table_with_its_command_machine_and_date(results, tmp_p
     assert text.index("| slowflow") < text.index("| fastflow") < text.index("| lk")  # dense by EPE, sparse last
     assert "bad \\| size" in text  # failures listed, table syntax kept
     assert "| default | dis_fast | baseline | 0.400 |" in text
+    assert "| knn | (none: image only) | knn | 0.800 | 0.700 | 0.900 | 200.0 |" in text
     assert "5.00x" in text
     assert "| threat | 0.500 | 2 |" in text and "| park | threat | 2 | 1 |" in text
-    for png in ("pareto_flow_middlebury.png", "pareto_detect_davis.png"):
+    for png in ("pareto_flow_middlebury.png", "pareto_detect_davis.png", "pareto_detect_cdnet_highway.png"):
         assert (img / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert f"(docs/img/{png})" in text
     # Deterministic: the same JSON gives the same report.
