@@ -175,3 +175,15 @@ def test_middlebury_sample_when_available(test_backends):
     out = evaluate_flow(root, "middlebury", [ZERO], sequences=["RubberWhale"])
     assert [r["sequence"] for r in out["rows"]] == ["RubberWhale"]
     assert 0.1 < out["rows"][0]["epe"] < 10  # zero flow: the mean true flow length, RubberWhale moves little
+
+
+def test_sintel_final_pass_when_available(test_backends):
+    from flowavoid.evaluation.data import require_data
+    from flowavoid.io.datasets import open_flow_dataset
+
+    root = require_data("sintel")
+    out = evaluate_flow(root, "sintel", [ZERO], pass_name="final", max_pairs=1)
+    assert [r["sequence"] for r in out["rows"]] == ["alley_1/frame_0001"]
+    pair = open_flow_dataset(root, "sintel", pass_name="final")[0]
+    expected = float(np.hypot(pair.flow[..., 0], pair.flow[..., 1])[pair.valid].mean())
+    assert out["rows"][0]["epe"] == pytest.approx(expected, abs=1e-4)  # zero flow: the mean true flow length
