@@ -113,7 +113,11 @@ def detect_command(
     cfg = make_pipeline(config, pipeline, overrides).config  # built once here: config errors before any data is read
     result = evaluate_detection(path, format, config=cfg, every=every, sequences=parse_names(sequences, "--sequences"),
                                 max_frames=max_frames)
-    table = Table(title=f"detection: pipeline {cfg.name} ({cfg.flow.name} + {cfg.detection.name}) on {path}")
+    from flowavoid.detection.base import DETECTORS
+
+    image_only = getattr(DETECTORS.get(cfg.detection.name), "needs", "dense") == "image"
+    stages = cfg.detection.name if image_only else f"{cfg.flow.name} + {cfg.detection.name}"
+    table = Table(title=f"detection: pipeline {cfg.name} ({stages}) on {path}")
     columns = ("sequence", "J", "F", "precision", "recall", "fps")
     for column in columns:
         table.add_column(column, justify="left" if column == "sequence" else "right")
