@@ -145,3 +145,42 @@ def test_robust_threshold_parts():
     assert thr == 1.0 and parts["mad_threshold"] < 1.0
     thr, parts = robust_threshold(score, k_mad=20, floor_px=0.1, use_otsu=False)
     assert thr == pytest.approx(parts["median"] + 20 * parts["mad"])
+
+
+def test_sparse_mode_finds_the_one_corner_cluster_moving_against_the_camera():
+    from flowavoid.detection.sparse import SparseResidualDetector
+    from flowavoid.types import SparseFlow
+
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(10, 310, (300, 2)).astype(np.float32)
+    pts[:, 1] = pts[:, 1] * 0.75
+    nxt = pts + np.array([3.0, -1.0], np.float32)  # camera pan
+    obj = rng.uniform(0, 1, (25, 2)).astype(np.float32) * 30 + np.array([200, 100], np.float32)
+    pts = np.vstack([pts, obj])
+    nxt = np.vstack([nxt, obj + np.array([-4.0, 2.0], np.float32)])
+    sp = SparseFlow(pts, nxt, np.ones(len(pts), bool), np.zeros(len(pts), np.float32))
+    ego = HomographyEgoMotion().estimate(sp, CAM)
+    f = Frame(np.zeros((H, W, 3), np.uint8))
+    dets = SparseResidualDetector().update(DetectorInput(f, f, CAM, sparse=sp, ego=ego))
+    assert len(dets) == 1
+    x0, y0, x1, y1 = dets.xyxy[0]
+    assert 195 <= x0 and x1 <= 235 and 95 <= y0 and y1 <= 135
+    np.testing.assert_allclose(dets.flow[0], [-7.0, 3.0], atol=0.5)
+    # The same corners, all following the camera: nothing moves.
+    still = SparseFlow(pts, pts + np.array([3.0, -1.0], np.float32), np.ones(len(pts), bool), np.zeros(len(pts), np.float32))
+    ego = HomographyEgoMotion().estimate(still, CAM)
+    assert len(SparseResidualDetector().update(DetectorInput(f, f, CAM, sparse=still, ego=ego))) == 0
+
+
+def test_an_exposure_step_does_not_hide_or_invent_motion():
+    """Frame t+1 is 40 % brighter (auto-exposure): the object is still found, nothing else is."""
+    flow = np.zeros((H, W, 2), np.float32)
+    flow[90:150, 120:180] = (4.0, 0.0)
+    f0, f1 = _synthetic_pair(flow, seed=9)
+    brighter = np.clip(f1.image.astype(np.float32) * 1.4 + 10, 0, 255).astype(np.uint8)
+    det = ResidualDetector()
+    dets = det.update(DetectorInput(f0, Frame(brighter, 1 / 30, 1), CAM, FlowField(flow), ego=EgoMotion.identity()))
+    assert len(dets) == 1
+    assert box_iou(dets.xyxy, np.array([[120, 90, 179, 149]], np.float32))[0, 0] > 0.6
+    # The background's photometric evidence stays near zero despite the step.
+    assert np.abs(det.debug["photometric"][10:60, 10:60]).max() < 2.0

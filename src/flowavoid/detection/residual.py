@@ -89,11 +89,20 @@ def residual_score(flow: np.ndarray, ego: EgoMotion | None) -> tuple[np.ndarray,
 
 
 def robust_threshold(score: np.ndarray, *, k_mad: float, floor_px: float, use_otsu: bool,
-                     sample_step: int = 2) -> tuple[float, dict[str, float]]:
-    """``max(floor, median + k * MAD, Otsu)`` of ``score`` (sampled every ``sample_step`` px)."""
+                     sample_step: int = 2, quiet: np.ndarray | None = None) -> tuple[float, dict[str, float]]:
+    """``max(floor, median + k * MAD, Otsu)`` of ``score`` (sampled every ``sample_step`` px).
+
+    ``quiet`` (bool, same shape) restricts the statistics to pixels known to be background
+    (for example those the background motion explains photometrically), so that flow bleeding
+    around large movers does not inflate the noise estimate.
+    """
     import cv2
 
     sample = score[::sample_step, ::sample_step]
+    if quiet is not None:
+        q = quiet[::sample_step, ::sample_step]
+        if np.count_nonzero(q) >= 0.1 * q.size:
+            sample = sample[q]
     med = float(np.median(sample))
     mad = float(np.median(np.abs(sample - med))) * 1.4826
     parts = {"median": med, "mad": mad, "floor": floor_px, "mad_threshold": med + k_mad * mad}
@@ -156,22 +165,23 @@ class ResidualDetector(Detector):
 
     class Settings(Settings):
         blur_sigma_frac: float = Field(0.004, ge=0, le=0.05, description="Gaussian blur of the score, sigma as a fraction of the width")
-        k_mad: float = Field(4.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
-        floor_px: float = Field(1.0, ge=0, description="threshold never below this many pixels per frame")
-        otsu: bool = Field(True, description="threshold at least Otsu's split of the score")
+        k_mad: float = Field(2.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
+        floor_px: float = Field(0.4, ge=0, description="threshold never below this many pixels per frame")
+        otsu: bool = Field(False, description="threshold at least Otsu's split of the score")
         noise_memory: float = Field(0.0, ge=0, lt=1, description="per-pixel residual noise model (carried with the camera motion); EMA memory per frame, 0 = off")
         noise_k: float = Field(3.0, ge=0, description="a pixel is moving when its score exceeds noise_k times its own noise level")
         photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
         photometric_margin: float = Field(2.0, ge=0, description="gray levels by which the background hypothesis must be worse")
         photometric_window_frac: float = Field(0.02, ge=0, le=0.2, description="window over which photometric errors are averaged, fraction of the width")
+        quiet_statistics: bool = Field(True, description="estimate the residual noise only where the background motion explains the image")
         fill_holes: bool = Field(True, description="fill holes inside detected components (uniform object interiors)")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
         morph_frac: float = Field(0.0125, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
         min_area_frac: float = Field(0.002, ge=0, le=1, description="smallest detection, fraction of the frame area")
         keep_frac: float = Field(0.2, ge=0, le=1, description="drop components smaller than this fraction of the largest")
         split_motions: bool = Field(True, description="split components whose residual flow is bimodal (k-means on position + flow)")
-        split_min_separation_px: float = Field(1.5, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
-        color: bool = Field(True, description="complete masks from a colour model seeded by motion")
+        split_min_separation_px: float = Field(3.0, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
+        color: bool = Field(False, description="complete masks from a colour model seeded by motion")
         color_bins: Literal[4, 8, 16] = Field(8, description="Lab histogram bins per channel")
         color_memory: float = Field(0.7, ge=0, lt=1, description="colour model memory per frame (temporal integration)")
         color_weight: float = Field(0.5, ge=0, le=1, description="weight of colour against motion in the mask score")
@@ -221,15 +231,18 @@ class ResidualDetector(Detector):
         if sigma > 0.3:
             score = cv2.GaussianBlur(score, (0, 0), sigma)
         debug["score"] = score
-        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu)
+        evidence = None
+        if s.photometric and residual is not None:
+            evidence = self._photometric(inp, flow, residual, h, w)
+            debug["photometric"] = evidence
+        quiet = evidence <= s.photometric_margin if (evidence is not None and s.quiet_statistics) else None
+        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu, quiet=quiet)
         debug.update(parts)
         if s.noise_memory > 0:
             fg = self._noise_test(score, thr, ego, h, w)
         else:
             fg = (score > thr).astype(np.uint8)
-        if s.photometric and residual is not None:
-            evidence = self._photometric(inp, flow, residual, h, w)
-            debug["photometric"] = evidence
+        if evidence is not None:
             fg &= (evidence > s.photometric_margin).astype(np.uint8)
         frac = float(fg.mean())
         debug["foreground_frac"] = frac
@@ -271,6 +284,12 @@ class ResidualDetector(Detector):
 
         g0 = inp.frame.gray.astype(np.float32)
         g1 = inp.next_frame.gray.astype(np.float32)
+        # A global gain / offset change (auto-exposure, flicker) explains nothing about motion:
+        # match the next frame's brightness mean and spread to this one's first.
+        m0, s0 = cv2.meanStdDev(g0)
+        m1, s1 = cv2.meanStdDev(g1)
+        gain = float(s0[0, 0]) / max(float(s1[0, 0]), 1e-3)
+        g1 = g1 * gain + (float(m0[0, 0]) - gain * float(m1[0, 0]))
         gx, gy = _grid(h, w)
         own = cv2.remap(g1, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         bgf = flow - residual
