@@ -63,6 +63,9 @@ def test_invalid_toml_and_missing_file(tmp_path):
 def test_changing_a_stage_name_drops_the_old_params():
     merged = merge_config({"flow": {"name": "dis", "params": {"preset": "medium"}}}, {"flow": {"name": "farneback"}})
     assert merged == {"flow": {"name": "farneback"}}
+    swapped = merge_config({"flow": {"name": "dis", "params": {"preset": "medium"}}},
+                           {"flow": {"name": "farneback", "params": {"levels": 4}}})
+    assert swapped == {"flow": {"name": "farneback", "params": {"levels": 4}}}
     kept = merge_config({"flow": {"name": "dis", "params": {"preset": "medium"}}}, {"flow": {"params": {"finest_scale": 1}}})
     assert kept["flow"]["params"] == {"preset": "medium", "finest_scale": 1}
 

@@ -160,15 +160,9 @@ def test_bench_command_rejects_too_few_frames_before_running():
     assert "--frames" in result.output
 
 
-def test_main_prints_one_line_and_exits_2_once_mounted(shift_data, monkeypatch, capsys):
-    pytest.importorskip("click", reason="flowavoid.cli.main imports click, which this typer no longer installs")
-    import flowavoid.cli.app as app_module
+def test_main_prints_one_line_and_exits_2(shift_data, capsys):
     from flowavoid.cli import main
 
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-    app.add_typer(eval_app, name="eval")
-    app.command("bench")(bench_command)
-    monkeypatch.setattr(app_module, "app", app)
     code = main(["eval", "flow", str(shift_data / "nowhere"), "--format", "folder"])
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()

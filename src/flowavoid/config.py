@@ -130,14 +130,14 @@ def preset_names() -> list[str]:
 def merge_config(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
     """Deep-merge ``override`` into a copy of ``base``.
 
-    When an override changes a stage's ``name`` without giving ``params``, the old component's
-    params are dropped (they belong to the other component).
+    When an override changes a stage's ``name``, the old component's params are dropped (they
+    belong to the other component); only the override's own params apply.
     """
     out = copy.deepcopy(dict(base))
     for key, value in override.items():
         if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
             old = out[key]
-            if "name" in value and value["name"] != old.get("name") and "params" not in value:
+            if "name" in value and value["name"] != old.get("name"):
                 old = {k: v for k, v in old.items() if k != "params"}
             out[key] = merge_config(old, value)
         else:

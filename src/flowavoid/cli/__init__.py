@@ -13,10 +13,27 @@ from collections.abc import Sequence
 __all__ = ["main"]
 
 
+class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """Writes to whatever ``sys.stderr`` is at the time (tests and callers may replace it)."""
+
+    @property  # type: ignore[override]
+    def stream(self):  # type: ignore[no-untyped-def]
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:  # type: ignore[no-untyped-def]
+        pass
+
+
 def _setup_logging(debug: bool) -> None:
     root = logging.getLogger("flowavoid")
+    if not debug:
+        # OpenCV prints its own lines for every unreadable image; we report those frames ourselves.
+        import cv2
+
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     if not any(getattr(h, "_flowavoid", False) for h in root.handlers):
-        handler = logging.StreamHandler(sys.stderr)
+        handler = _StderrHandler()
         handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s" if not debug else
                                                "%(asctime)s %(name)s %(levelname)s: %(message)s"))
         handler._flowavoid = True  # type: ignore[attr-defined]
@@ -26,7 +43,7 @@ def _setup_logging(debug: bool) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI with ``argv`` (default ``sys.argv[1:]``); return the exit code."""
-    import click
+    import typer
 
     from flowavoid.errors import FlowavoidError
 
@@ -38,14 +55,18 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         result = app(args=args, prog_name="flowavoid", standalone_mode=False)
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         return int(exc.exit_code)
-    except click.ClickException as exc:
-        exc.show()
-        return 2
-    except click.exceptions.Abort:
+    except typer.Abort:
         print("aborted", file=sys.stderr)
         return 130
+    except typer.TyperException as exc:  # usage errors: unknown option, bad parameter type
+        show = getattr(exc, "show", None)
+        if callable(show):
+            show()
+        else:
+            print(f"error: {exc}", file=sys.stderr)
+        return int(getattr(exc, "exit_code", 2) or 2)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -191,6 +191,14 @@ def backends(
         console.print(table)
 
 
+def _mount() -> None:
+    """Sub-commands that live with their stage (imported here; each imports its heavy parts lazily)."""
+    from flowavoid.evaluation.cli import bench_command, eval_app
+
+    app.add_typer(eval_app, name="eval", help="Score flow backends and whole pipelines on benchmark data.")
+    app.command("bench", help="Frames per second and per-stage milliseconds, default vs baseline.")(bench_command)
+
+
 def _registries() -> dict[str, Any]:
     from flowavoid.avoidance.base import PLANNERS
     from flowavoid.detection.base import DETECTORS
@@ -220,3 +228,6 @@ def _print_run(summary: dict[str, Any]) -> None:
         console.print("commands: " + ", ".join(f"{k} {v}" for k, v in sorted(summary["commands"].items())))
     for kind, path in summary["outputs"].items():
         console.print(f"{kind:>8}: {path}")
+
+
+_mount()
