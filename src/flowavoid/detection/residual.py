@@ -177,6 +177,8 @@ class ResidualDetector(Detector):
         background_memory: float = Field(0.95, ge=0, lt=1, description="background image memory per frame")
         background_k: float = Field(4.0, gt=0, description="a pixel differs from the background by more than k robust standard deviations")
         background_min_gray: float = Field(12.0, ge=0, description="... and by at least this many gray levels")
+        background_static_px: float = Field(0.5, ge=0, description="the camera counts as static while its motion moves no image corner further than this")
+        background_warmup_frames: int = Field(10, ge=1, description="static frames before the background image is used")
         quiet_statistics: bool = Field(True, description="estimate the residual noise only where the background motion explains the image")
         fill_holes: bool = Field(True, description="fill holes inside detected components (uniform object interiors)")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
@@ -206,11 +208,13 @@ class ResidualDetector(Detector):
         self._prev_flow: np.ndarray | None = None
         self._noise: np.ndarray | None = None
         self._bg: np.ndarray | None = None
+        self._bg_frames = 0
         self.debug: dict = {}
 
     def reset(self) -> None:
         self._noise = None
         self._bg = None
+        self._bg_frames = 0
         self._colors.reset()
         self._prev_prob = None
         self._prev_flow = None
@@ -252,6 +256,7 @@ class ResidualDetector(Detector):
             fg &= (evidence > s.photometric_margin).astype(np.uint8)
         if s.background_model != "off":
             fg = self._background(inp, ego, fg, h, w)
+            debug["camera_static"] = self._bg is not None
         frac = float(fg.mean())
         debug["foreground_frac"] = frac
         if frac > s.max_foreground_frac:
@@ -308,15 +313,27 @@ class ResidualDetector(Detector):
         return e_bg - e_own
 
     def _background(self, inp: DetectorInput, ego: EgoMotion | None, fg: np.ndarray, h: int, w: int) -> np.ndarray:
-        """Combine the flow evidence with a motion-compensated background image of the scene."""
+        """Refine the flow evidence with a background image while the camera holds still.
+
+        A hovering drone is a static camera, where the classic background image is the most
+        precise evidence there is: the flow's blobs are cut to the pixels that differ from it.
+        The model lives only while the camera is static (the ego-motion moves no image corner
+        by more than ``background_static_px``); any camera motion discards it.
+        """
         import cv2
 
         s = self.settings
         g0 = inp.frame.gray.astype(np.float32)
+        static = ego is not None and ego.valid and _max_corner_motion(ego, w, h) < s.background_static_px
+        if not static:
+            self._bg = None
+            self._bg_frames = 0
+            return fg
         if self._bg is None or self._bg.shape != (h, w):
             self._bg = g0.copy()
-            out = fg
-        else:
+            self._bg_frames = 0
+        out = fg
+        if self._bg_frames >= s.background_warmup_frames:
             m0, s0 = cv2.meanStdDev(g0)
             mb, sb = cv2.meanStdDev(self._bg)
             gain = float(s0[0, 0]) / max(float(sb[0, 0]), 1e-3)
@@ -327,19 +344,16 @@ class ResidualDetector(Detector):
             sigma = 1.4826 * float(np.median(np.abs(sample - med)))
             differs = (diff > max(s.background_min_gray, med + s.background_k * sigma)).astype(np.uint8)
             self.debug["background_diff"] = diff
+            k = max(3, int(round(0.01 * w)) | 1)
             if s.background_model == "and":
-                k = max(3, int(round(0.01 * w)) | 1)
                 out = fg & cv2.dilate(differs, np.ones((k, k), np.uint8))
             else:
                 out = fg | cv2.morphologyEx(differs, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        # Learn the background where nothing moves, then carry it into the next frame's pixels.
-        m = s.background_memory
+        # Learn the background where nothing moves.
+        m = s.background_memory if self._bg_frames >= s.background_warmup_frames else 0.5
         quiet = cv2.dilate(out, np.ones((5, 5), np.uint8)) == 0
         self._bg = np.where(quiet, m * self._bg + (1 - m) * g0, self._bg).astype(np.float32)
-        if ego is not None and ego.valid and ego.matrix is not None and ego.model == "homography":
-            self._bg = cv2.warpPerspective(self._bg, ego.matrix, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        elif ego is not None and ego.model == "essential":
-            self._bg = inp.next_frame.gray.astype(np.float32)  # parallax: no image-wide warp; start over
+        self._bg_frames += 1
         return out
 
     def _noise_test(self, score: np.ndarray, thr: float, ego: EgoMotion | None, h: int, w: int) -> np.ndarray:
@@ -533,6 +547,19 @@ def _carry(prob: np.ndarray, flow: np.ndarray) -> np.ndarray:
     h, w = prob.shape
     gx, gy = _grid(h, w)
     return cv2.remap(prob, gx - flow[..., 0], gy - flow[..., 1], cv2.INTER_LINEAR, borderValue=0)
+
+
+def _max_corner_motion(ego: EgoMotion, w: int, h: int) -> float:
+    """How far the ego-motion moves the image corners, in pixels (0 for the identity)."""
+    if ego.matrix is None:
+        return 0.0
+    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], np.float64).T
+    moved = ego.matrix @ corners
+    moved = moved[:2] / moved[2]
+    d = np.hypot(*(moved - corners[:2]))
+    if ego.model == "essential" and ego.foe is not None:
+        return float("inf")  # translating: not a static camera
+    return float(d.max())
 
 
 def _fill_holes(labels: np.ndarray) -> np.ndarray:
