@@ -1,0 +1,329 @@
+"""``SimEnv``: the simulator behind the shared :class:`~flowavoid.vehicles.base.Vehicle` interface.
+
+::
+
+    with SimEnv(scenario="park", fps=15) as env:
+        obs = env.reset(seed=0)
+        while True:
+            result = env.step(Command(forward_mps=1.0, label=CommandLabel.FORWARD))
+            truth = result.observation.info["truth"]        # this frame's FrameTruth
+            flow = result.observation.info["flow_truth"]    # FlowTruth from the previous frame to this one
+            if result.terminated or result.truncated:
+                break
+
+Each :meth:`step` advances the simulated clock by ``1 / fps`` seconds: the drone responds to the
+command (first-order, with limits), moving objects follow their scripts, the path in between
+is checked for contact in small sub-steps, and the new frame is rendered.  The optical flow
+*into* the new frame (from the previous one) is only known once the new frame exists, so each
+observation carries the flow of the frame pair that ends at it; ``reset`` has none.
+
+``observation.info`` (and, without the arrays, ``StepResult.info``) holds:
+``truth`` (:class:`~flowavoid.sim.truth.FrameTruth`), ``flow_truth``
+(:class:`~flowavoid.sim.truth.FlowTruth` or None), ``collided`` (bool), ``collided_with``
+(object name, ``"ground"`` or None), ``goal_reached``, ``clearance_m`` (now),
+``min_clearance_m`` (so far this episode), ``progress`` (0..1 along the course), ``time_s``,
+``scenario`` and ``seed``.  An episode is *terminated* by a collision or by reaching the goal,
+*truncated* at ``max_time_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from flowavoid.errors import ConfigError, EnvironmentStateError
+from flowavoid.settings import Settings
+from flowavoid.sim.camera import camera_rotation, pixel_rays
+from flowavoid.sim.drone import DroneKinematics, DroneLimits, DroneState
+from flowavoid.sim.scene import RenderOutput, Scene
+from flowavoid.sim.spec import SceneSpec
+from flowavoid.sim.truth import FlowTruth, FrameTruth, ObjectTruth, compute_flow, object_boxes
+from flowavoid.types import CameraModel, Command, Frame, Telemetry
+from flowavoid.vehicles.base import Observation, StepResult, Vehicle
+
+__all__ = ["SimEnv"]
+
+_SWEEP_STEP_M = 0.04  # contact checks at most this far apart along the relative path
+_MAX_SUBSTEPS = 64
+_VEL_DT_S = 1e-3
+
+
+class SimEnv(Vehicle):
+    """A simulated drone in a textured PyBullet scene, with exact ground truth."""
+
+    summary = "simulated drone in a PyBullet scenario (TinyRenderer, headless) with exact ground truth"
+    real = False
+
+    class Settings(Settings):
+        scenario: str = Field("park", description="Scenario name (see `flowavoid sim list`)")
+        scenario_settings: dict[str, Any] = Field(default_factory=dict, description="Settings of the scenario")
+        seed: int = Field(0, ge=0, description="Seed of the first reset(seed=None); later ones count up")
+        width: int = Field(320, ge=16, le=4096, description="Image width in pixels")
+        height: int = Field(240, ge=16, le=4096, description="Image height in pixels")
+        hfov_deg: float = Field(82.6, ge=10.0, le=170.0, description="Horizontal field of view (Tello: 82.6)")
+        camera_pitch_deg: float = Field(0.0, ge=-60.0, le=60.0, description="Camera tilt, negative looks down")
+        fps: float = Field(15.0, gt=0.0, le=240.0, description="Frames per second; one step lasts 1/fps")
+        max_time_s: float = Field(60.0, gt=0.0, description="Episode time limit (truncation)")
+        max_speed_mps: float = Field(3.0, gt=0.0, description="Horizontal speed limit")
+        max_vertical_mps: float = Field(1.0, gt=0.0, description="Vertical speed limit")
+        max_yaw_rate_dps: float = Field(100.0, gt=0.0, description="Yaw rate limit")
+        velocity_tau_s: float = Field(0.35, ge=0.0, description="Velocity response time constant")
+        yaw_tau_s: float = Field(0.2, ge=0.0, description="Yaw-rate response time constant")
+        max_altitude_m: float = Field(10.0, gt=0.0, description="Ceiling")
+        drone_radius_m: float = Field(0.15, gt=0.0, le=2.0, description="Collision sphere radius")
+        flow_truth: bool = Field(True, description="Compute the exact optical flow every step")
+        near_m: float = Field(0.05, gt=0.0, description="Near clipping plane")
+        far_m: float = Field(150.0, gt=1.0, description="Far clipping plane")
+        texture_size: int = Field(256, ge=16, le=2048, description="Texels per texture tile (power of two)")
+
+    def __init__(self, settings: Any = None, **overrides: Any) -> None:
+        super().__init__(settings, **overrides)
+        s = self.settings
+        self.camera = CameraModel(s.width, s.height, s.hfov_deg)
+        self.dt_s = 1.0 / s.fps
+        self.kinematics = DroneKinematics(DroneLimits(
+            max_speed_mps=s.max_speed_mps, max_vertical_mps=s.max_vertical_mps, max_yaw_rate_dps=s.max_yaw_rate_dps,
+            velocity_tau_s=s.velocity_tau_s, yaw_tau_s=s.yaw_tau_s, max_altitude_m=s.max_altitude_m,
+            radius_m=s.drone_radius_m))
+        from flowavoid.sim.scenarios import SCENARIOS
+
+        self._scenario = SCENARIOS.create(s.scenario, s.scenario_settings)  # fails early on a bad name
+        self._rays = pixel_rays(self.camera)
+        self._scene: Scene | None = None
+        self._spec: SceneSpec | None = None
+        self._next_seed = s.seed
+        self._seed = s.seed
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def scene(self) -> Scene:
+        if self._scene is None:
+            raise ConfigError("SimEnv.scene: call reset() first")
+        return self._scene
+
+    @property
+    def spec(self) -> SceneSpec:
+        """The current episode's scene description."""
+        if self._spec is None:
+            raise ConfigError("SimEnv.spec: call reset() first")
+        return self._spec
+
+    @property
+    def state(self) -> DroneState:
+        """The drone's current state."""
+        return self._drone
+
+    @property
+    def seed(self) -> int:
+        return self._seed
+
+    # ------------------------------------------------------------------ lifecycle
+    def _reset(self, seed: int | None) -> Observation:
+        if seed is None:
+            seed = self._next_seed
+        if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+            raise ConfigError(f"SimEnv.reset: expected a seed >= 0 or None, got {seed!r}", key="seed")
+        self._seed = int(seed)
+        self._next_seed = self._seed + 1
+        spec = self._scenario.build(self._seed)
+        if self._scene is not None:
+            self._scene.close()
+            self._scene = None
+        s = self.settings
+        self._scene = Scene(spec, self.camera, near_m=s.near_m, far_m=s.far_m, texture_size=s.texture_size)
+        self._spec = spec
+        self._drone = DroneState(np.asarray(spec.start_m, np.float64), spec.start_heading_rad)
+        self._index = 0
+        self._collided_with: str | None = None
+        self._scene.set_time(0.0)
+        self._render = self._scene.render(*self._camera_pose(self._drone))
+        truth = self._frame_truth(self._render, self._drone)
+        self._min_clearance = self._clearance(truth)
+        return self._observation(truth, None)
+
+    def _close(self) -> None:
+        if self._scene is not None:
+            self._scene.close()
+            self._scene = None
+
+    def _step(self, command: Command) -> StepResult:
+        scene = self.scene
+        if self._collided_with is not None:
+            raise EnvironmentStateError(f"SimEnv.step: the drone crashed into {self._collided_with}; call reset()")
+        prev = self._drone
+        new = self.kinematics.step(prev, command, self.dt_s)
+        new, hit, sweep_min, poses = self._sweep(prev, new)
+        scene.set_time(new.time_s)
+        render = scene.render(*self._camera_pose(new))
+        flow = None
+        if self.settings.flow_truth:
+            flow = self._flow(self._render, prev, self._poses_now, render, new, poses)
+        self._drone = new
+        self._render = render
+        self._index += 1
+        truth = self._frame_truth(render, new, poses)
+        self._min_clearance = min(self._min_clearance, sweep_min, self._clearance(truth))
+        self._collided_with = hit
+        obs = self._observation(truth, flow)
+        goal = bool(obs.info["goal_reached"])
+        terminated = hit is not None or goal
+        truncated = (not terminated) and new.time_s >= self.settings.max_time_s - 1e-9
+        info = {k: v for k, v in obs.info.items() if k not in ("truth", "flow_truth")}
+        return StepResult(obs, terminated=terminated, truncated=truncated, info=info)
+
+    # ------------------------------------------------------------------ internals
+    def _camera_pose(self, state: DroneState) -> tuple[np.ndarray, np.ndarray]:
+        return (camera_rotation(state.heading_rad, math.radians(self.settings.camera_pitch_deg)),
+                np.asarray(state.position_m, np.float64))
+
+    def _poses_around(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Part poses at ``times`` followed by ``times[-1] -/+ dt`` (for velocities): ``(P, K + 2, ...)``."""
+        t = float(times[-1])
+        return self.scene.part_poses(np.concatenate([times, [t - _VEL_DT_S, t + _VEL_DT_S]]))
+
+    def _sweep(self, prev: DroneState, new: DroneState
+               ) -> tuple[DroneState, str | None, float, tuple[np.ndarray, np.ndarray]]:
+        """Check the path from ``prev`` to ``new`` for contact; stop at the first one.
+
+        Returns the (possibly shortened) new state, what was hit (or None), the smallest
+        clearance along the path, and the part poses at the new state's time and ``-/+ dt``
+        (``(P, 3, ...)``).
+        """
+        scene = self.scene
+        radius = self.kinematics.limits.radius_m
+        t0, t1 = prev.time_s, new.time_s
+        p0, p1 = np.asarray(prev.position_m), np.asarray(new.position_m)
+        # How far things can move relative to each other in this step, from the speeds at t0.
+        reach = float(np.linalg.norm(p1 - p0)) + self._max_part_speed * (t1 - t0) * 1.5
+        k = int(np.clip(math.ceil(reach / _SWEEP_STEP_M), 1, _MAX_SUBSTEPS))
+        fractions = np.arange(1, k + 1) / k
+        times = t0 + fractions * (t1 - t0)
+        points = p0 + fractions[:, None] * (p1 - p0)
+        ground = points[:, 2] - radius
+        rot, pos = self._poses_around(times)
+        if scene.n_parts:
+            dist = scene.shapes.distance(rot[:, :k], pos[:, :k], points) - radius  # (P, K)
+            per_step = dist.min(axis=0)
+        else:
+            dist = np.zeros((0, k))
+            per_step = np.full(k, np.inf)
+        contact = np.flatnonzero((per_step <= 0.0) | (ground <= 0.0))
+        if contact.size == 0:
+            return new, None, float(per_step.min()), (rot[:, k - 1:], pos[:, k - 1:])
+        j = int(contact[0])
+        if ground[j] <= 0.0 and not (per_step[j] <= 0.0 and dist[:, j].min() <= ground[j]):
+            what = "ground"
+        else:
+            part = int(np.argmin(dist[:, j]))
+            what = scene.spec.objects[scene.parts[part][0]].name
+        f = fractions[j]
+        state = DroneState(p0 + f * (p1 - p0), prev.heading_rad + f * _angle_diff(new.heading_rad, prev.heading_rad),
+                           np.zeros(3), 0.0, float(times[j]))
+        return state, what, float(per_step[: j + 1].min()), self._poses_around(np.array([state.time_s]))
+
+    def _flow(self, r0: RenderOutput, s0: DroneState, poses0: tuple[np.ndarray, np.ndarray], r1: RenderOutput,
+              s1: DroneState, poses1: tuple[np.ndarray, np.ndarray]) -> FlowTruth:
+        scene = self.scene
+        motion: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        (rot0, pos0), (rot1, pos1) = poses0, poses1
+        for i in scene.moving_parts:
+            rm = rot1[i, 0] @ rot0[i, 0].T
+            motion[int(i)] = (rm, pos1[i, 0] - rm @ pos0[i, 0])
+        return compute_flow(r0.depth_m, r0.part, self._camera_pose(s0), self._camera_pose(s1), r1.depth_m, r1.part,
+                            self.camera, self._rays, part_motion=motion, changed_parts=r1.lod_changed,
+                            from_index=self._index, to_index=self._index + 1)
+
+    def _frame_truth(self, render: RenderOutput, state: DroneState,
+                     poses: tuple[np.ndarray, np.ndarray] | None = None) -> FrameTruth:
+        """Truth of the frame just rendered; ``poses``: part poses at ``t``, ``t - dt``, ``t + dt``."""
+        scene = self.scene
+        spec = scene.spec
+        t = state.time_s
+        radius = self.kinematics.limits.radius_m
+        drone_pos = np.asarray(state.position_m, np.float64)
+        drone_vel = state.velocity_world_mps
+        seg = scene.object_ids(render.part)
+        labels = self._moving_label_lut()[seg + 1]
+        n = len(spec.objects)
+        boxes, counts = object_boxes(seg, n)
+        objects: list[ObjectTruth] = []
+        if poses is None:
+            poses = self._poses_around(np.array([t]))
+        rot, pos = poses
+        self._poses_now = (rot[:, :1], pos[:, :1])
+        if n:
+            part_vel = (pos[:, 2] - pos[:, 1]) / (2 * _VEL_DT_S)
+            self._max_part_speed = float(np.max(np.linalg.norm(part_vel, axis=1))) if part_vel.size else 0.0
+            dist = scene.shapes.distance(rot[:, 0], pos[:, 0], drone_pos) - radius
+            rel = drone_vel[None, :] - part_vel
+            speed = np.linalg.norm(rel, axis=1)
+            ttc = np.full(scene.n_parts, np.inf)
+            moving = speed > 1e-6
+            if moving.any():
+                direction = np.where(moving[:, None], rel / np.maximum(speed, 1e-12)[:, None], np.array([1.0, 0.0, 0.0]))
+                hit = scene.shapes.ray_cast(rot[:, 0], pos[:, 0], np.broadcast_to(drone_pos, (scene.n_parts, 3)),
+                                            direction, inflate_m=radius, max_range_m=self.settings.far_m)
+                ttc = np.where(moving, hit / np.maximum(speed, 1e-12), np.inf)
+            ttc = np.where(dist <= 0.0, 0.0, ttc)
+            first = scene.object_first_part
+            obj_dist = np.minimum.reduceat(dist, first)
+            obj_ttc = np.minimum.reduceat(ttc, first)
+            opos, ovel = scene.object_states(t)
+            label_of = self._label_of
+            for k, obj in enumerate(spec.objects):
+                objects.append(ObjectTruth(
+                    object_id=k + 1, name=obj.name, kind=obj.kind, moving=obj.moving, label=label_of[k],
+                    box=boxes[k], pixels=int(counts[k]), distance_m=float(obj_dist[k]), ttc_s=float(obj_ttc[k]),
+                    position_m=tuple(float(v) for v in opos[k]), velocity_mps=tuple(float(v) for v in ovel[k])))
+        else:
+            self._max_part_speed = 0.0
+        rot_wc, cam_pos = self._camera_pose(state)
+        return FrameTruth(index=self._index, timestamp_s=float(t), camera=self.camera, camera_position_m=cam_pos,
+                          camera_rotation=rot_wc, depth_m=render.depth_m, segmentation=seg, moving_labels=labels,
+                          objects=tuple(objects), drone_position_m=drone_pos.copy(), drone_velocity_mps=drone_vel)
+
+    def _moving_label_lut(self) -> np.ndarray:
+        """Instance label by object id + 1 (sky, ground, objects...): 1..254 for moving objects."""
+        spec = self.scene.spec
+        if getattr(self, "_lut_spec", None) is not spec:
+            label_of = [0] * len(spec.objects)
+            next_label = 1
+            for k, obj in enumerate(spec.objects):
+                if obj.moving and next_label <= 254:
+                    label_of[k] = next_label
+                    next_label += 1
+            self._label_of = label_of
+            self._label_lut = np.asarray([0, 0] + label_of, np.uint8)
+            self._lut_spec = spec
+        return self._label_lut
+
+    @staticmethod
+    def _clearance(truth: FrameTruth) -> float:
+        return min((o.distance_m for o in truth.objects), default=math.inf)
+
+    def _observation(self, truth: FrameTruth, flow: FlowTruth | None) -> Observation:
+        state = self._drone
+        spec = self.spec
+        v = state.velocity_body_mps
+        telemetry = Telemetry(
+            timestamp_s=float(state.time_s), battery_pct=100.0, height_m=float(state.position_m[2]), roll_deg=0.0,
+            pitch_deg=0.0, yaw_deg=state.yaw_deg, forward_mps=float(v[0]), lateral_mps=float(v[1]),
+            vertical_mps=float(v[2]), position_m=tuple(float(x) for x in state.position_m), armed=True, flying=True,
+            mode="sim")
+        frame = Frame(self._render.image, float(state.time_s), self._index)
+        info = {
+            "truth": truth, "flow_truth": flow, "collided": self._collided_with is not None,
+            "collided_with": self._collided_with, "goal_reached": spec.goal_reached(state.position_m),
+            "clearance_m": self._clearance(truth), "min_clearance_m": self._min_clearance,
+            "progress": spec.progress(state.position_m), "time_s": float(state.time_s),
+            "scenario": spec.name, "seed": spec.seed,
+        }
+        return Observation(frame=frame, telemetry=telemetry, frame_age_s=0.0, info=info)
+
+
+def _angle_diff(a: float, b: float) -> float:
+    """``a - b`` wrapped to ``(-pi, pi]``."""
+    return (a - b + math.pi) % (2.0 * math.pi) - math.pi
