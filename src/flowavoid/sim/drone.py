@@ -4,8 +4,8 @@ first-order response and limits.
 A real quadrotor's velocity controller tracks a commanded velocity with a lag; modelled here
 as ``v' = (v_cmd - v) / tau`` per axis, integrated exactly over each step
 (``v(t + dt) = v_cmd + (v(t) - v_cmd) exp(-dt / tau)``), with the command first clipped to the
-limits (horizontal speed, vertical speed, yaw rate).  Positions integrate the average of the
-velocities at both ends of the step along the average heading.
+limits (horizontal speed, vertical speed, yaw rate).  Positions integrate that response exactly
+in the body frame and rotate it along the step's mean heading.
 
 Body frame: forward, right, up; yaw rate positive turning right (clockwise seen from above),
 as :class:`~flowavoid.types.Command` defines.  Internally the heading is counter-clockwise
@@ -133,10 +133,14 @@ class DroneKinematics:
         v_old = np.asarray(state.velocity_body_mps, np.float64)
         v_new = v_old + a_v * (v_cmd - v_old)
         yaw_new = state.yaw_rate_dps + a_y * (yaw_cmd - state.yaw_rate_dps)
+        # Exact integrals of the first-order responses over the step:
+        # int v dt = v_cmd dt + (v_old - v_cmd) tau (1 - exp(-dt / tau)).
+        v_int = v_cmd * dt_s + (v_old - v_cmd) * lim.velocity_tau_s * a_v
+        yaw_int = yaw_cmd * dt_s + (state.yaw_rate_dps - yaw_cmd) * lim.yaw_tau_s * a_y
         # Heading grows counter-clockwise; a positive (rightward) yaw rate turns it clockwise.
-        heading_new = state.heading_rad - math.radians(0.5 * (state.yaw_rate_dps + yaw_new)) * dt_s
+        heading_new = state.heading_rad - math.radians(yaw_int)
         heading_mid = 0.5 * (state.heading_rad + heading_new)
-        displacement = body_to_world(0.5 * (v_old + v_new), heading_mid) * dt_s
+        displacement = body_to_world(v_int, heading_mid)
         position = np.asarray(state.position_m, np.float64) + displacement
         if position[2] > lim.max_altitude_m:
             position[2] = lim.max_altitude_m

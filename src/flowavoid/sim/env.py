@@ -22,13 +22,14 @@ observation carries the flow of the frame pair that ends at it; ``reset`` has no
 (:class:`~flowavoid.sim.truth.FlowTruth` or None), ``collided`` (bool), ``collided_with``
 (object name, ``"ground"`` or None), ``goal_reached``, ``clearance_m`` (now),
 ``min_clearance_m`` (so far this episode), ``progress`` (0..1 along the course), ``time_s``,
-``scenario`` and ``seed``.  An episode is *terminated* by a collision or by reaching the goal,
+``scenario``, ``seed`` and ``goal_m``.  An episode is *terminated* by a collision or by reaching the goal,
 *truncated* at ``max_time_s``.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -79,7 +80,10 @@ class SimEnv(Vehicle):
         far_m: float = Field(150.0, gt=1.0, description="Far clipping plane")
         texture_size: int = Field(256, ge=16, le=2048, description="Texels per texture tile (power of two)")
 
-    def __init__(self, settings: Any = None, **overrides: Any) -> None:
+    def __init__(self, settings: Any = None, *, scene_factory: Callable[[int], SceneSpec] | None = None,
+                 **overrides: Any) -> None:
+        """See the class and module docs; ``scene_factory(seed) -> SceneSpec`` replaces the named
+        scenario with a custom scene (tests, experiments)."""
         super().__init__(settings, **overrides)
         s = self.settings
         self.camera = CameraModel(s.width, s.height, s.hfov_deg)
@@ -90,7 +94,8 @@ class SimEnv(Vehicle):
             radius_m=s.drone_radius_m))
         from flowavoid.sim.scenarios import SCENARIOS
 
-        self._scenario = SCENARIOS.create(s.scenario, s.scenario_settings)  # fails early on a bad name
+        self._scene_factory = scene_factory
+        self._scenario = None if scene_factory is not None else SCENARIOS.create(s.scenario, s.scenario_settings)
         self._rays = pixel_rays(self.camera)
         self._scene: Scene | None = None
         self._spec: SceneSpec | None = None
@@ -128,7 +133,9 @@ class SimEnv(Vehicle):
             raise ConfigError(f"SimEnv.reset: expected a seed >= 0 or None, got {seed!r}", key="seed")
         self._seed = int(seed)
         self._next_seed = self._seed + 1
-        spec = self._scenario.build(self._seed)
+        spec = self._scene_factory(self._seed) if self._scene_factory is not None else self._scenario.build(self._seed)
+        if not isinstance(spec, SceneSpec):
+            raise ConfigError(f"SimEnv: scene_factory must return a SceneSpec, got {type(spec).__name__}")
         if self._scene is not None:
             self._scene.close()
             self._scene = None
@@ -319,7 +326,7 @@ class SimEnv(Vehicle):
             "collided_with": self._collided_with, "goal_reached": spec.goal_reached(state.position_m),
             "clearance_m": self._clearance(truth), "min_clearance_m": self._min_clearance,
             "progress": spec.progress(state.position_m), "time_s": float(state.time_s),
-            "scenario": spec.name, "seed": spec.seed,
+            "scenario": spec.name, "seed": spec.seed, "goal_m": spec.goal_m,
         }
         return Observation(frame=frame, telemetry=telemetry, frame_age_s=0.0, info=info)
 

@@ -399,8 +399,8 @@ class KiteScenario(Scenario):
         objs: list[ObjectSpec] = []
         for i in range(2):
             xc = float(rng.uniform(0.3, 0.8) * length)
-            center = (xc, float(rng.uniform(-1.0, 1.0)), float(rng.uniform(2.0, 3.0)))
-            drift = Drift(center, (float(rng.uniform(0.3, 0.8)), float(rng.uniform(1.5, 2.5)), float(rng.uniform(0.5, 1.0))),
+            center = (xc, float(rng.uniform(-1.0, 1.0)), float(rng.uniform(1.6, 2.4)))
+            drift = Drift(center, (float(rng.uniform(0.3, 0.8)), float(rng.uniform(1.5, 2.5)), float(rng.uniform(0.3, 0.6))),
                           (float(rng.uniform(0.05, 0.1)), float(rng.uniform(0.08, 0.18)), float(rng.uniform(0.1, 0.2))),
                           tuple(float(v) for v in rng.uniform(0, 2 * math.pi, 3)), yaw_rad=0.0, rock_deg=15.0)
             objs.append(kite(f"kite_{i}", drift))

@@ -39,6 +39,8 @@ SKY = -1
 GROUND = 0
 
 _PYBULLET: ModuleType | None = None
+# Panorama coordinates of every pixel for a roll-free camera at heading 0, by (camera, pitch).
+_SKY_MAPS: dict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = {}
 
 # Light fixed in the world: ambient + Lambertian only (no specular), no shadows.
 LIGHT_DIRECTION = (0.35, 0.55, 1.0)
@@ -164,7 +166,6 @@ class Scene:
         self._proj = projection_matrix(camera, self.near_m, self.far_m)
         self._rays = pixel_rays(camera)
         self._sky = sky_panorama(seed=spec.sky_seed)
-        self._sky_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ building
     def _build(self, texture_size: int, ground_tile_cell_m: float) -> None:
@@ -400,10 +401,13 @@ class Scene:
         heading = float(np.arctan2(forward[1], forward[0]))
         w = self._sky.shape[1]
         if np.allclose(camera_rotation(heading, pitch), rotation_wc, atol=1e-9):
-            key = round(pitch, 12)
-            if key not in self._sky_cache:
-                self._sky_cache = {key: self._sky_lookup(camera_rotation(0.0, pitch))}
-            mx0, my = self._sky_cache[key]
+            cam = self.camera
+            key = (cam.width, cam.height, cam.hfov_deg, self._sky.shape, round(pitch, 12))
+            if key not in _SKY_MAPS:
+                if len(_SKY_MAPS) > 8:
+                    _SKY_MAPS.clear()
+                _SKY_MAPS[key] = self._sky_lookup(camera_rotation(0.0, pitch))
+            mx0, my = _SKY_MAPS[key]
             shift = np.float32(np.mod(-heading, 2.0 * np.pi) / (2.0 * np.pi) * w)
             mx = mx0[lo:hi] + shift
             mx[mx >= w] -= np.float32(w)

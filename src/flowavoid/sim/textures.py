@@ -14,6 +14,7 @@ as ``(S, S, 3)`` uint8 BGR.  :func:`texture_file` writes it once to a cache fold
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -34,21 +35,23 @@ FEATURE_TEXELS = 3.0
 #: feature is ``FEATURE_TEXELS * 2**k`` texels of level 0, and stored at ``size / 2**k``.
 LOD_LEVELS = 5
 
-_VERSION = 3  # bump when a generator changes, so cached files are regenerated
+_VERSION = 4  # bump when a generator changes, so cached files are regenerated
 
 
-def _periodic_noise(size: int, sigma_px: float, rng: np.random.Generator, channels: int = 1,
+def _periodic_noise(size: int | tuple[int, int], sigma_px: float, rng: np.random.Generator, channels: int = 1,
                     stretch: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
-    """Gaussian-filtered white noise that wraps at the borders, unit std, ``(S, S, C)`` float32.
+    """Gaussian-filtered white noise that wraps at the borders, unit std, ``(H, W, C)`` float32.
 
-    ``stretch`` (along rows, along columns): a value above 1 elongates the blobs along that
-    axis by that factor (bark streaks, grass blades, wood grain).
+    ``size`` is ``S`` (square) or ``(H, W)``.  ``stretch`` (along rows, along columns): a value
+    above 1 elongates the blobs along that axis by that factor (bark streaks, grass blades,
+    wood grain).
     """
-    white = rng.standard_normal((channels, size, size))
-    fy = np.fft.fftfreq(size)[:, None] * stretch[0]
-    fx = np.fft.fftfreq(size)[None, :] * stretch[1]
+    h, w = (size, size) if isinstance(size, int) else size
+    white = rng.standard_normal((channels, h, w))
+    fy = np.fft.fftfreq(h)[:, None] * stretch[0]
+    fx = np.fft.rfftfreq(w)[None, :] * stretch[1]
     gain = np.exp(-2.0 * (np.pi * sigma_px) ** 2 * (fx**2 + fy**2))
-    out = np.real(np.fft.ifft2(np.fft.fft2(white) * gain)).astype(np.float32)
+    out = np.fft.irfft2(np.fft.rfft2(white) * gain, s=(h, w)).astype(np.float32)
     out -= out.mean(axis=(1, 2), keepdims=True)
     out /= out.std(axis=(1, 2), keepdims=True) + 1e-9
     return np.moveaxis(out, 0, -1)
@@ -63,9 +66,10 @@ def _blur_wrap(img: np.ndarray, sigma_px: float) -> np.ndarray:
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
 
-def _octaves(size: int, rng: np.random.Generator, sigmas: tuple[float, ...], weights: tuple[float, ...],
+def _octaves(size: int | tuple[int, int], rng: np.random.Generator, sigmas: tuple[float, ...], weights: tuple[float, ...],
              channels: int = 1, stretch: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
-    acc = np.zeros((size, size, channels), np.float32)
+    h, w = (size, size) if isinstance(size, int) else size
+    acc = np.zeros((h, w, channels), np.float32)
     for sigma, weight in zip(sigmas, weights):
         acc += weight * _periodic_noise(size, sigma, rng, channels, stretch)
     return acc / (np.sqrt(np.sum(np.square(weights))) + 1e-9)
@@ -249,11 +253,15 @@ def sky_panorama(width: int = 1024, height: int = 256, *, seed: int = 0) -> np.n
 
     Columns span azimuth 0 to 360 degrees (wrapping), rows span elevation from
     :data:`SKY_TOP_DEG` (row 0) down to :data:`SKY_BOTTOM_DEG` (last row): a blue gradient
-    with soft clouds, brighter haze towards the horizon.
+    with soft clouds, brighter haze towards the horizon.  Cached; the array is read-only.
     """
+    return _sky_panorama(int(width), int(height), int(seed))
+
+
+@functools.lru_cache(maxsize=8)
+def _sky_panorama(width: int, height: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(int(hashlib.sha256(f"sky:{seed}".encode()).hexdigest()[:8], 16))
-    big = max(width, height)
-    clouds = _octaves(big, rng, (30.0, 12.0, 5.0), (1.0, 0.5, 0.25), stretch=(1.0, 2.5))[:height, :width, 0]
+    clouds = _octaves((height, width), rng, (30.0, 12.0, 5.0), (1.0, 0.5, 0.25), stretch=(1.0, 2.5))[..., 0]
     elev = np.linspace(SKY_TOP_DEG, SKY_BOTTOM_DEG, height)[:, None]
     t = np.clip(elev / 60.0, 0.0, 1.0)  # 0 at the horizon, 1 high up
     zenith = np.array([205, 135, 70], np.float32)
@@ -263,7 +271,9 @@ def sky_panorama(width: int = 1024, height: int = 256, *, seed: int = 0) -> np.n
     white = np.array([245, 245, 245], np.float32) * (0.9 + 0.1 * clouds[..., None])
     img = base * (1 - cover) + white * cover
     img *= 1.0 + 0.03 * clouds[..., None]
-    return np.clip(img, 0, 255).astype(np.uint8)
+    out = np.clip(img, 0, 255).astype(np.uint8)
+    out.flags.writeable = False  # shared between scenes through the cache
+    return out
 
 
 SKY_TOP_DEG = 90.0

@@ -82,10 +82,11 @@ class Static(Trajectory):
 
 @dataclass(frozen=True, eq=False)
 class Linear(Trajectory):
-    """Constant velocity through ``position`` at time ``t_ref_s``, facing the direction of travel.
+    """Constant velocity through ``position`` at time ``t_ref_s``.
 
-    Before ``t_start_s`` and after ``t_end_s`` the object stands still at the end points.
-    ``bob_m``/``bob_hz`` add a vertical bounce (a walker's gait).
+    The object faces the direction of travel, or ``yaw_rad`` when given.  Before
+    ``t_start_s`` and after ``t_end_s`` it stands still at the end points.  ``bob_m``/``bob_hz``
+    add a vertical bounce (a walker's gait).
     """
 
     position: Sequence[float]
@@ -95,6 +96,7 @@ class Linear(Trajectory):
     t_end_s: float = math.inf
     bob_m: float = 0.0
     bob_hz: float = 0.0
+    yaw_rad: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _vec3("Linear.position", self.position))
@@ -108,7 +110,10 @@ class Linear(Trajectory):
         if self.bob_m:
             p[:, 2] += self.bob_m * np.abs(np.sin(math.pi * self.bob_hz * ts))
         v = self.velocity_mps
-        yaw = math.atan2(v[1], v[0]) if math.hypot(v[0], v[1]) > 1e-9 else 0.0
+        if self.yaw_rad is not None:
+            yaw = self.yaw_rad
+        else:
+            yaw = math.atan2(v[1], v[0]) if math.hypot(v[0], v[1]) > 1e-9 else 0.0
         return np.broadcast_to(rot_z(yaw), (ts.shape[0], 3, 3)).copy(), p
 
 

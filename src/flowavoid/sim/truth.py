@@ -169,6 +169,9 @@ class FlowTruth:
         the image or behind the camera).
     out_of_frame:
         ``(H, W)`` bool subset of ``occluded``: the point leaves the image.
+    defined:
+        ``(H, W)`` bool: False where the point goes behind the camera (no flow exists; the
+        flow there is 0 and ``.flo`` files mark it unknown).
     appearance_changed:
         ``(H, W)`` bool: pixels on surfaces whose texture level changed between the frames
         (see :meth:`~flowavoid.sim.scene.Scene.update_lod`); the flow is exact there, but the
@@ -180,6 +183,7 @@ class FlowTruth:
     out_of_frame: np.ndarray
     from_index: int
     to_index: int
+    defined: np.ndarray | None = None
     appearance_changed: np.ndarray | None = None
 
     @property
@@ -284,7 +288,7 @@ def compute_flow(depth0: np.ndarray, part0: np.ndarray, pose0: tuple[np.ndarray,
         lut[np.asarray(changed_parts, np.int64) + 1] = True
         changed = lut[part0 + 1]
     return FlowTruth(flow=flow, occluded=occluded, out_of_frame=out_of_frame, from_index=from_index, to_index=to_index,
-                     appearance_changed=changed)
+                     defined=ahead, appearance_changed=changed)
 
 
 def object_boxes(segmentation: np.ndarray, n_objects: int) -> tuple[list[tuple[float, float, float, float] | None], np.ndarray]:

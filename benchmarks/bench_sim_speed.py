@@ -1,0 +1,131 @@
+"""Speed of the simulator: rendering plus exact ground truth per frame, on one core.
+
+Flies each scenario with a cheap scripted command (forward with a yaw weave; on a collision
+the next seed starts) and times every step: the TinyRenderer render (with texture-level
+updates and the sky), the ground truth (flow with occlusions, masks, boxes, distances, time to
+contact) and the whole step (kinematics and contact sweep included).  Prints median
+milliseconds and frames per second, and writes JSON with ``--json``.
+
+    python benchmarks/bench_sim_speed.py --frames 120 --json bench_sim_speed.json
+
+Threads are pinned to one (numpy/BLAS, OpenCV) before anything heavy is imported; TinyRenderer
+itself is single-threaded.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+import cv2  # noqa: E402
+
+from flowavoid.sim import truth as truth_module  # noqa: E402
+from flowavoid.sim.env import SimEnv  # noqa: E402
+from flowavoid.types import Command, CommandLabel  # noqa: E402
+
+
+def bench(scenario: str, frames: int, width: int, height: int, fps: float, flow_truth: bool) -> dict:
+    env = SimEnv(scenario=scenario, width=width, height=height, fps=fps, flow_truth=flow_truth, max_time_s=1e6)
+    render_ms: list[float] = []
+    flow_ms: list[float] = []
+    step_ms: list[float] = []
+    seed = 0
+    env.reset(seed=seed)
+
+    def timed_render(render):
+        def wrapper(*a, **k):
+            t = time.perf_counter()
+            out = render(*a, **k)
+            render_ms.append((time.perf_counter() - t) * 1e3)
+            return out
+        return wrapper
+
+    original_flow = truth_module.compute_flow
+
+    def timed_flow(*a, **k):
+        t = time.perf_counter()
+        out = original_flow(*a, **k)
+        flow_ms.append((time.perf_counter() - t) * 1e3)
+        return out
+
+    import flowavoid.sim.env as env_module
+
+    env_module.compute_flow = timed_flow
+    try:
+        env.scene.render = timed_render(env.scene.render)
+        warmup = 5
+        i = 0
+        while len(step_ms) < frames:
+            t_s = env.state.time_s
+            cmd = Command(forward_mps=1.5, yaw_rate_dps=30.0 * math.sin(1.3 * t_s), label=CommandLabel.FORWARD)
+            t = time.perf_counter()
+            result = env.step(cmd)
+            dt = (time.perf_counter() - t) * 1e3
+            i += 1
+            if i > warmup:
+                step_ms.append(dt)
+            if result.terminated or result.truncated:
+                seed += 1
+                env.reset(seed=seed)
+                env.scene.render = timed_render(env.scene.render)
+                i = 0
+        n = len(step_ms)
+        render_ms, flow_ms = render_ms[-n:], flow_ms[-n:] if flow_ms else []
+    finally:
+        env_module.compute_flow = original_flow
+        env.close()
+    med_step = statistics.median(step_ms)
+    med_render = statistics.median(render_ms)
+    return {
+        "scenario": scenario, "frames": len(step_ms), "episodes": seed + 1,
+        "render_ms": round(med_render, 2), "flow_truth_ms": round(statistics.median(flow_ms), 2) if flow_ms else None,
+        "step_ms": round(med_step, 2), "truth_and_step_ms": round(med_step - med_render, 2),
+        "render_fps": round(1e3 / med_render, 1), "step_fps": round(1e3 / med_step, 1),
+        "step_p90_ms": round(sorted(step_ms)[int(0.9 * (len(step_ms) - 1))], 2),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenarios", nargs="+", default=["park", "forest", "crossing", "wall_gap"])
+    ap.add_argument("--frames", type=int, default=120, help="timed steps per scenario")
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=240)
+    ap.add_argument("--fps", type=float, default=15.0, help="simulated frame rate (sets the motion per step)")
+    ap.add_argument("--no-flow", action="store_true", help="skip the exact flow (closed-loop setting)")
+    ap.add_argument("--json", type=Path, help="write the results here")
+    args = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    rows = [bench(s, args.frames, args.width, args.height, args.fps, not args.no_flow) for s in args.scenarios]
+    print(f"{'scenario':<12} {'render ms':>10} {'flow ms':>8} {'step ms':>8} {'p90 ms':>7} {'step fps':>9}")
+    for r in rows:
+        print(f"{r['scenario']:<12} {r['render_ms']:>10.2f} {r['flow_truth_ms'] or 0:>8.2f} {r['step_ms']:>8.2f} "
+              f"{r['step_p90_ms']:>7.2f} {r['step_fps']:>9.1f}")
+    overall = statistics.median([r["step_ms"] for r in rows])
+    print(f"median over scenarios: {overall:.2f} ms per frame = {1e3 / overall:.1f} fps "
+          f"({args.width}x{args.height}, flow truth {'off' if args.no_flow else 'on'}, one thread)")
+    if args.json:
+        out = {"benchmark": "sim_speed", "machine": platform.processor() or platform.machine(),
+               "python": platform.python_version(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d"),
+               "settings": {"width": args.width, "height": args.height, "fps": args.fps,
+                            "flow_truth": not args.no_flow, "frames": args.frames},
+               "rows": rows, "median_step_ms": round(overall, 2), "median_step_fps": round(1e3 / overall, 1)}
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,169 @@
+"""Export simulated flights as datasets with exact ground truth.
+
+Layout, per sequence ``<out>/<scenario>_s<seed>/`` (frame numbers ``%05d`` from 0)::
+
+    frames/00000.png       the rendered frame (BGR as PNG)
+    masks/00000.png        uint8 instance labels: 0 background, 1..254 one per moving object
+    flow/00000.flo         true flow from frame i to i+1 (i < last), Middlebury .flo; points
+                           that go behind the camera are marked unknown
+    occlusions/00000.png   255 where the pixel of frame i is occluded (or leaves the image) at i+1
+    depth/00000.png        uint16 depth in millimetres (0 = sky / beyond 65.535 m)
+    truth.jsonl            one JSON object per frame: frame, timestamp_s, camera pose, drone
+                           state, objects (id, name, kind, moving, label, box xyxy, pixels,
+                           distance_m, ttc_s (null = never), position_m, velocity_mps)
+
+and ``<out>/manifest.json`` listing every sequence with the camera and the layout.  ``frames/``
++ ``masks/`` is the "folder" format of the detection evaluation (DAVIS-like: mask > 0 =
+moving); ``frames/`` + ``flow/`` (+ ``occlusions/``) is the flow evaluation's layout
+(Sintel-like: flow from frame i to i+1, white = occluded).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flowavoid.errors import ConfigError
+from flowavoid.io.flo import write_flo
+
+log = logging.getLogger(__name__)
+
+__all__ = ["export_dataset", "LAYOUT", "MANIFEST_VERSION"]
+
+MANIFEST_VERSION = 1
+DEPTH_SCALE_MM = 1000.0
+
+LAYOUT = {
+    "frames": "frames/%05d.png: BGR frame i",
+    "masks": "masks/%05d.png: uint8 instance labels of independently moving objects (0 = background)",
+    "flow": "flow/%05d.flo: exact optical flow from frame i to i+1 (x, y pixels), i < last",
+    "occlusions": "occlusions/%05d.png: 255 where pixel i is occluded or out of the image at i+1",
+    "depth": "depth/%05d.png: uint16 depth along the optical axis in millimetres, 0 = sky or > 65.535 m",
+    "truth": "truth.jsonl: per frame camera pose, drone state and objects (box xyxy pixel edges, ttc_s null = inf)",
+    "pixel_convention": "origin at the top-left pixel's centre; x right, y down",
+}
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    import cv2
+
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"could not write {path}")
+
+
+def _write_frame(seq: Path, index: int, obs: Any, truth_file: Any) -> None:
+    truth = obs.info["truth"]
+    _write_png(seq / "frames" / f"{index:05d}.png", obs.frame.image)
+    _write_png(seq / "masks" / f"{index:05d}.png", truth.moving_labels)
+    depth_mm = np.where(np.isfinite(truth.depth_m), truth.depth_m * DEPTH_SCALE_MM, 0.0)
+    depth_mm = np.where(depth_mm > 65535.0, 0.0, np.rint(depth_mm)).astype(np.uint16)
+    _write_png(seq / "depth" / f"{index:05d}.png", depth_mm)
+    truth_file.write(json.dumps(truth.to_json(), allow_nan=False) + "\n")
+
+
+def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, frames: int = 60,
+                   pilot: str = "oracle", speed_mps: float = 1.2, fps: float = 15.0, width: int = 320,
+                   height: int = 240, hfov_deg: float = 82.6, scenario_settings: dict[str, Any] | None = None,
+                   on_sequence: Callable[[str, int], None] | None = None) -> Path:
+    """Fly ``scenario`` once per seed and write the dataset; returns the manifest's path.
+
+    Parameters
+    ----------
+    scenario, seeds:
+        Which worlds.
+    out_dir:
+        Root folder (created); an existing manifest there is extended, sequences of the same
+        name are replaced.
+    frames:
+        Frames per sequence (fewer when the flight ends first: goal or collision).
+    pilot, speed_mps:
+        Scripted flight (:mod:`flowavoid.sim.pilots`): ``oracle`` avoids obstacles,
+        ``straight``/``weave`` fly at the goal.
+    fps, width, height, hfov_deg:
+        Camera and frame rate.
+    on_sequence:
+        Called with ``(name, frames written)`` after each sequence.
+    """
+    from flowavoid.sim.env import SimEnv
+    from flowavoid.sim.pilots import make_pilot
+    from flowavoid.sim.scenarios import SCENARIOS
+
+    scenario = SCENARIOS.resolve(scenario)
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise ConfigError("export: expected at least one seed", key="seeds")
+    if frames < 2:
+        raise ConfigError(f"export: expected frames >= 2 (flow needs pairs), got {frames}", key="frames")
+    root = Path(out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    sequences = []
+    camera_json: dict[str, float] = {}
+    for seed in seeds:
+        name = f"{scenario}_s{seed}"
+        seq = root / name
+        for sub in ("frames", "masks", "flow", "occlusions", "depth"):
+            folder = seq / sub
+            folder.mkdir(parents=True, exist_ok=True)
+            for old in folder.iterdir():  # a previous export of this sequence may have been longer
+                if old.is_file():
+                    old.unlink()
+        env = SimEnv(scenario=scenario, scenario_settings=scenario_settings or {}, width=width, height=height,
+                     hfov_deg=hfov_deg, fps=fps, flow_truth=True, max_time_s=frames / fps + 1.0)
+        cam = env.camera
+        camera_json = {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg, "fx": cam.fx,
+                       "fy": cam.fy, "cx": cam.cx, "cy": cam.cy}
+        written = 0
+        ended_by = "frames"
+        with env, open(seq / "truth.jsonl", "w", encoding="utf-8") as truth_file:
+            obs = env.reset(seed=seed)
+            flight = make_pilot(pilot, env, speed_mps=speed_mps)
+            flight.reset()
+            for i in range(frames):
+                _write_frame(seq, i, obs, truth_file)
+                written = i + 1
+                if i == frames - 1:
+                    break
+                result = env.step(flight.process(obs.frame, obs.telemetry, observation=obs).command)
+                obs = result.observation
+                flow = obs.info["flow_truth"]
+                write_flo(seq / "flow" / f"{i:05d}.flo", flow.flow, flow.defined)
+                _write_png(seq / "occlusions" / f"{i:05d}.png", flow.occluded.astype(np.uint8) * 255)
+                if result.terminated or result.truncated:
+                    info = result.info
+                    ended_by = "collision" if info["collided"] else ("goal" if info["goal_reached"] else "time")
+                    _write_frame(seq, i + 1, obs, truth_file)
+                    written = i + 2
+                    break
+        sequences.append({"name": name, "path": name, "scenario": scenario, "seed": seed, "frames": written,
+                          "ended_by": ended_by})
+        log.info("exported %s: %d frames (%s)", name, written, ended_by)
+        if on_sequence is not None:
+            on_sequence(name, written)
+    manifest_path = root / "manifest.json"
+    manifest: dict[str, Any] = {}
+    if manifest_path.exists():
+        try:
+            manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{manifest_path}: not valid JSON ({exc}); remove it or export elsewhere") from None
+        if manifest.get("format") != "flowavoid-sim":
+            raise ConfigError(f"{manifest_path}: not a flowavoid simulator manifest; export to another folder")
+    previous = {s["name"]: s for s in manifest.get("sequences", [])}
+    previous.update({s["name"]: s for s in sequences})
+    manifest.update({
+        "format": "flowavoid-sim", "version": MANIFEST_VERSION,
+        "scenario": scenario if len({s["scenario"] for s in previous.values()}) == 1 else "mixed",
+        "seeds": sorted({s["seed"] for s in previous.values()}),
+        "sequences": sorted(previous.values(), key=lambda s: s["name"]),
+        "frames": frames, "size": [width, height], "fps": fps, "hfov_deg": hfov_deg, "camera": camera_json,
+        "pilot": pilot, "speed_mps": speed_mps, "depth_scale_mm": DEPTH_SCALE_MM, "layout": LAYOUT,
+    })
+    manifest_path.write_text(json.dumps(manifest, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    return manifest_path
+
+
