@@ -197,6 +197,9 @@ def _mount() -> None:
 
     app.add_typer(eval_app, name="eval", help="Score flow backends and whole pipelines on benchmark data.")
     app.command("bench", help="Frames per second and per-stage milliseconds, default vs baseline.")(bench_command)
+    from flowavoid.sim.cli import sim_app
+
+    app.add_typer(sim_app, name="sim", help="Simulated flights with exact ground truth: list, export, run.")
 
 
 def _registries() -> dict[str, Any]:

@@ -265,8 +265,12 @@ class ResidualDetector(Detector):
             return self._looming_only(translational, ego, inp, h, w)
         k = max(1, int(round(s.morph_frac * w)))
         if k > 1:
-            fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+            # Close first and fill: a uniform object passes the photometric test only along its
+            # edges, a ring that closing joins and filling completes; then open away the specks.
             fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1)))
+            if s.fill_holes:
+                fg = _fill_binary_holes(fg)
+            fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
         prob = fg.astype(np.float32)
         if s.temporal_decay > 0 and self._prev_prob is not None and self._prev_flow is not None:
             carried = _carry(self._prev_prob, self._prev_flow)
@@ -560,6 +564,16 @@ def _max_corner_motion(ego: EgoMotion, w: int, h: int) -> float:
     if ego.model == "essential" and ego.foe is not None:
         return float("inf")  # translating: not a static camera
     return float(d.max())
+
+
+def _fill_binary_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (uint8 0/1) with every hole inside its components filled."""
+    import cv2
+
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    out = np.zeros_like(mask)
+    cv2.drawContours(out, contours, -1, 1, -1)
+    return out
 
 
 def _fill_holes(labels: np.ndarray) -> np.ndarray:

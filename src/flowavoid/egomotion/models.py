@@ -209,7 +209,7 @@ class EssentialEgoMotion(EgoMotionEstimator):
 
     class Settings(_Common):
         max_points: int = Field(200, ge=16, description="subsample to at most this many points (the 5-point solver is costly)")
-        min_translation_px: float = Field(0.3, ge=0, description="median derotated flow below this: translation too small, FOE undefined")
+        min_translation_px: float = Field(0.3, ge=0, description="derotated flow below this carries no direction; fewer than 10 % of points above it: FOE undefined")
 
     def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
         super().__init__(settings, **overrides)
@@ -241,10 +241,13 @@ class EssentialEgoMotion(EgoMotionEstimator):
         # the first frame's pixels (where the detector works) is H_rot^-1 e2.
         p_rot = cv2.perspectiveTransform(p[None].astype(np.float64), H_rot)[0].astype(np.float32)
         derot = q - p_rot
-        trans_mag = float(np.median(np.linalg.norm(derot[inl], axis=1))) if inl.any() else 0.0
+        mags = np.linalg.norm(derot[inl], axis=1) if inl.any() else np.zeros(0)
+        trans_mag = float(np.percentile(mags, 75)) if len(mags) else 0.0
         foe2 = None
-        if trans_mag >= s.min_translation_px:
-            foe2, _ = estimate_foe(p_rot[inl], derot[inl], rng=self._rng)
+        # Distant structure and sky barely move in forward flight; the FOE needs only enough
+        # points that do (estimate_foe ignores the still ones).
+        if np.count_nonzero(mags >= s.min_translation_px) >= max(8, 0.1 * len(mags)):
+            foe2, _ = estimate_foe(p_rot[inl], derot[inl], min_flow_px=s.min_translation_px, rng=self._rng)
         n_in = int(inl.sum())
         translation = None
         res = float("nan")

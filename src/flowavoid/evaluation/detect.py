@@ -36,7 +36,8 @@ DETECT_FORMATS = ("davis", "cdnet", "folder")
 
 def evaluate_detection(path: str | Path, format: str | None = None, *, config: PipelineConfig,
                        every: int = 1, sequences: Sequence[str] | None = None, max_frames: int | None = None,
-                       gt_min_area_frac: float = 0.001, progress: bool = False) -> dict[str, Any]:
+                       gt_min_area_frac: float = 0.001, progress: bool = False,
+                       vehicle_state: bool = True) -> dict[str, Any]:
     """Run the configured pipeline on a mask data set and score it.
 
     Parameters
@@ -53,6 +54,11 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
         Only these sequences.
     max_frames:
         Stop each sequence after this many frames (for quick checks).
+    vehicle_state:
+        Where a sequence carries the camera's own motion (``truth.jsonl`` of a simulator
+        export), give the pipeline what a drone's IMU would: its body-frame velocity as
+        telemetry and the camera rotation since the previous frame (the gyro).  Frames then use
+        the recorded timestamps.
 
     Returns
     -------
@@ -87,10 +93,17 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
         evaluated = set(seq.evaluated_indices)
         scored = 0
         seq_time = 0.0
+        motion = vehicle_motion(seq) if vehicle_state else None
         for i in range(n):
             frame = seq.frame(i)
+            telemetry = rotation = None
+            if motion is not None and i < len(motion):
+                from flowavoid.types import Frame
+
+                telemetry, rotation = motion[i]
+                frame = Frame(frame.image, telemetry.timestamp_s, frame.index)
             t0 = time.perf_counter()
-            result = pipeline.process(frame)
+            result = pipeline.process(frame, telemetry, rotation=rotation)
             seq_time += time.perf_counter() - t0
             if result is None:
                 continue
@@ -143,6 +156,38 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
         "fps": _round(total_frames / total_time if total_time > 0 else float("nan"), 2),
     }
     return {"rows": rows, "summary": summary, "pipeline": config.name, "format": fmt}
+
+
+def vehicle_motion(seq: Any) -> list[tuple[Any, np.ndarray | None]] | None:
+    """Per frame ``(Telemetry, rotation since the previous frame)`` from a sequence's ``truth.jsonl``.
+
+    The simulator writes the camera pose ``R_wc`` (columns: camera x right, y down, z forward in
+    world coordinates) and the drone's world velocity for every frame.  Returns None when the
+    sequence has no such file.
+    """
+    import json
+
+    from flowavoid.types import Telemetry
+
+    folder = getattr(seq, "folder", None)
+    if folder is None or not (Path(folder) / "truth.jsonl").is_file():
+        return None
+    out: list[tuple[Any, np.ndarray | None]] = []
+    prev_R = None
+    for line in (Path(folder) / "truth.jsonl").read_text().splitlines():
+        if not line.strip():
+            continue
+        rec = json.loads(line)
+        R = np.array(rec["camera"]["rotation"], np.float64)
+        v = np.array(rec["drone"]["velocity_mps"], np.float64)
+        telemetry = Telemetry(timestamp_s=float(rec["timestamp_s"]), forward_mps=float(v @ R[:, 2]),
+                              lateral_mps=float(v @ R[:, 0]), vertical_mps=float(-(v @ R[:, 1])),
+                              position_m=tuple(float(x) for x in rec["drone"]["position_m"]))
+        # A point P in the earlier camera is R_rel @ P (+ t) in the later one: R_rel = R_wc1^T R_wc0.
+        rotation = None if prev_R is None else R.T @ prev_R
+        out.append((telemetry, rotation))
+        prev_R = R
+    return out
 
 
 def _mask_at(detections: Any, result: Any, shape: tuple[int, int]) -> np.ndarray:
