@@ -173,12 +173,18 @@ class ResidualDetector(Detector):
         photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
         photometric_margin: float = Field(2.0, ge=0, description="gray levels by which the background hypothesis must be worse")
         photometric_window_frac: float = Field(0.02, ge=0, le=0.2, description="window over which photometric errors are averaged, fraction of the width")
-        background_model: Literal["off", "and", "or"] = Field("off", description="a motion-compensated background image: 'and' keeps flow evidence only where the frame differs from it (pixel-precise masks), 'or' adds its differences too (slow movers)")
-        background_memory: float = Field(0.95, ge=0, lt=1, description="background image memory per frame")
+        background_model: Literal["off", "and", "both", "or"] = Field("both", description="a background image while the camera holds still: 'and' keeps flow evidence only where the frame differs from it (pixel-precise masks), 'both' adds differences with weak flow support (slow movers), 'or' adds every difference")
+        background_weak_flow: float = Field(0.15, ge=0, le=1, description="'both': flow support needed, as a fraction of the flow threshold")
+        background_memory: float = Field(0.9, ge=0, lt=1, description="background image memory per frame")
         background_k: float = Field(4.0, gt=0, description="a pixel differs from the background by more than k robust standard deviations")
         background_min_gray: float = Field(12.0, ge=0, description="... and by at least this many gray levels")
-        background_static_px: float = Field(0.5, ge=0, description="the camera counts as static while its motion moves no image corner further than this")
-        background_warmup_frames: int = Field(10, ge=1, description="static frames before the background image is used")
+        background_reset_frames: int = Field(3, ge=1, description="consecutive moving frames that discard the background image")
+        background_static_px: float = Field(0.5, ge=0, description="the camera counts as static while its motion moves the image by less than this (median over the frame)")
+        background_warmup_frames: int = Field(20, ge=1, description="static frames before the background image is used")
+        shadows: bool = Field(True, description="pixels darker than the background by a common factor in every channel are cast shadows, not objects")
+        shadow_min_ratio: float = Field(0.4, gt=0, lt=1, description="darkest shadow, as a fraction of the background's brightness")
+        shadow_max_ratio: float = Field(0.92, gt=0, le=1, description="lightest shadow")
+        shadow_chroma_tolerance: float = Field(0.12, ge=0, description="largest spread of the per-channel ratios in a shadow")
         quiet_statistics: bool = Field(True, description="estimate the residual noise only where the background motion explains the image")
         fill_holes: bool = Field(True, description="fill holes inside detected components (uniform object interiors)")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
@@ -209,12 +215,14 @@ class ResidualDetector(Detector):
         self._noise: np.ndarray | None = None
         self._bg: np.ndarray | None = None
         self._bg_frames = 0
+        self._moving_frames = 0
         self.debug: dict = {}
 
     def reset(self) -> None:
         self._noise = None
         self._bg = None
         self._bg_frames = 0
+        self._moving_frames = 0
         self._colors.reset()
         self._prev_prob = None
         self._prev_flow = None
@@ -327,36 +335,59 @@ class ResidualDetector(Detector):
         import cv2
 
         s = self.settings
-        g0 = inp.frame.gray.astype(np.float32)
+        img = inp.frame.image.astype(np.float32)
         static = ego is not None and ego.valid and _max_corner_motion(ego, w, h) < s.background_static_px
-        if not static:
+        # One noisy ego-motion estimate must not throw the model away: it goes after a few
+        # consecutive moving frames (and is not used during them).
+        self._moving_frames = 0 if static else self._moving_frames + 1
+        if self._moving_frames >= s.background_reset_frames:
             self._bg = None
             self._bg_frames = 0
+        if not static:
             return fg
-        if self._bg is None or self._bg.shape != (h, w):
-            self._bg = g0.copy()
+        if self._bg is None or self._bg.shape != img.shape:
+            self._bg = img.copy()
             self._bg_frames = 0
         out = fg
         if self._bg_frames >= s.background_warmup_frames:
+            g0 = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            gb = cv2.cvtColor(self._bg, cv2.COLOR_BGR2GRAY)
             m0, s0 = cv2.meanStdDev(g0)
-            mb, sb = cv2.meanStdDev(self._bg)
+            mb, sb = cv2.meanStdDev(gb)
             gain = float(s0[0, 0]) / max(float(sb[0, 0]), 1e-3)
-            bg = self._bg * gain + (float(m0[0, 0]) - gain * float(mb[0, 0]))
-            diff = np.abs(g0 - bg)
+            diff = np.abs(g0 - (gb * gain + (float(m0[0, 0]) - gain * float(mb[0, 0]))))
             sample = diff[::2, ::2]
             med = float(np.median(sample))
             sigma = 1.4826 * float(np.median(np.abs(sample - med)))
-            differs = (diff > max(s.background_min_gray, med + s.background_k * sigma)).astype(np.uint8)
+            differs = diff > max(s.background_min_gray, med + s.background_k * sigma)
+            if s.shadows:
+                shadow = _illumination_change(img, self._bg, g0, gb, s.shadow_min_ratio, s.shadow_max_ratio,
+                                              s.shadow_chroma_tolerance, max(3, int(round(0.02 * w)) | 1))
+                differs &= ~shadow
+                self.debug["shadow_frac"] = float(shadow.mean())
+            differs = differs.astype(np.uint8)
             self.debug["background_diff"] = diff
             k = max(3, int(round(0.01 * w)) | 1)
             if s.background_model == "and":
                 out = fg & cv2.dilate(differs, np.ones((k, k), np.uint8))
+            elif s.background_model == "both":
+                # Flow evidence cut to the changed pixels, plus changed pixels with weak flow
+                # support (slow, distant movers whose flow stays under the threshold).
+                weak = (self.debug["score"] > s.background_weak_flow * self.debug["threshold"]).astype(np.uint8)
+                out = (fg & cv2.dilate(differs, np.ones((k, k), np.uint8))) | (
+                    cv2.morphologyEx(differs, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) & weak)
             else:
                 out = fg | cv2.morphologyEx(differs, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        # Learn the background where nothing moves.
-        m = s.background_memory if self._bg_frames >= s.background_warmup_frames else 0.5
-        quiet = cv2.dilate(out, np.ones((5, 5), np.uint8)) == 0
-        self._bg = np.where(quiet, m * self._bg + (1 - m) * g0, self._bg).astype(np.float32)
+        # Learn the background: during the warm-up everywhere (movers pass through and fade),
+        # then where nothing moves, and ten times slower under detections (so that a false
+        # detection cannot freeze a ghost into the model).
+        m = s.background_memory
+        if self._bg_frames < s.background_warmup_frames:
+            rate = np.float32(1 - m)
+        else:
+            quiet = cv2.dilate(out, np.ones((5, 5), np.uint8)) == 0
+            rate = np.where(quiet, 1 - m, (1 - m) / 10).astype(np.float32)[..., None]
+        self._bg += rate * (img - self._bg)
         self._bg_frames += 1
         return out
 
@@ -553,17 +584,47 @@ def _carry(prob: np.ndarray, flow: np.ndarray) -> np.ndarray:
     return cv2.remap(prob, gx - flow[..., 0], gy - flow[..., 1], cv2.INTER_LINEAR, borderValue=0)
 
 
+def _illumination_change(img: np.ndarray, bg: np.ndarray, g: np.ndarray, gb: np.ndarray, min_ratio: float,
+                         max_ratio: float, chroma_tolerance: float, window: int) -> np.ndarray:
+    """Pixels where the frame is the background under other light: a cast or passing shadow.
+
+    Light changes scale every channel by a common factor (chromaticity kept) and keep the
+    texture (high local normalised cross-correlation with the background); an object replaces
+    both.  Where neither image has texture, the colour test alone decides.
+    """
+    import cv2
+
+    ratio = (img + 1.0) / (bg + 1.0)
+    rmin, rmax = ratio.min(axis=2), ratio.max(axis=2)
+    darker = (rmin >= min_ratio) & (rmax <= max_ratio)
+    lighter = (rmin >= 1.0 / max_ratio) & (rmax <= 1.0 / min_ratio)
+    same_color = (rmax - rmin) <= chroma_tolerance * np.maximum(1.0, rmax)
+    k = (window, window)
+    mg, mb = cv2.boxFilter(g, -1, k), cv2.boxFilter(gb, -1, k)
+    vg = cv2.boxFilter(g * g, -1, k) - mg * mg
+    vb = cv2.boxFilter(gb * gb, -1, k) - mb * mb
+    cov = cv2.boxFilter(g * gb, -1, k) - mg * mb
+    textured = (vg > 16.0) & (vb > 16.0)
+    ncc = cov / np.sqrt(np.maximum(vg * vb, 1e-6))
+    texture_kept = np.where(textured, ncc > 0.7, True)
+    return (darker | lighter) & same_color & texture_kept
+
+
 def _max_corner_motion(ego: EgoMotion, w: int, h: int) -> float:
-    """How far the ego-motion moves the image corners, in pixels (0 for the identity)."""
+    """How far the ego-motion moves the image, in pixels: the median over a coarse grid.
+
+    (The median, not the corners: a homography fitted to a static scene extrapolates its
+    noise to the corners.)  ``inf`` for a translating camera with an FOE.
+    """
     if ego.matrix is None:
         return 0.0
-    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], np.float64).T
-    moved = ego.matrix @ corners
-    moved = moved[:2] / moved[2]
-    d = np.hypot(*(moved - corners[:2]))
     if ego.model == "essential" and ego.foe is not None:
-        return float("inf")  # translating: not a static camera
-    return float(d.max())
+        return float("inf")
+    xs, ys = np.meshgrid(np.linspace(0, w - 1, 8), np.linspace(0, h - 1, 6))
+    pts = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)])
+    moved = ego.matrix @ pts
+    moved = moved[:2] / moved[2]
+    return float(np.median(np.hypot(*(moved - pts[:2]))))
 
 
 def _fill_binary_holes(mask: np.ndarray) -> np.ndarray:
