@@ -1,0 +1,304 @@
+"""The threat planner: choose an escape direction from times to contact and bearings.
+
+Where the study's balance planner (``baseline``) only compares the flow in two halves of the
+image, this planner reasons on :class:`~flowavoid.types.Threat` values (bearing, elevation,
+time to contact, corridor membership, confidence):
+
+1. **Urgency** of each threat: ``confidence * max(0, 1 - ttc / ttc_horizon_s)``; a threat in the
+   flight corridor whose time to contact is unknown counts ``confidence * unknown_ttc_urgency``.
+2. **Cost per direction** (forward, left, right, up, down): the sum of the urgencies, each
+   weighted by its angular proximity to that direction, ``exp(-d^2 / 2 sigma^2)`` with ``d``
+   the angle from the threat's edge to the direction.  Threats flagged ``in_corridor`` weigh
+   fully on the forward direction.
+3. **Decision.**  Brake when a threat in the corridor is closer than ``brake_ttc_s`` or every
+   escape costs at least ``blocked_cost``; go forward (yawing toward ``goal_bearing_deg``) when
+   the forward cost is below ``clear_cost``; otherwise escape in the cheapest direction.
+4. **Hysteresis.**  An escape is kept for at least ``min_hold_s`` and until another direction is
+   cheaper by ``switch_margin`` (or the current one becomes blocked, which switches at once), so
+   noise around a threat dead ahead does not flip the drone between left and right.
+5. **Smoothing and rate limits** on the continuous command, from the frames' timestamps: a
+   first-order low-pass (``smoothing_tau_s``), then per-axis limits: speeding up by at most
+   ``max_accel_mps2 * dt``, slowing down by at most ``max_decel_mps2 * dt``, yaw rate by at most
+   ``max_yaw_accel_dps2 * dt``.  ``BRAKE`` skips the low-pass (it decelerates as hard as
+   allowed); vehicles that honour the label (the Tello) stop at once.
+6. **Untrusted perception** (``ego.valid`` False): every speed target is scaled by
+   ``untrusted_speed_factor``.  The safety supervisor adds its own, stricter rules.
+
+Output: body-frame velocities (m/s, lateral positive right, vertical positive up), yaw rate
+(deg/s, positive right), the discrete label and a reason with the numbers behind it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from pydantic import Field, model_validator
+
+from flowavoid.avoidance.base import PLANNERS, Planner, PlannerInput
+from flowavoid.settings import Settings
+from flowavoid.types import Command, CommandLabel, Threat
+
+__all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit"]
+
+#: Escape directions and their labels.
+ESCAPES: dict[str, CommandLabel] = {
+    "left": CommandLabel.LEFT, "right": CommandLabel.RIGHT, "up": CommandLabel.UP, "down": CommandLabel.DOWN,
+}
+#: Frame interval assumed for the first command and after a gap (seconds).
+DEFAULT_DT_S = 1.0 / 30.0
+
+
+def threat_urgency(threat: Threat, *, ttc_horizon_s: float, unknown_ttc_urgency: float) -> float:
+    """How pressing one threat is, in ``[0, 1]``.
+
+    ``confidence * max(0, 1 - ttc / ttc_horizon_s)`` for a finite time to contact; for an
+    unknown (infinite) one, ``confidence * unknown_ttc_urgency`` when the threat is in the
+    corridor and 0 otherwise.
+    """
+    confidence = min(1.0, max(0.0, float(threat.confidence)))
+    ttc = float(threat.ttc_s)
+    if math.isfinite(ttc):
+        return confidence * max(0.0, 1.0 - max(0.0, ttc) / ttc_horizon_s)
+    return confidence * unknown_ttc_urgency if threat.in_corridor else 0.0
+
+
+def _proximity(threat: Threat, bearing_deg: float, elevation_deg: float, sigma_deg: float) -> float:
+    """``exp(-d^2 / 2 sigma^2)``; ``d`` is the angle from the threat's edge to the direction (>= 0)."""
+    d = math.hypot(threat.bearing_deg - bearing_deg, threat.elevation_deg - elevation_deg)
+    d = max(0.0, d - 0.5 * max(0.0, float(threat.size_deg)))
+    return math.exp(-0.5 * (d / sigma_deg) ** 2)
+
+
+def direction_costs(threats: Iterable[Threat], directions: Mapping[str, tuple[float, float]], *,
+                    sigma_deg: float, ttc_horizon_s: float, unknown_ttc_urgency: float,
+                    corridor_direction: str | None = "forward") -> dict[str, float]:
+    """The cost of each direction: urgencies weighted by angular proximity, summed over threats.
+
+    Parameters
+    ----------
+    threats:
+        The frame's threats.
+    directions:
+        ``{name: (bearing_deg, elevation_deg)}``, angles from the optical axis (bearing positive
+        right, elevation positive up).
+    sigma_deg:
+        Angular width of the proximity weight.
+    corridor_direction:
+        The direction in which threats flagged ``in_corridor`` weigh fully (proximity 1).
+    """
+    threats = tuple(threats)
+    costs = {}
+    for name, (bearing, elevation) in directions.items():
+        total = 0.0
+        for threat in threats:
+            urgency = threat_urgency(threat, ttc_horizon_s=ttc_horizon_s, unknown_ttc_urgency=unknown_ttc_urgency)
+            if urgency <= 0.0:
+                continue
+            weight = 1.0 if (name == corridor_direction and threat.in_corridor) else _proximity(
+                threat, bearing, elevation, sigma_deg)
+            total += urgency * weight
+        costs[name] = total
+    return costs
+
+
+def rate_limit(previous: float, target: float, dt_s: float, *, accel: float, decel: float) -> float:
+    """``target`` moved no further from ``previous`` than the rate limits allow in ``dt_s``.
+
+    Speeding up (the magnitude grows, same sign) is limited to ``accel * dt_s``; slowing down or
+    reversing through zero to ``decel * dt_s``.
+    """
+    delta = target - previous
+    speeding_up = abs(target) > abs(previous) and (previous == 0.0 or math.copysign(1.0, target) == math.copysign(1.0, previous))
+    limit = (accel if speeding_up else decel) * dt_s
+    return previous + max(-limit, min(limit, delta))
+
+
+@dataclass(frozen=True)
+class _Target:
+    forward: float
+    lateral: float
+    vertical: float
+    yaw: float
+    label: CommandLabel
+    reason: str
+
+
+@PLANNERS.register("threat", aliases=("default",))
+class ThreatPlanner(Planner):
+    """Escape among left / right / up / down / brake by time to contact and bearing (module docstring)."""
+
+    summary = "escape direction from threats' time to contact and bearing, with hysteresis and rate limits"
+
+    class Settings(Settings):
+        cruise_speed_mps: float = Field(0.5, ge=0, le=10, description="forward speed when the corridor is clear")
+        escape_forward_speed_mps: float = Field(0.15, ge=0, le=10, description="forward speed while escaping")
+        escape_lateral_speed_mps: float = Field(0.5, ge=0, le=10, description="sideways speed of a left/right escape")
+        escape_vertical_speed_mps: float = Field(0.4, ge=0, le=10, description="climb/descent speed of an up/down escape")
+        escape_yaw_rate_dps: float = Field(15.0, ge=0, le=360, description="yaw rate toward a left/right escape")
+        goal_yaw_gain_dps_per_deg: float = Field(1.0, ge=0, le=20, description="yaw rate per degree of goal bearing when clear")
+        max_goal_yaw_rate_dps: float = Field(30.0, ge=0, le=360, description="largest yaw rate toward the goal")
+        ttc_horizon_s: float = Field(4.0, gt=0, le=60, description="times to contact beyond this are not urgent")
+        brake_ttc_s: float = Field(0.8, ge=0, le=60, description="brake when a threat in the corridor is closer than this")
+        unknown_ttc_urgency: float = Field(0.3, ge=0, le=1, description="urgency of a threat in the corridor with unknown time to contact")
+        escape_angle_deg: float = Field(25.0, gt=0, le=90, description="angle from the optical axis at which each escape direction is evaluated")
+        proximity_sigma_deg: float = Field(15.0, gt=0, le=90, description="angular width of a threat's influence on a direction")
+        clear_cost: float = Field(0.1, ge=0, description="forward cost below which the corridor is clear")
+        blocked_cost: float = Field(0.6, gt=0, description="an escape costing at least this is blocked; all blocked: brake")
+        switch_margin: float = Field(0.2, ge=0, description="another escape must be cheaper by this to replace the current one")
+        min_hold_s: float = Field(0.6, ge=0, le=10, description="an escape is kept at least this long (unless it becomes blocked)")
+        vertical_escapes: bool = Field(True, description="consider up and down as escapes")
+        vertical_penalty: float = Field(0.05, ge=0, description="cost added to up/down so that lateral escapes win ties")
+        min_escape_height_m: float = Field(0.5, ge=0, description="no down escape below this height (when telemetry knows it)")
+        smoothing_tau_s: float = Field(0.15, ge=0, le=5, description="time constant of the command low-pass (0: none)")
+        max_accel_mps2: float = Field(1.0, gt=0, le=50, description="largest increase of each speed per second")
+        max_decel_mps2: float = Field(3.0, gt=0, le=50, description="largest decrease of each speed per second")
+        max_yaw_accel_dps2: float = Field(120.0, gt=0, le=5000, description="largest change of the yaw rate per second")
+        max_dt_s: float = Field(0.5, gt=0, le=10, description="a longer gap between frames restarts the smoothing from hover")
+        untrusted_speed_factor: float = Field(0.5, ge=0, le=1, description="speed scale when ego-motion is invalid")
+
+        @model_validator(mode="after")
+        def _consistent(self) -> ThreatPlanner.Settings:
+            if self.brake_ttc_s >= self.ttc_horizon_s:
+                raise ValueError(f"expected brake_ttc_s < ttc_horizon_s, got {self.brake_ttc_s} >= {self.ttc_horizon_s}")
+            if self.clear_cost >= self.blocked_cost:
+                raise ValueError(f"expected clear_cost < blocked_cost, got {self.clear_cost} >= {self.blocked_cost}")
+            return self
+
+    settings: ThreatPlanner.Settings
+
+    def __init__(self, settings: Any = None, **overrides: Any) -> None:
+        super().__init__(settings, **overrides)
+        self.debug: dict[str, Any] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        self._escape: str | None = None
+        self._escape_since_s = -math.inf
+        self._last_t: float | None = None
+        self._velocity = (0.0, 0.0, 0.0, 0.0)  # forward, lateral, vertical, yaw (last output)
+        self.debug = {}
+
+    @property
+    def escape(self) -> str | None:
+        """The escape being held (``"left"``, ``"right"``, ``"up"``, ``"down"``) or None."""
+        return self._escape
+
+    # ------------------------------------------------------------------------------------
+    def _directions(self, inp: PlannerInput) -> dict[str, tuple[float, float]]:
+        a = self.settings.escape_angle_deg
+        dirs = {"left": (-a, 0.0), "right": (a, 0.0)}
+        if self.settings.vertical_escapes:
+            dirs["up"] = (0.0, a)
+            height = inp.telemetry.height_m if inp.telemetry is not None else math.nan
+            if not (math.isfinite(height) and height < self.settings.min_escape_height_m):
+                dirs["down"] = (0.0, -a)
+        return dirs
+
+    def _decide(self, inp: PlannerInput, now_s: float) -> _Target:
+        s = self.settings
+        threats = tuple(inp.threats)
+        urgency_kw = dict(ttc_horizon_s=s.ttc_horizon_s, unknown_ttc_urgency=s.unknown_ttc_urgency)
+        directions = self._directions(inp)
+        costs = direction_costs(threats, {"forward": (0.0, 0.0), **directions}, sigma_deg=s.proximity_sigma_deg,
+                                **urgency_kw)
+        forward_cost = costs.pop("forward")
+        scored = {name: c + (s.vertical_penalty if name in ("up", "down") else 0.0) for name, c in costs.items()}
+        self.debug = {"forward_cost": forward_cost, "costs": dict(costs), "escape": self._escape}
+        cost_text = " ".join(f"{k} {v:.2f}" for k, v in costs.items())
+
+        imminent = [t for t in threats if t.in_corridor and math.isfinite(t.ttc_s) and t.ttc_s < s.brake_ttc_s]
+        if imminent:
+            worst = min(imminent, key=lambda t: t.ttc_s)
+            self._escape = None
+            return _Target(0.0, 0.0, 0.0, 0.0, CommandLabel.BRAKE,
+                           f"brake: threat {worst.track_id} in corridor, ttc {worst.ttc_s:.2f} s < {s.brake_ttc_s:.2f} s")
+
+        holding = self._escape is not None and now_s - self._escape_since_s < s.min_hold_s
+        if forward_cost < s.clear_cost and not (holding and self._escape in directions):
+            self._escape = None
+            return self._forward(inp, forward_cost)
+
+        if not scored or min(costs.values()) >= s.blocked_cost:
+            self._escape = None
+            low = min(costs.values()) if costs else math.inf
+            return _Target(0.0, 0.0, 0.0, 0.0, CommandLabel.BRAKE,
+                           f"brake: every direction blocked (lowest cost {low:.2f} >= {s.blocked_cost:.2f}; {cost_text})")
+
+        best = min(scored, key=lambda k: (scored[k], k))
+        current = self._escape
+        if current in scored and costs[current] < s.blocked_cost:
+            held_s = now_s - self._escape_since_s
+            if best != current and held_s >= s.min_hold_s and scored[current] > scored[best] + s.switch_margin:
+                choice, why = best, f"switch {current}->{best}"
+            else:
+                choice, why = current, "hold"
+        else:
+            choice, why = best, "escape" if current is None else f"switch {current}->{best} ({current} blocked)"
+        if choice != current:
+            self._escape = choice
+            self._escape_since_s = now_s
+        return self._escape_target(choice, f"{why}: forward cost {forward_cost:.2f}; {cost_text}")
+
+    def _forward(self, inp: PlannerInput, forward_cost: float) -> _Target:
+        s = self.settings
+        goal = 0.0 if inp.goal_bearing_deg is None else float(inp.goal_bearing_deg)
+        if not math.isfinite(goal):
+            goal = 0.0
+        goal = (goal + 180.0) % 360.0 - 180.0
+        yaw = max(-s.max_goal_yaw_rate_dps, min(s.max_goal_yaw_rate_dps, s.goal_yaw_gain_dps_per_deg * goal))
+        forward = s.cruise_speed_mps * max(0.0, math.cos(math.radians(goal)))
+        where = "straight" if inp.goal_bearing_deg is None else f"goal {goal:+.1f} deg"
+        return _Target(forward, 0.0, 0.0, yaw, CommandLabel.FORWARD,
+                       f"clear: forward cost {forward_cost:.2f} < {s.clear_cost:.2f}; {where}")
+
+    def _escape_target(self, name: str, reason: str) -> _Target:
+        s = self.settings
+        fwd = s.escape_forward_speed_mps
+        if name == "left":
+            return _Target(fwd, -s.escape_lateral_speed_mps, 0.0, -s.escape_yaw_rate_dps, CommandLabel.LEFT, reason)
+        if name == "right":
+            return _Target(fwd, s.escape_lateral_speed_mps, 0.0, s.escape_yaw_rate_dps, CommandLabel.RIGHT, reason)
+        if name == "up":
+            return _Target(fwd, 0.0, s.escape_vertical_speed_mps, 0.0, CommandLabel.UP, reason)
+        return _Target(fwd, 0.0, -s.escape_vertical_speed_mps, 0.0, CommandLabel.DOWN, reason)
+
+    # ------------------------------------------------------------------------------------
+    def update(self, inp: PlannerInput) -> Command:
+        s = self.settings
+        now_s = float(inp.timestamp_s)
+        if self._last_t is None:
+            dt = DEFAULT_DT_S
+        else:
+            dt = now_s - self._last_t
+            if dt < 0.0 or dt > s.max_dt_s:
+                # The stream restarted or paused (the supervisor held the vehicle meanwhile): start
+                # from hover again rather than from a stale speed.
+                self._velocity = (0.0, 0.0, 0.0, 0.0)
+                self._escape = None
+                dt = DEFAULT_DT_S
+        self._last_t = now_s
+        target = self._decide(inp, now_s)
+        reason = target.reason
+        scale = 1.0
+        if inp.ego is not None and not inp.ego.valid:
+            scale = s.untrusted_speed_factor
+            reason += f"; ego-motion invalid ({inp.ego.reason or 'no reason'}): speeds x{scale:g}"
+        goal = (target.forward * scale, target.lateral * scale, target.vertical * scale, target.yaw * scale)
+        prev = self._velocity
+        if target.label is CommandLabel.BRAKE or s.smoothing_tau_s == 0.0:
+            smoothed = goal
+        else:
+            alpha = 1.0 - math.exp(-dt / s.smoothing_tau_s)
+            smoothed = tuple(p + alpha * (g - p) for p, g in zip(prev, goal))
+        out = tuple(
+            rate_limit(p, v, dt, accel=s.max_accel_mps2, decel=s.max_decel_mps2) for p, v in zip(prev[:3], smoothed[:3])
+        ) + (rate_limit(prev[3], smoothed[3], dt, accel=s.max_yaw_accel_dps2, decel=s.max_yaw_accel_dps2),)
+        out = tuple(0.0 if abs(v) < 1e-9 else v for v in out)
+        self._velocity = out  # type: ignore[assignment]
+        self.debug["label"] = target.label.value
+        self.debug["escape"] = self._escape
+        return Command(forward_mps=out[0], lateral_mps=out[1], vertical_mps=out[2], yaw_rate_dps=out[3],
+                       label=target.label, reason=reason)

@@ -1,0 +1,233 @@
+"""The threat planner: known answers on hand-made threats, hysteresis and rate limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flowavoid.avoidance import PLANNERS, PlannerInput
+from flowavoid.avoidance.planner import ThreatPlanner, direction_costs, rate_limit, threat_urgency
+from flowavoid.errors import ConfigError
+from flowavoid.types import CameraModel, CommandLabel, EgoMotion, Telemetry, Threat
+
+CAMERA = CameraModel(320, 240)
+FPS = 30.0
+
+
+def inp(threats=(), t=0.0, goal=None, ego=None, telemetry=None) -> PlannerInput:
+    return PlannerInput(threats=tuple(threats), frame_shape=(240, 320), camera=CAMERA, timestamp_s=t,
+                        goal_bearing_deg=goal, ego=ego, telemetry=telemetry)
+
+
+def threat(bearing=0.0, elevation=0.0, ttc=1.5, corridor=True, confidence=1.0, size=4.0, tid=1) -> Threat:
+    return Threat(bearing_deg=bearing, elevation_deg=elevation, ttc_s=ttc, in_corridor=corridor,
+                  confidence=confidence, track_id=tid, size_deg=size)
+
+
+def run(planner, frames, *, start=0.0):
+    """frames: list of (threats, kwargs); returns the commands at 30 fps from ``start``."""
+    out = []
+    for k, (threats, kw) in enumerate(frames):
+        out.append(planner.update(inp(threats, start + k / FPS, **kw)))
+    return out
+
+
+def test_registered_as_threat_and_default():
+    assert PLANNERS.get("threat") is ThreatPlanner
+    assert PLANNERS.get("default") is ThreatPlanner
+
+
+def test_urgency_known_values():
+    assert threat_urgency(threat(ttc=1.0), ttc_horizon_s=4.0, unknown_ttc_urgency=0.3) == pytest.approx(0.75)
+    assert threat_urgency(threat(ttc=8.0), ttc_horizon_s=4.0, unknown_ttc_urgency=0.3) == 0.0
+    assert threat_urgency(threat(ttc=1.0, confidence=0.5), ttc_horizon_s=4.0, unknown_ttc_urgency=0.3) == pytest.approx(0.375)
+    # unknown ttc: only in the corridor
+    assert threat_urgency(threat(ttc=math.inf), ttc_horizon_s=4.0, unknown_ttc_urgency=0.3) == pytest.approx(0.3)
+    assert threat_urgency(threat(ttc=math.inf, corridor=False), ttc_horizon_s=4.0, unknown_ttc_urgency=0.3) == 0.0
+
+
+def test_direction_costs_weight_by_angular_proximity():
+    t = threat(bearing=-25.0, ttc=0.0, size=0.0, corridor=False)  # urgency 1, sits exactly on "left"
+    costs = direction_costs([t], {"left": (-25.0, 0.0), "right": (25.0, 0.0)}, sigma_deg=15.0,
+                            ttc_horizon_s=4.0, unknown_ttc_urgency=0.3)
+    assert costs["left"] == pytest.approx(1.0)
+    assert costs["right"] == pytest.approx(math.exp(-0.5 * (50.0 / 15.0) ** 2))
+    # costs add over threats
+    two = direction_costs([t, t], {"left": (-25.0, 0.0)}, sigma_deg=15.0, ttc_horizon_s=4.0, unknown_ttc_urgency=0.3)
+    assert two["left"] == pytest.approx(2.0)
+
+
+def test_clear_corridor_goes_forward_toward_the_goal():
+    planner = ThreatPlanner()
+    cmds = run(planner, [((), {"goal": 20.0})] * 60)
+    assert all(c.label is CommandLabel.FORWARD for c in cmds)
+    assert all(c.yaw_rate_dps > 0 for c in cmds)  # goal to the right: turn right
+    last = cmds[-1]
+    s = planner.settings
+    assert last.forward_mps == pytest.approx(s.cruise_speed_mps * math.cos(math.radians(20.0)), rel=0.05)
+    assert last.yaw_rate_dps == pytest.approx(min(s.max_goal_yaw_rate_dps, 20.0 * s.goal_yaw_gain_dps_per_deg), rel=0.05)
+    left_goal = run(ThreatPlanner(), [((), {"goal": -30.0})] * 10)
+    assert all(c.yaw_rate_dps < 0 for c in left_goal)
+    straight = run(ThreatPlanner(), [((), {})] * 10)
+    assert all(c.yaw_rate_dps == 0.0 and c.lateral_mps == 0.0 for c in straight)
+    assert "straight" in straight[0].reason
+
+
+def test_far_threats_and_out_of_corridor_unknown_ttc_leave_it_clear():
+    cmds = run(ThreatPlanner(), [([threat(bearing=-40, ttc=math.inf, corridor=False),
+                                   threat(bearing=0, ttc=20.0)], {})] * 5)
+    assert all(c.label is CommandLabel.FORWARD for c in cmds)
+
+
+def test_threat_ahead_slightly_left_escapes_right():
+    cmds = run(ThreatPlanner(), [([threat(bearing=-3.0, ttc=1.5)], {})] * 30)
+    assert all(c.label is CommandLabel.RIGHT for c in cmds)
+    assert cmds[-1].lateral_mps > 0 and cmds[-1].yaw_rate_dps > 0
+    assert "right" in cmds[0].reason
+
+
+def test_threat_on_the_right_escapes_left():
+    cmds = run(ThreatPlanner(), [([threat(bearing=12.0, ttc=1.5)], {})] * 30)
+    assert all(c.label is CommandLabel.LEFT for c in cmds)
+    assert cmds[-1].lateral_mps < 0 and cmds[-1].yaw_rate_dps < 0
+
+
+def test_threat_above_escapes_down_unless_too_low():
+    above = run(ThreatPlanner(), [([threat(bearing=0.0, elevation=8.0, ttc=1.5, size=30.0),
+                                    threat(bearing=-22.0, ttc=1.2, tid=2), threat(bearing=22.0, ttc=1.2, tid=3)], {})])
+    assert above[0].label is CommandLabel.DOWN
+    low = Telemetry(height_m=0.3)
+    planner = ThreatPlanner()
+    cmd = planner.update(inp([threat(bearing=0.0, elevation=8.0, ttc=1.5, size=30.0),
+                              threat(bearing=-22.0, ttc=1.2, tid=2), threat(bearing=22.0, ttc=1.2, tid=3)],
+                             telemetry=low))
+    assert cmd.label is not CommandLabel.DOWN
+    assert "down" not in planner.debug["costs"]
+
+
+def test_both_sides_and_imminent_centre_brakes():
+    threats = [threat(bearing=-20, ttc=1.0, tid=1), threat(bearing=20, ttc=1.0, tid=2), threat(bearing=0, ttc=0.5, tid=3)]
+    cmds = run(ThreatPlanner(), [(threats, {})] * 5)
+    assert all(c.label is CommandLabel.BRAKE for c in cmds)
+    assert "ttc 0.50" in cmds[0].reason
+    assert all(c.forward_mps == 0 and c.lateral_mps == 0 for c in cmds)
+
+
+def test_every_direction_blocked_brakes_without_an_imminent_threat():
+    ring = [threat(bearing=b, elevation=e, ttc=1.0, tid=k, size=10.0)
+            for k, (b, e) in enumerate([(-25, 0), (25, 0), (0, 25), (0, -25), (0, 0)])]
+    planner = ThreatPlanner()
+    cmd = planner.update(inp(ring))
+    assert cmd.label is CommandLabel.BRAKE
+    assert "every direction blocked" in cmd.reason
+    assert min(planner.debug["costs"].values()) >= planner.settings.blocked_cost
+
+
+def test_bearing_noise_around_zero_does_not_flip_left_right():
+    rng = np.random.default_rng(0)
+    frames = [([threat(bearing=float(b), ttc=2.0)], {}) for b in 0.8 * np.where(np.arange(150) % 2, 1.0, -1.0)
+              + rng.normal(0, 0.2, 150)]
+    cmds = run(ThreatPlanner(), frames)
+    labels = [c.label for c in cmds]
+    assert set(labels) <= {CommandLabel.LEFT, CommandLabel.RIGHT}
+    flips = sum(1 for a, b in zip(labels, labels[1:]) if a != b)
+    assert flips == 0
+    # Without hysteresis the same input would flip on most frames: the test can fail.
+    naive = ThreatPlanner(switch_margin=0.0, min_hold_s=0.0)
+    naive_labels = [c.label for c in run(naive, frames)]
+    assert sum(1 for a, b in zip(naive_labels, naive_labels[1:]) if a != b) > 50
+
+
+def test_switches_when_the_other_side_is_clearly_better_after_the_hold():
+    planner = ThreatPlanner()
+    first = run(planner, [([threat(bearing=-5, ttc=1.5)], {})] * 3)
+    assert first[-1].label is CommandLabel.RIGHT
+    # the obstacle now sits on the right escape: right is clearly worse (and blocked)
+    later = run(planner, [([threat(bearing=22, ttc=1.0, size=10.0)], {})] * 30, start=3 / FPS)
+    assert later[-1].label is CommandLabel.LEFT
+
+
+def test_hold_time_keeps_the_escape_after_the_threat_vanishes():
+    planner = ThreatPlanner(min_hold_s=0.5)
+    run(planner, [([threat(bearing=-3, ttc=1.5)], {})])
+    cmds = run(planner, [((), {})] * 30, start=1 / FPS)
+    held = [c.label for c in cmds if c.label is CommandLabel.RIGHT]
+    # hold for about 0.5 s of 30 fps frames, then forward
+    assert 12 <= len(held) <= 16
+    assert cmds[-1].label is CommandLabel.FORWARD
+
+
+def test_rate_limits_between_consecutive_commands():
+    s = ThreatPlanner.Settings()
+    planner = ThreatPlanner(s)
+    rng = np.random.default_rng(1)
+    t = 0.0
+    prev = None
+    labels = set()
+    scenario = []
+    for k in range(200):
+        kind = (k // 25) % 4
+        threats = {0: [], 1: [threat(bearing=-3, ttc=1.5)], 2: [threat(bearing=10, ttc=0.4)],
+                   3: [threat(bearing=15, ttc=1.2)]}[kind]
+        scenario.append((threats, float(rng.uniform(0.01, 0.08))))
+    for threats, dt in scenario:
+        t += dt
+        cmd = planner.update(inp(threats, t, goal=40.0))
+        labels.add(cmd.label)
+        if prev is not None:
+            p_cmd, p_t = prev
+            d = t - p_t
+            for name in ("forward_mps", "lateral_mps", "vertical_mps"):
+                a, b = getattr(p_cmd, name), getattr(cmd, name)
+                limit = (s.max_accel_mps2 if abs(b) > abs(a) and a * b >= 0 else s.max_decel_mps2) * d
+                assert abs(b - a) <= limit + 1e-9, (name, a, b, d)
+            assert abs(cmd.yaw_rate_dps - p_cmd.yaw_rate_dps) <= s.max_yaw_accel_dps2 * d + 1e-9
+        prev = (cmd, t)
+    # the scenario went through every kind of decision, so the limits were exercised
+    assert {CommandLabel.FORWARD, CommandLabel.RIGHT, CommandLabel.LEFT, CommandLabel.BRAKE} <= labels
+
+
+def test_rate_limit_function():
+    assert rate_limit(0.0, 1.0, 0.1, accel=1.0, decel=3.0) == pytest.approx(0.1)
+    assert rate_limit(1.0, 0.0, 0.1, accel=1.0, decel=3.0) == pytest.approx(0.7)
+    assert rate_limit(0.1, -1.0, 0.1, accel=1.0, decel=3.0) == pytest.approx(-0.2)
+    assert rate_limit(0.5, 0.52, 0.1, accel=1.0, decel=3.0) == pytest.approx(0.52)
+
+
+def test_same_timestamp_gives_the_same_command_and_a_gap_restarts_from_hover():
+    planner = ThreatPlanner()
+    cmds = run(planner, [((), {})] * 30)
+    again = planner.update(inp((), 29 / FPS))
+    assert again.forward_mps == pytest.approx(cmds[-1].forward_mps)
+    after_gap = planner.update(inp((), 29 / FPS + 2.0))
+    assert after_gap.forward_mps <= planner.settings.max_accel_mps2 / FPS + 1e-9
+
+
+def test_invalid_ego_slows_down():
+    s = ThreatPlanner.Settings()
+    trusted = run(ThreatPlanner(), [((), {})] * 90)[-1]
+    bad = EgoMotion.invalid("too few points")
+    untrusted_cmds = run(ThreatPlanner(), [((), {"ego": bad})] * 90)
+    assert untrusted_cmds[-1].forward_mps == pytest.approx(trusted.forward_mps * s.untrusted_speed_factor, rel=0.02)
+    assert "ego-motion invalid" in untrusted_cmds[-1].reason
+
+
+def test_reset_forgets_the_escape_and_speed():
+    planner = ThreatPlanner()
+    run(planner, [([threat(bearing=-3, ttc=1.5)], {})] * 20)
+    assert planner.escape == "right"
+    planner.reset()
+    assert planner.escape is None
+    cmd = planner.update(inp((), 100.0))
+    assert cmd.forward_mps <= planner.settings.max_accel_mps2 / FPS + 1e-9
+
+
+def test_bad_settings_raise_config_error_naming_the_field():
+    with pytest.raises(ConfigError, match="brake_ttc_s"):
+        ThreatPlanner(brake_ttc_s=5.0, ttc_horizon_s=4.0)
+    with pytest.raises(ConfigError, match="max_accel_mps2"):
+        ThreatPlanner(max_accel_mps2=-1.0)
+    with pytest.raises(ConfigError, match="unknown key"):
+        ThreatPlanner(max_accel=1.0)
