@@ -244,7 +244,7 @@ class SafetySupervisor(Configurable):
             return self
 
     settings: SafetySupervisor.Settings
-    registry_name = "supervisor"
+    registry_name = "supervisor.params"  # error messages name the TOML key
 
     def __init__(self, settings: Any = None, *, estop: EmergencyStop | None = None, **overrides: Any) -> None:
         super().__init__(settings, **overrides)

@@ -1,0 +1,174 @@
+"""``flowavoid fly``: the flight loop from the command line (registered by :mod:`flowavoid.cli.app`).
+
+Dry run unless ``--arm``: the vehicle is connected, the pipeline, planner and supervisor run and
+every command is logged, but no motor starts.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+from rich.console import Console
+from rich.panel import Panel
+
+from flowavoid.errors import ConfigError
+
+__all__ = ["fly_command", "build_vehicle", "VEHICLE_CHOICES"]
+
+VEHICLE_CHOICES = ("dryrun", "tello", "mavlink", "sim")
+#: Demo frames generated for a dry run without --max-time (30 s at 30 steps per second).
+DEMO_FRAMES = 900
+DEMO_FPS = 30.0
+
+console = Console()
+
+
+def _parse_vehicle_sets(items: list[str] | None) -> dict[str, Any]:
+    """``--vehicle-set key=value`` -> ``{key: value}``; values are TOML literals, else bare strings."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ConfigError(f"--vehicle-set {item!r}: expected KEY=VALUE, e.g. command_timeout_s=2.0")
+        key, raw = (part.strip() for part in item.split("=", 1))
+        try:
+            out[key] = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key] = raw
+    return out
+
+
+def build_vehicle(name: str, *, arm: bool = False, source: str | None = None, host: str | None = None,
+                  connection: str | None = None, scenario: str | None = None, demo_frames: int = DEMO_FRAMES,
+                  options: dict[str, Any] | None = None) -> tuple[Any, list[str]]:
+    """The vehicle the CLI flies, and notes to print.
+
+    ``arm`` is passed only to vehicles that have an ``arm`` setting (the real ones); ``source``
+    opens a frame source for the dry run (default ``"demo"``, ``demo_frames`` long) and the MAVLink
+    vehicle.
+    """
+    from flowavoid.frames.base import open_source
+    from flowavoid.vehicles.base import VEHICLES
+
+    cls = VEHICLES.get(name)
+    fields = cls.Settings.model_fields  # type: ignore[attr-defined]
+    params: dict[str, Any] = dict(options or {})
+    notes: list[str] = []
+    if arm:
+        if "arm" in fields:
+            params["arm"] = True
+        else:
+            notes.append(f"vehicle {name!r} has no motors: --arm changes nothing")
+    for key, value, option in (("host", host, "--host"), ("connection", connection, "--connection"),
+                               ("scenario", scenario, "--scenario")):
+        if value is None:
+            continue
+        if key not in fields:
+            raise ConfigError(f"{option}: vehicle {name!r} has no {key!r} setting", key=key)
+        params[key] = value
+    kwargs: dict[str, Any] = {}
+    takes_source = "source" in inspect.signature(cls.__init__).parameters
+    if source is not None and not takes_source:
+        raise ConfigError(f"--source: vehicle {name!r} brings its own camera; --source is for dryrun and mavlink",
+                          key="source")
+    if takes_source and (source is not None or cls.registry_name == "dryrun"):  # type: ignore[attr-defined]
+        spec = source or "demo"
+        if spec == "demo":
+            kwargs["source"] = open_source("demo", frames=max(2, int(demo_frames)), fps=DEMO_FPS)
+        else:
+            kwargs["source"] = open_source(spec)
+    return cls(params, **kwargs), notes
+
+
+def _banner(name: str, armed: bool) -> Panel:
+    if armed:
+        text = (f"[bold white on red] ARMED [/] the {name} WILL TAKE OFF and fly on its own.\n"
+                "Emergency stop (lands now): Ctrl-C, Enter in this terminal, or the ground-station button.\n"
+                "Keep line of sight, a clear area and your hand on the vehicle's own controls.")
+        return Panel(text, title="flowavoid fly", border_style="red")
+    text = ("[bold black on green] DRY RUN [/] motors will not start: commands are computed, supervised and logged only.\n"
+            "Pass --arm to fly for real.")
+    return Panel(text, title="flowavoid fly", border_style="green")
+
+
+def fly_command(
+    vehicle: str = typer.Argument("dryrun", help="dryrun (default: moves nothing), tello, mavlink or sim"),
+    arm: bool = typer.Option(False, "--arm", help="allow the motors to start (real vehicles); without it nothing moves"),
+    yes: bool = typer.Option(False, "--yes", help="with --arm: skip the typed confirmation"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML config file; its [supervisor.params] section sets the safety rules"),
+    pipeline: Optional[str] = typer.Option(None, "--pipeline", help="built-in preset to start from"),
+    planner: Optional[str] = typer.Option(None, "--planner", help="planner name (threat, baseline)"),
+    sets: Optional[list[str]] = typer.Option(None, "--set", help="any config field, e.g. --set supervisor.params.max_height_m=3 (repeatable)"),
+    record: Optional[Path] = typer.Option(None, "--record", help="folder for raw.mp4, events.jsonl, commands.jsonl, summary.json"),
+    source: Optional[str] = typer.Option(None, "--source", help="frames for dryrun (default 'demo') or mavlink: video, folder, camera index"),
+    host: Optional[str] = typer.Option(None, "--host", help="Tello IP address (default 192.168.10.1)"),
+    connection: Optional[str] = typer.Option(None, "--connection", help="MAVLink connection, e.g. udpin:0.0.0.0:14550"),
+    scenario: Optional[str] = typer.Option(None, "--scenario", help="simulator scenario"),
+    vehicle_sets: Optional[list[str]] = typer.Option(None, "--vehicle-set", help="any vehicle setting KEY=VALUE (repeatable)"),
+    port: int = typer.Option(8765, "--port", min=0, max=65535, help="ground-station port on 127.0.0.1 (0 = any free port)"),
+    no_groundstation: bool = typer.Option(False, "--no-groundstation", help="do not start the ground-station web page"),
+    max_time: Optional[float] = typer.Option(None, "--max-time", min=0.1, help="land after S seconds"),
+    goal_bearing: Optional[float] = typer.Option(None, "--goal-bearing", help="head this many degrees right of the nose when clear"),
+    rate: float = typer.Option(30.0, "--rate", min=1.0, max=200.0, help="control loop rate, Hz"),
+) -> None:
+    """Fly a vehicle with the pipeline under the safety supervisor (a dry run unless --arm)."""
+    from flowavoid.avoidance.supervisor import SafetySupervisor
+    from flowavoid.cli.app import build_overrides, make_pipeline
+    from flowavoid.fly import fly, watch_keyboard
+
+    pipe = make_pipeline(config, pipeline, build_overrides(planner=planner, sets=sets))
+    cfg = pipe.config
+    if cfg.planner.name in ("threat", "default") and cfg.tracking.name == "none":
+        console.print("[yellow]note:[/] the threat planner gets its threats from tracks, but tracking is 'none': "
+                      "it will see no obstacle (choose a tracker, e.g. --set tracking.name=kalman)")
+    supervisor = SafetySupervisor(cfg.supervisor.params)
+    drone, notes = build_vehicle(vehicle, arm=arm, source=source, host=host, connection=connection,
+                                 scenario=scenario, options=_parse_vehicle_sets(vehicle_sets),
+                                 # the dry run takes one frame per step: enough frames for the whole flight
+                                 demo_frames=DEMO_FRAMES if max_time is None else int(math.ceil(max_time * rate * 1.5)) + 30)
+    armed = bool(getattr(drone.settings, "arm", False)) and bool(getattr(drone, "real", False))
+    console.print(_banner(vehicle, armed))
+    for note in notes:
+        console.print(f"[yellow]note:[/] {note}")
+    if armed and not yes:
+        if not sys.stdin.isatty():
+            raise ConfigError("--arm without a terminal to confirm on: add --yes to confirm that the vehicle may fly")
+        answer = typer.prompt("Type ARM to take off")
+        if answer.strip() != "ARM":
+            console.print("not confirmed: nothing was sent")
+            raise typer.Exit(1)
+    groundstation = None
+    try:
+        if not no_groundstation:
+            from flowavoid.groundstation import GroundStation
+
+            groundstation = GroundStation(port=port).start()
+            console.print(f"ground station: [bold]{groundstation.url}[/bold]  (open it in a browser)")
+        if sys.stdin.isatty():
+            watch_keyboard(supervisor.estop)
+            console.print("press Enter here (or Ctrl-C) for an emergency landing")
+        summary = fly(drone, pipe, supervisor, record_dir=record, groundstation=groundstation, max_time_s=max_time,
+                      goal_bearing_deg=goal_bearing, control_rate_hz=rate)
+    finally:
+        if groundstation is not None:
+            groundstation.close()
+        frames = getattr(drone, "source", None)
+        if frames is not None and callable(getattr(frames, "close", None)):
+            frames.close()
+    console.print(f"flight ended: {summary.end_reason} ({summary.steps} steps, {summary.frames_processed} frames, "
+                  f"{summary.duration_s:.1f} s)")
+    if summary.commands:
+        console.print("commands sent: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.commands.items())))
+    if summary.interventions:
+        console.print("supervisor: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.interventions.items())))
+    if summary.estop:
+        console.print(f"[red]emergency stop[/] from {summary.estop['source']}: {summary.estop['reason']}")
+    for kind, path in summary.outputs.items():
+        console.print(f"{kind:>9}: {path}")
+    if record is not None and (record / "raw.mp4").exists():
+        console.print(f"replay offline: flowavoid run {record / 'raw.mp4'}")

@@ -1,0 +1,126 @@
+// flowavoid ground station: polls /state.json, refreshes /frame.jpg, posts /estop.
+// No external resources; plain DOM.
+"use strict";
+
+const POLL_MS = 200;
+const $ = (id) => document.getElementById(id);
+let shownVersion = -1;
+let imageLoading = false;
+let failures = 0;
+
+function fmt(value, digits, unit) {
+  if (value === null || value === undefined || Number.isNaN(value)) return "-";
+  return Number(value).toFixed(digits) + (unit || "");
+}
+
+function setText(id, text) {
+  const el = $(id);
+  if (el.textContent !== String(text)) el.textContent = String(text);
+}
+
+function render(state) {
+  const cmd = state.command || {};
+  const sup = state.supervisor || {};
+  const flight = state.flight || {};
+  const tel = state.telemetry || {};
+  const frame = state.frame || {};
+  const estop = state.estop || {};
+
+  setText("label", cmd.label || "-");
+  setText("reason", cmd.reason || "");
+  setText("velocity", `fwd ${fmt(cmd.forward_mps, 2)} lat ${fmt(cmd.lateral_mps, 2)} ` +
+          `up ${fmt(cmd.vertical_mps, 2)} m/s, yaw ${fmt(cmd.yaw_rate_dps, 0)} deg/s`);
+  const supEl = $("supervisor-state");
+  setText("supervisor-state", sup.state || "-");
+  supEl.className = "state " + (sup.state || "");
+  setText("supervisor-reason", sup.rule ? `${sup.rule}: ${sup.reason}` : "");
+  setText("planner", state.planner ? state.planner.label : "-");
+  setText("flight-status", (flight.status || "-") + (flight.end_reason ? ` (${flight.end_reason})` : ""));
+  setText("battery", fmt(tel.battery_pct, 0, " %"));
+  setText("height", fmt(tel.height_m, 2, " m"));
+  setText("frame-index", frame.index === null || frame.index === undefined ? "-" : frame.index);
+  setText("frame-age", fmt(frame.age_s, 2));
+  setText("step", flight.step === undefined ? "-" : flight.step);
+  setText("flight-time", fmt(flight.t_s, 1));
+  setText("frame-counter", state.frame_version || 0);
+
+  const mode = $("mode");
+  if (flight.vehicle !== undefined) {
+    mode.textContent = (flight.armed ? "ARMED " : "DRY RUN ") + flight.vehicle;
+    mode.className = "badge " + (flight.armed ? "armed" : "dry");
+  }
+
+  const status = $("estop-status");
+  if (estop.triggered) {
+    status.textContent = `E-STOP triggered (${estop.source}): ${estop.reason}`;
+    status.className = "estop-status triggered";
+    $("estop").classList.add("sent");
+  }
+
+  const threats = state.threats || [];
+  setText("threat-count", threats.length);
+  const body = $("threats").tBodies[0];
+  body.replaceChildren(...threats.map((t) => {
+    const tr = document.createElement("tr");
+    if (t.in_corridor) tr.className = "corridor";
+    for (const v of [t.track_id, fmt(t.bearing_deg, 1), fmt(t.elevation_deg, 1),
+                     t.ttc_s === null ? "inf" : fmt(t.ttc_s, 2), t.in_corridor ? "yes" : "no",
+                     fmt(t.confidence, 2)]) {
+      const td = document.createElement("td");
+      td.textContent = v;
+      tr.appendChild(td);
+    }
+    return tr;
+  }));
+
+  if ((state.frame_version || 0) > shownVersion && !imageLoading && state.frame_version > 0) {
+    imageLoading = true;
+    const version = state.frame_version;
+    const img = $("view");
+    img.onload = () => { shownVersion = version; imageLoading = false; };
+    img.onerror = () => { imageLoading = false; };
+    img.src = "/frame.jpg?v=" + version;
+  }
+}
+
+async function poll() {
+  try {
+    const response = await fetch("/state.json", { cache: "no-store" });
+    if (!response.ok) throw new Error("HTTP " + response.status);
+    render(await response.json());
+    failures = 0;
+    $("link").textContent = "live";
+    $("link").className = "badge dry";
+  } catch (err) {
+    failures += 1;
+    if (failures > 2) {
+      $("link").textContent = "ground station link lost";
+      $("link").className = "badge lost";
+    }
+  } finally {
+    setTimeout(poll, POLL_MS);
+  }
+}
+
+async function estop() {
+  const button = $("estop");
+  button.classList.add("sent");
+  $("estop-status").textContent = "E-STOP sent...";
+  $("estop-status").className = "estop-status triggered";
+  try {
+    const response = await fetch("/estop", { method: "POST", body: "" });
+    const reply = await response.json();
+    if (!response.ok || !reply.estop) throw new Error(reply.error || "HTTP " + response.status);
+  } catch (err) {
+    $("estop-status").textContent = "E-STOP FAILED: " + err.message + " (use Ctrl-C in the terminal)";
+  }
+}
+
+$("estop").addEventListener("click", estop);
+document.addEventListener("keydown", (event) => {
+  if (event.code === "Space" || event.code === "Escape") {
+    event.preventDefault();
+    estop();
+  }
+});
+poll();

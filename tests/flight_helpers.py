@@ -1,0 +1,103 @@
+"""Shared by the flight-loop and ground-station tests: a small real pipeline and spying vehicles."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from flowavoid.config import PipelineConfig, merge_config
+from flowavoid.pipeline import Pipeline
+from flowavoid.types import Command
+from flowavoid.vehicles.dryrun import DryRunVehicle
+from flowavoid.vehicles.tello import TelloVehicle
+
+#: Name of the flow backend the tests register when the package has no dense backend yet.
+TEST_FLOW = "fly_test_dis"
+
+
+def flow_backend_name() -> str:
+    """``dis_fast`` when the package has it; otherwise a test-only DIS backend registered here."""
+    from flowavoid.flow.base import FLOW_BACKENDS, DenseFlowBackend, as_gray
+
+    if "dis_fast" in FLOW_BACKENDS:
+        return "dis_fast"
+    if TEST_FLOW not in FLOW_BACKENDS:
+        @FLOW_BACKENDS.register(TEST_FLOW)
+        class _TestDis(DenseFlowBackend):
+            summary = "test only: OpenCV DIS, ultrafast preset"
+
+            def compute(self, prev, nxt):  # type: ignore[no-untyped-def]
+                import cv2
+
+                a, b = self.check_pair(prev, nxt)
+                dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
+                return self.wrap(dis.calc(as_gray(a), as_gray(b), None), TEST_FLOW)
+    return TEST_FLOW
+
+
+def make_pipeline(**overrides: Any) -> Pipeline:
+    """Processing at 160 px wide, baseline detector, Kalman tracker, the threat planner."""
+    cfg = {"name": "flight-test", "preprocess": {"max_width": 160}, "flow": {"name": flow_backend_name()},
+           "detection": {"name": "baseline"}, "tracking": {"name": "kalman"}, "planner": {"name": "threat"}}
+    return Pipeline(PipelineConfig.model_validate(merge_config(cfg, overrides)).check())
+
+
+class _Spy:
+    """Records, for every command, when it was sent and when the newest frame it had was captured.
+
+    ``captured`` is taken from the vehicle's own report (``now - frame_age_s`` when a frame is
+    first seen), so the check is independent of the flight loop's bookkeeping.
+    """
+
+    def _spy_init(self) -> None:
+        self.spy_sent: list[tuple[float, Command, float]] = []  # (monotonic time, command, newest frame capture time)
+        self._seen: Any = None
+        self._captured = float("-inf")
+
+    def _spy_observe(self, obs: Any) -> None:
+        frame = obs.frame
+        if frame is not None and frame is not self._seen:
+            self._seen = frame
+            self._captured = time.monotonic() - obs.frame_age_s
+
+    def spy_motion_delays(self) -> list[float]:
+        """Seconds between each motion command and the capture of the newest frame before it."""
+        return [t - captured for t, c, captured in self.spy_sent if c.is_motion]
+
+
+class SpyDryRun(DryRunVehicle, _Spy):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._spy_init()
+
+    def _reset(self, seed):  # type: ignore[no-untyped-def]
+        obs = super()._reset(seed)
+        self._spy_observe(obs)
+        return obs
+
+    def _step(self, command):  # type: ignore[no-untyped-def]
+        self.spy_sent.append((time.monotonic(), command, self._captured))
+        result = super()._step(command)
+        self._spy_observe(result.observation)
+        return result
+
+
+class SpyTello(TelloVehicle, _Spy):
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._spy_init()
+
+    def _reset(self, seed):  # type: ignore[no-untyped-def]
+        obs = super()._reset(seed)
+        self._spy_observe(obs)
+        return obs
+
+    def _step(self, command):  # type: ignore[no-untyped-def]
+        # the newest frame the adapter holds right now, as the Tello would have it
+        frame, received_s = self._link.newest_frame()
+        if frame is not None and frame is not self._seen:
+            self._seen, self._captured = frame, received_s
+        self.spy_sent.append((time.monotonic(), command, self._captured))
+        result = super()._step(command)
+        self._spy_observe(result.observation)
+        return result
