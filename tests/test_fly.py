@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
-from pathlib import Path
+import time
 
 import numpy as np
 import pytest
@@ -99,7 +98,7 @@ def test_tello_emulator_video_cut_no_motion_after_half_a_second():
             if "t" not in cut and step.t_s > 1.0:
                 emu.stop_video()
                 cut["t"] = step.t_s
-                cut["mono"] = __import__("time").monotonic()
+                cut["mono"] = time.monotonic()
 
         sup = SafetySupervisor(max_frame_age_s=0.5, land_after_stale_s=0.5)
         summary = fly(vehicle, make_pipeline(tracking={"name": "none"}), sup, control_rate_hz=60.0,

@@ -67,6 +67,8 @@ __all__ = [
 RULES = ("estop", "landing", "battery", "stale_video", "waiting", "untrusted", "geofence", "altitude_floor",
          "altitude_ceiling", "max_speed")
 _EPS = 1e-9
+#: Longest time :meth:`EmergencyStop.wait` takes to notice a trigger from a signal handler.
+SIGNAL_POLL_S = 0.05
 
 
 class SupervisorState(str, enum.Enum):
@@ -134,13 +136,25 @@ class EmergencyStop:
     def __init__(self) -> None:
         self._event = threading.Event()
         self._lock = threading.Lock()
+        # Set by signal handlers, which must not take locks (the interrupted main thread may hold
+        # them); promoted to a real trigger by the next look at ``triggered``.
+        self._pending_signal: str | None = None
         self.source: str | None = None
         self.reason = ""
         self.triggered_at_s = math.nan
 
     @property
     def triggered(self) -> bool:
+        if self._pending_signal is not None and not self._event.is_set():
+            self.trigger("signal", f"{self._pending_signal} received")
         return self._event.is_set()
+
+    def trigger_from_signal(self, name: str) -> bool:
+        """Lock-free trigger for a signal handler; True the first time."""
+        first = self._pending_signal is None and not self._event.is_set()
+        if first:
+            self._pending_signal = name
+        return first
 
     def trigger(self, source: str = "api", reason: str = "") -> bool:
         """Trigger it; True the first time, False when it was already triggered (the first cause stays)."""
@@ -155,13 +169,24 @@ class EmergencyStop:
         return True
 
     def wait(self, timeout_s: float | None = None) -> bool:
-        """Block until triggered or ``timeout_s`` passed; whether it is triggered."""
-        return self._event.wait(timeout_s)
+        """Block until triggered or ``timeout_s`` passed; whether it is triggered.
+
+        Wakes within :data:`SIGNAL_POLL_S` of a trigger from a signal handler.
+        """
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while not self.triggered:
+            remaining = SIGNAL_POLL_S if deadline is None else min(SIGNAL_POLL_S, deadline - time.monotonic())
+            if remaining <= 0:
+                return False
+            if self._event.wait(remaining):
+                return True
+        return True
 
     def reset(self) -> None:
         """Clear it (for a new flight; never during one)."""
         with self._lock:
             self._event.clear()
+            self._pending_signal = None
             self.source = None
             self.reason = ""
             self.triggered_at_s = math.nan
@@ -188,8 +213,8 @@ def estop_signal_handlers(estop: EmergencyStop,
         return
 
     def handler(signum: int, frame: Any) -> None:
-        name = signal.Signals(signum).name
-        if not estop.trigger("signal", f"{name} received") and signum == signal.SIGINT:
+        # No locks and no logging here: the interrupted main thread may hold their locks.
+        if not estop.trigger_from_signal(signal.Signals(signum).name) and signum == signal.SIGINT:
             raise KeyboardInterrupt
     previous = {}
     try:
