@@ -96,6 +96,20 @@ class FrameResult:
     def balance(self) -> tuple[float, float] | None:
         return self.planner_debug.get("balance")
 
+    def obstacles(self, kind: str | None = None) -> Detections:
+        """The detections that confirmed tracks took up this frame (what the planner acts on).
+
+        Without a tracker (``tracking.name = "none"``) every detection counts.  ``kind`` keeps only
+        ``"moving"`` or ``"looming"`` ones.
+        """
+        keep = np.zeros(len(self.detections), bool)
+        for t in self.tracks:
+            if t.confirmed and 0 <= t.detection_index < len(keep):
+                keep[t.detection_index] = True
+        if kind is not None:
+            keep &= np.array([k == kind for k in self.detections.kinds], bool)
+        return self.detections.filter(keep)
+
     def mask(self, shape: tuple[int, int] | None = None) -> np.ndarray:
         """Union of the detections' masks, ``(H, W)`` bool, resized (nearest) to ``shape`` if given."""
         import cv2
@@ -234,7 +248,7 @@ class Pipeline:
         flow = raw if isinstance(raw, FlowField) else None
         sparse = raw if isinstance(raw, SparseFlow) else None
 
-        ego = self._estimate_ego(flow, sparse, camera, rotation)
+        ego = self._estimate_ego(flow, sparse, camera, rotation, telemetry)
         t3 = time.perf_counter()
         timings["egomotion"] = (t3 - t2) * 1e3
 
@@ -265,7 +279,7 @@ class Pipeline:
         )
 
     def _estimate_ego(self, flow: FlowField | None, sparse: SparseFlow | None, camera: CameraModel,
-                      rotation: np.ndarray | None) -> EgoMotion:
+                      rotation: np.ndarray | None, telemetry: Telemetry | None) -> EgoMotion:
         if self.config.egomotion.name in ("none", "static"):
             return self.egomotion.estimate(SparseFlow.empty(), camera)
         if sparse is None and flow is None:
@@ -275,4 +289,4 @@ class Pipeline:
         else:
             step = max(4, int(round(min(camera.width, camera.height) / 30)))
             corr = dense_correspondences(flow, step)
-        return self.egomotion.estimate(corr, camera, rotation=rotation)
+        return self.egomotion.estimate(corr, camera, rotation=rotation, telemetry=telemetry)

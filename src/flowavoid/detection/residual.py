@@ -89,11 +89,20 @@ def residual_score(flow: np.ndarray, ego: EgoMotion | None) -> tuple[np.ndarray,
 
 
 def robust_threshold(score: np.ndarray, *, k_mad: float, floor_px: float, use_otsu: bool,
-                     sample_step: int = 2) -> tuple[float, dict[str, float]]:
-    """``max(floor, median + k * MAD, Otsu)`` of ``score`` (sampled every ``sample_step`` px)."""
+                     sample_step: int = 2, quiet: np.ndarray | None = None) -> tuple[float, dict[str, float]]:
+    """``max(floor, median + k * MAD, Otsu)`` of ``score`` (sampled every ``sample_step`` px).
+
+    ``quiet`` (bool, same shape) restricts the statistics to pixels known to be background
+    (for example those the background motion explains photometrically), so that flow bleeding
+    around large movers does not inflate the noise estimate.
+    """
     import cv2
 
     sample = score[::sample_step, ::sample_step]
+    if quiet is not None:
+        q = quiet[::sample_step, ::sample_step]
+        if np.count_nonzero(q) >= 0.1 * q.size:
+            sample = sample[q]
     med = float(np.median(sample))
     mad = float(np.median(np.abs(sample - med))) * 1.4826
     parts = {"median": med, "mad": mad, "floor": floor_px, "mad_threshold": med + k_mad * mad}
@@ -156,18 +165,29 @@ class ResidualDetector(Detector):
 
     class Settings(Settings):
         blur_sigma_frac: float = Field(0.004, ge=0, le=0.05, description="Gaussian blur of the score, sigma as a fraction of the width")
-        k_mad: float = Field(4.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
-        floor_px: float = Field(1.0, ge=0, description="threshold never below this many pixels per frame")
-        otsu: bool = Field(True, description="threshold at least Otsu's split of the score")
+        k_mad: float = Field(2.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
+        floor_px: float = Field(0.4, ge=0, description="threshold never below this many pixels per frame")
+        otsu: bool = Field(False, description="threshold at least Otsu's split of the score")
         noise_memory: float = Field(0.0, ge=0, lt=1, description="per-pixel residual noise model (carried with the camera motion); EMA memory per frame, 0 = off")
         noise_k: float = Field(3.0, ge=0, description="a pixel is moving when its score exceeds noise_k times its own noise level")
+        photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
+        photometric_margin: float = Field(2.0, ge=0, description="gray levels by which the background hypothesis must be worse")
+        photometric_window_frac: float = Field(0.02, ge=0, le=0.2, description="window over which photometric errors are averaged, fraction of the width")
+        background_model: Literal["off", "and", "or"] = Field("off", description="a motion-compensated background image: 'and' keeps flow evidence only where the frame differs from it (pixel-precise masks), 'or' adds its differences too (slow movers)")
+        background_memory: float = Field(0.95, ge=0, lt=1, description="background image memory per frame")
+        background_k: float = Field(4.0, gt=0, description="a pixel differs from the background by more than k robust standard deviations")
+        background_min_gray: float = Field(12.0, ge=0, description="... and by at least this many gray levels")
+        background_static_px: float = Field(0.5, ge=0, description="the camera counts as static while its motion moves no image corner further than this")
+        background_warmup_frames: int = Field(10, ge=1, description="static frames before the background image is used")
+        quiet_statistics: bool = Field(True, description="estimate the residual noise only where the background motion explains the image")
+        fill_holes: bool = Field(True, description="fill holes inside detected components (uniform object interiors)")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
         morph_frac: float = Field(0.0125, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
         min_area_frac: float = Field(0.002, ge=0, le=1, description="smallest detection, fraction of the frame area")
         keep_frac: float = Field(0.2, ge=0, le=1, description="drop components smaller than this fraction of the largest")
         split_motions: bool = Field(True, description="split components whose residual flow is bimodal (k-means on position + flow)")
-        split_min_separation_px: float = Field(1.5, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
-        color: bool = Field(True, description="complete masks from a colour model seeded by motion")
+        split_min_separation_px: float = Field(3.0, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
+        color: bool = Field(False, description="complete masks from a colour model seeded by motion")
         color_bins: Literal[4, 8, 16] = Field(8, description="Lab histogram bins per channel")
         color_memory: float = Field(0.7, ge=0, lt=1, description="colour model memory per frame (temporal integration)")
         color_weight: float = Field(0.5, ge=0, le=1, description="weight of colour against motion in the mask score")
@@ -187,10 +207,14 @@ class ResidualDetector(Detector):
         self._prev_prob: np.ndarray | None = None
         self._prev_flow: np.ndarray | None = None
         self._noise: np.ndarray | None = None
+        self._bg: np.ndarray | None = None
+        self._bg_frames = 0
         self.debug: dict = {}
 
     def reset(self) -> None:
         self._noise = None
+        self._bg = None
+        self._bg_frames = 0
         self._colors.reset()
         self._prev_prob = None
         self._prev_flow = None
@@ -217,12 +241,22 @@ class ResidualDetector(Detector):
         if sigma > 0.3:
             score = cv2.GaussianBlur(score, (0, 0), sigma)
         debug["score"] = score
-        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu)
+        evidence = None
+        if s.photometric and residual is not None:
+            evidence = self._photometric(inp, flow, residual, h, w)
+            debug["photometric"] = evidence
+        quiet = evidence <= s.photometric_margin if (evidence is not None and s.quiet_statistics) else None
+        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu, quiet=quiet)
         debug.update(parts)
         if s.noise_memory > 0:
             fg = self._noise_test(score, thr, ego, h, w)
         else:
             fg = (score > thr).astype(np.uint8)
+        if evidence is not None:
+            fg &= (evidence > s.photometric_margin).astype(np.uint8)
+        if s.background_model != "off":
+            fg = self._background(inp, ego, fg, h, w)
+            debug["camera_static"] = self._bg is not None
         frac = float(fg.mean())
         debug["foreground_frac"] = frac
         if frac > s.max_foreground_frac:
@@ -238,6 +272,8 @@ class ResidualDetector(Detector):
             carried = _carry(self._prev_prob, self._prev_flow)
             prob = np.maximum(prob, s.temporal_decay * carried)
         labels, stats = self._components(prob > 0.5, h, w)
+        if s.fill_holes and len(stats):
+            labels = _fill_holes(labels)
         if s.color and len(stats):
             prob = self._complete(inp.frame.image, prob, labels, stats, score, thr, h, w)
             labels, stats = self._components(prob > 0.5, h, w)
@@ -248,6 +284,77 @@ class ResidualDetector(Detector):
             dets = self._split(dets, residual)
         looming = self._looming(translational, ego, inp, h, w, exclude=dets.union_mask((h, w)) if len(dets) else None)
         return _concat(dets, looming, (h, w))
+
+    def _photometric(self, inp: DetectorInput, flow: np.ndarray, residual: np.ndarray, h: int, w: int) -> np.ndarray:
+        """How much worse the background hypothesis explains frame t+1 than the pixel's own flow.
+
+        Both hypotheses warp the next frame back: by the full flow (the pixel moves as measured)
+        and by the background-consistent flow (``flow - residual``: the camera explains it).
+        Where the background is textureless both errors are small and the pixel is not moving,
+        however much the flow field bleeds there.
+        """
+        import cv2
+
+        g0 = inp.frame.gray.astype(np.float32)
+        g1 = inp.next_frame.gray.astype(np.float32)
+        # A global gain / offset change (auto-exposure, flicker) explains nothing about motion:
+        # match the next frame's brightness mean and spread to this one's first.
+        m0, s0 = cv2.meanStdDev(g0)
+        m1, s1 = cv2.meanStdDev(g1)
+        gain = float(s0[0, 0]) / max(float(s1[0, 0]), 1e-3)
+        g1 = g1 * gain + (float(m0[0, 0]) - gain * float(m1[0, 0]))
+        gx, gy = _grid(h, w)
+        own = cv2.remap(g1, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        bgf = flow - residual
+        bg = cv2.remap(g1, gx + bgf[..., 0], gy + bgf[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        k = max(3, int(round(self.settings.photometric_window_frac * w)) | 1)
+        e_own = cv2.boxFilter(np.abs(g0 - own), -1, (k, k))
+        e_bg = cv2.boxFilter(np.abs(g0 - bg), -1, (k, k))
+        return e_bg - e_own
+
+    def _background(self, inp: DetectorInput, ego: EgoMotion | None, fg: np.ndarray, h: int, w: int) -> np.ndarray:
+        """Refine the flow evidence with a background image while the camera holds still.
+
+        A hovering drone is a static camera, where the classic background image is the most
+        precise evidence there is: the flow's blobs are cut to the pixels that differ from it.
+        The model lives only while the camera is static (the ego-motion moves no image corner
+        by more than ``background_static_px``); any camera motion discards it.
+        """
+        import cv2
+
+        s = self.settings
+        g0 = inp.frame.gray.astype(np.float32)
+        static = ego is not None and ego.valid and _max_corner_motion(ego, w, h) < s.background_static_px
+        if not static:
+            self._bg = None
+            self._bg_frames = 0
+            return fg
+        if self._bg is None or self._bg.shape != (h, w):
+            self._bg = g0.copy()
+            self._bg_frames = 0
+        out = fg
+        if self._bg_frames >= s.background_warmup_frames:
+            m0, s0 = cv2.meanStdDev(g0)
+            mb, sb = cv2.meanStdDev(self._bg)
+            gain = float(s0[0, 0]) / max(float(sb[0, 0]), 1e-3)
+            bg = self._bg * gain + (float(m0[0, 0]) - gain * float(mb[0, 0]))
+            diff = np.abs(g0 - bg)
+            sample = diff[::2, ::2]
+            med = float(np.median(sample))
+            sigma = 1.4826 * float(np.median(np.abs(sample - med)))
+            differs = (diff > max(s.background_min_gray, med + s.background_k * sigma)).astype(np.uint8)
+            self.debug["background_diff"] = diff
+            k = max(3, int(round(0.01 * w)) | 1)
+            if s.background_model == "and":
+                out = fg & cv2.dilate(differs, np.ones((k, k), np.uint8))
+            else:
+                out = fg | cv2.morphologyEx(differs, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        # Learn the background where nothing moves.
+        m = s.background_memory if self._bg_frames >= s.background_warmup_frames else 0.5
+        quiet = cv2.dilate(out, np.ones((5, 5), np.uint8)) == 0
+        self._bg = np.where(quiet, m * self._bg + (1 - m) * g0, self._bg).astype(np.float32)
+        self._bg_frames += 1
+        return out
 
     def _noise_test(self, score: np.ndarray, thr: float, ego: EgoMotion | None, h: int, w: int) -> np.ndarray:
         """Per-pixel test against a running, motion-compensated estimate of the residual noise."""
@@ -419,13 +526,54 @@ class ResidualDetector(Detector):
                           np.array(flows, np.float32), kinds=("looming",) * len(boxes))
 
 
+_GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinate grids, cached per size (the per-frame hot path reuses them)."""
+    g = _GRIDS.get((h, w))
+    if g is None:
+        if len(_GRIDS) > 8:
+            _GRIDS.clear()
+        g = tuple(np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)))  # type: ignore[assignment]
+        _GRIDS[(h, w)] = g  # type: ignore[assignment]
+    return g  # type: ignore[return-value]
+
+
 def _carry(prob: np.ndarray, flow: np.ndarray) -> np.ndarray:
     """Move ``prob`` (frame t-1) along ``flow`` (t-1 -> t) into frame t (backward sampling approximation)."""
     import cv2
 
     h, w = prob.shape
-    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    gx, gy = _grid(h, w)
     return cv2.remap(prob, gx - flow[..., 0], gy - flow[..., 1], cv2.INTER_LINEAR, borderValue=0)
+
+
+def _max_corner_motion(ego: EgoMotion, w: int, h: int) -> float:
+    """How far the ego-motion moves the image corners, in pixels (0 for the identity)."""
+    if ego.matrix is None:
+        return 0.0
+    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1]], np.float64).T
+    moved = ego.matrix @ corners
+    moved = moved[:2] / moved[2]
+    d = np.hypot(*(moved - corners[:2]))
+    if ego.model == "essential" and ego.foe is not None:
+        return float("inf")  # translating: not a static camera
+    return float(d.max())
+
+
+def _fill_holes(labels: np.ndarray) -> np.ndarray:
+    """Fill the holes of every labelled component (outer contours filled with their label)."""
+    import cv2
+
+    out = labels.copy()
+    for i in range(1, int(labels.max()) + 1):
+        m = (labels == i).astype(np.uint8)
+        contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        filled = np.zeros_like(m)
+        cv2.drawContours(filled, contours, -1, 1, -1)
+        out[(filled > 0) & (out == 0)] = i
+    return out
 
 
 def _largest_component(mask: np.ndarray) -> np.ndarray:
