@@ -360,3 +360,37 @@ def test_cli_refuses_arm_without_confirmation_and_bad_options():
     assert result.exit_code != 0
     assert isinstance(result.exception, ConfigError) and "--yes" in str(result.exception)
     assert "ARMED" in result.output
+
+
+def test_simulated_flight_ends_after_one_land_when_the_episode_is_truncated():
+    pytest.importorskip("pybullet")
+    from flowavoid.vehicles.base import VEHICLES
+
+    if "sim" not in VEHICLES:
+        pytest.skip("the simulator vehicle is not part of this installation")
+    env = VEHICLES.create("sim", scenario="open", width=160, height=120, fps=15, max_time_s=2.0, flow_truth=False)
+    infos = []
+    summary = fly(env, make_pipeline(tracking={"name": "none"}), SafetySupervisor(geofence_radius_m=None),
+                  control_rate_hz=None, handle_signals=False, max_time_s=60,
+                  on_step=lambda s: infos.append(s.step.info))
+    labels = [s for s in summary.commands]
+    assert summary.commands["LAND"] == 1 and "FORWARD" in labels
+    assert summary.end_reason.startswith("episode truncated while landing")
+    assert not any(i["collided"] for i in infos)
+    assert infos[-1]["progress"] > 0.0  # it flew forward along the course
+    assert summary.vehicle_info["collided"] is False and summary.vehicle_info["progress"] == infos[-1]["progress"]
+    assert env.is_closed
+
+
+def test_goal_bearing_toward_a_point_in_the_take_off_frame():
+    from flowavoid.fly import goal_bearing_toward
+    from flowavoid.types import Telemetry
+
+    bearing = goal_bearing_toward((10.0, 0.0))
+    assert bearing(Telemetry(position_m=(0.0, 0.0, 1.0), yaw_deg=0.0)) == pytest.approx(0.0)
+    assert bearing(Telemetry(position_m=(0.0, 0.0, 1.0), yaw_deg=90.0)) == pytest.approx(-90.0)  # goal on the left
+    assert bearing(Telemetry(position_m=(10.0, -5.0, 1.0), yaw_deg=0.0)) == pytest.approx(90.0)  # goal on the right
+    assert bearing(Telemetry(position_m=(20.0, 0.0, 1.0), yaw_deg=10.0)) == pytest.approx(170.0)
+    assert bearing(Telemetry(yaw_deg=0.0)) is None  # no position (a Tello)
+    with pytest.raises(ConfigError):
+        goal_bearing_toward((float("nan"), 0.0))

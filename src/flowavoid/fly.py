@@ -15,9 +15,10 @@ lands).  The frame age handed to the supervisor is measured at the moment of sen
 time included, so no motion command leaves more than ``max_frame_age_s`` after the last good
 frame.  After each step the loop calls ``vehicle.needs_keepalive()`` / ``keepalive()``.
 
-The loop ends when the vehicle reports ``terminated`` (landed), after a LAND that does not
-complete within ``land_timeout_s``, or on an error; ``max_time_s``, ``truncated`` (with
-``land_on_truncated``) and the emergency stop make it land first.  The vehicle is closed in a
+The loop ends when the vehicle reports ``terminated`` (landed), when it reports ``truncated``
+after a LAND was sent (the episode is over), after a LAND that does not complete within
+``land_timeout_s``, or on an error; ``max_time_s``, ``truncated`` (with ``land_on_truncated``) and
+the emergency stop make it land first.  The vehicle is closed in a
 ``finally`` (which lands a real drone).  While the loop runs, SIGINT / SIGTERM trigger the
 emergency stop (a second Ctrl-C raises KeyboardInterrupt; the vehicle still lands on close).
 
@@ -52,7 +53,7 @@ from flowavoid.vehicles.base import Observation, StepResult, Vehicle
 
 log = logging.getLogger(__name__)
 
-__all__ = ["fly", "FlightSummary", "FlightStep", "watch_keyboard", "GS_LAYERS"]
+__all__ = ["fly", "FlightSummary", "FlightStep", "watch_keyboard", "goal_bearing_toward", "GS_LAYERS"]
 
 #: What the ground station's annotated view draws.
 GS_LAYERS = ("sparse", "detections", "tracks", "threats", "foe", "command")
@@ -64,7 +65,7 @@ DEFAULT_LAND_TIMEOUT_S = 15.0
 class FlightStep:
     """One iteration of the loop, as handed to ``on_step``.
 
-    ``t_s`` is seconds since the flight started (loop clock); ``frame_age_s`` the newest frame's
+    ``t_s`` is seconds since ``reset`` returned (loop clock); ``frame_age_s`` the newest frame's
     age when the command was sent; ``result`` the pipeline's FrameResult when a new frame was
     processed (None otherwise); ``step`` what ``vehicle.step`` returned.
     """
@@ -96,6 +97,9 @@ class FlightSummary:
     max_frame_age_at_motion_s: float = 0.0
     end_reason: str = ""
     estop: dict[str, Any] | None = None
+    #: The scalar entries of the last step's ``info`` (the simulator's ``collided``, ``progress``,
+    #: ``min_clearance_m``; the Tello's ``sent``...).
+    vehicle_info: dict[str, Any] = field(default_factory=dict)
     duration_s: float = 0.0
     error: str | None = None
     outputs: dict[str, str] = field(default_factory=dict)
@@ -168,6 +172,22 @@ def _describe(obj: Any) -> Any:
     return settings.model_dump(mode="json") if hasattr(settings, "model_dump") else None
 
 
+def _scalars(info: dict[str, Any]) -> dict[str, Any]:
+    """The JSON-friendly scalar entries of a step's info (numbers, bools, short strings, small tuples)."""
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        if isinstance(value, np.generic):
+            value = value.item()
+        if value is None or isinstance(value, (bool, int, str)):
+            out[str(key)] = value
+        elif isinstance(value, float):
+            out[str(key)] = value if math.isfinite(value) else None
+        elif isinstance(value, (tuple, list)) and len(value) <= 8 and all(
+                isinstance(v, (int, float, np.number)) for v in value):
+            out[str(key)] = [float(v) for v in value]
+    return out
+
+
 def _describe_config(pipeline: Any) -> Any:
     config = getattr(pipeline, "config", None)
     return config.model_dump(mode="json") if hasattr(config, "model_dump") else None
@@ -207,7 +227,8 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
         A started :class:`~flowavoid.groundstation.GroundStation` to push the annotated view and
         the state to (its e-stop button is bound to the supervisor's emergency stop).
     max_time_s:
-        Land after this many seconds of flight (loop clock).
+        Land after this many seconds of flight (loop clock, counted from the end of ``reset``,
+        so a take-off does not eat into it).
     estop:
         The emergency stop to obey; None uses ``supervisor.estop``.  Given, it replaces it.
     goal_bearing_deg:
@@ -301,7 +322,7 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
             supervisor.reset(armed=armed)
             log.info("fly: resetting %s (%s)", name, "ARMED" if armed else "dry run: motors off")
             obs: Observation = vehicle.reset(seed=seed)
-            obs_at = clock()
+            obs_at = flight_start = clock()  # flight time counts from the end of the take-off
             status = "flying"
             last_frame: Frame | None = None
             landing_since: float | None = None
@@ -310,7 +331,7 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
             i = 0
             while True:
                 iter_start = clock()
-                t_s = iter_start - started
+                t_s = iter_start - flight_start
                 if max_time_s is not None and t_s >= max_time_s and land_request is None:
                     land_request = f"flight time limit {max_time_s:g} s reached"
                 frame = obs.frame
@@ -344,6 +365,7 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
                 sent_age = obs.frame_age_s + max(0.0, clock() - obs_at)
                 step = vehicle.step(command)
                 obs, obs_at = step.observation, clock()
+                summary.vehicle_info = _scalars(step.info)
                 keepalive = False
                 if vehicle.needs_keepalive():
                     vehicle.keepalive()
@@ -378,7 +400,7 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
                         "new_frame": new, "frame_age_s": sent_age, "sent": command.to_json(),
                         "planner": None if supervised.original is None else supervised.original.to_json(),
                         "state": supervised.state.value, "rules": list(supervised.rules),
-                        "vehicle_sent": step.info.get("sent", obs.info.get("sent")),
+                        "vehicle": summary.vehicle_info,
                         "terminated": step.terminated, "truncated": step.truncated})
                 if groundstation is not None:
                     image = None
@@ -397,6 +419,11 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
                 if step.terminated:
                     summary.end_reason = (f"vehicle terminated after {command.label.value}"
                                           + (f" ({command.reason})" if command.reason else ""))
+                    break
+                if step.truncated and landing_since is not None:
+                    # The episode is over (a simulator past its time limit, a dry run whose video
+                    # ran out) and the landing was sent: nothing more will happen.
+                    summary.end_reason = f"episode truncated while landing ({command.reason}); vehicle closed"
                     break
                 if step.truncated and land_request is None:
                     if land_on_truncated:
@@ -472,6 +499,29 @@ def _gs_state(summary: FlightSummary, status: str, step: int, t_s: float, frame:
         "telemetry": telemetry.to_json(),
         "estop": estop.to_json(),
     })
+
+
+def goal_bearing_toward(goal_m: tuple[float, float]) -> Callable[[Telemetry], float | None]:
+    """A ``goal_bearing_deg`` function for ``fly``: the bearing of a point in the take-off frame.
+
+    ``goal_m`` is ``(x, y)`` in ``Telemetry.position_m`` coordinates (x forward at take-off / north,
+    y right / east).  The function returns degrees from the nose, positive right, or None when
+    the telemetry has no position or heading (the planner then flies straight on).
+    """
+    gx, gy = (float(v) for v in goal_m)
+    if not (math.isfinite(gx) and math.isfinite(gy)):
+        raise ConfigError(f"goal_bearing_toward: expected a finite (x, y), got {goal_m!r}", key="goal_m")
+
+    def bearing(telemetry: Telemetry) -> float | None:
+        if telemetry.position_m is None or not math.isfinite(telemetry.yaw_deg):
+            return None
+        x, y = float(telemetry.position_m[0]), float(telemetry.position_m[1])
+        if math.hypot(gx - x, gy - y) < 1e-6:
+            return None
+        b = math.degrees(math.atan2(gy - y, gx - x)) - telemetry.yaw_deg
+        return (b + 180.0) % 360.0 - 180.0
+
+    return bearing
 
 
 def watch_keyboard(estop: EmergencyStop, stream: IO[str] | None = None) -> threading.Thread:

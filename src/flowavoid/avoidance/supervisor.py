@@ -376,7 +376,9 @@ class SafetySupervisor(Configurable):
             return SupervisedCommand(out, (iv,), SupervisorState.ESTOP, original)
         # --- latched landing ------------------------------------------------------------
         if self._landing is not None:
-            reason = f"landing ({self._landing.rule}: {self._landing.reason})"
+            cause = self._landing
+            detail = cause.reason if cause.rule == "landing" else f"{cause.rule}: {cause.reason}"
+            reason = f"keep landing ({detail})"
             return SupervisedCommand(Command.land(reason), (Intervention("landing", reason, original),),
                                      SupervisorState.LANDING, original)
         if command is not None and command.label in (CommandLabel.LAND, CommandLabel.STOP):

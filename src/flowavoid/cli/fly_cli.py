@@ -85,7 +85,10 @@ def build_vehicle(name: str, *, arm: bool = False, source: str | None = None, ho
     return cls(params, **kwargs), notes
 
 
-def _banner(name: str, armed: bool) -> Panel:
+def _banner(name: str, armed: bool, real: bool) -> Panel:
+    if not real and name not in ("dryrun", "dry-run", "none"):
+        return Panel(f"[bold black on cyan] SIMULATION [/] a simulated drone ({name}) flies; no real motor exists.",
+                     title="flowavoid fly", border_style="cyan")
     if armed:
         text = (f"[bold white on red] ARMED [/] the {name} WILL TAKE OFF and fly on its own.\n"
                 "Emergency stop (lands now): Ctrl-C, Enter in this terminal, or the ground-station button.\n"
@@ -114,13 +117,23 @@ def fly_command(
     no_groundstation: bool = typer.Option(False, "--no-groundstation", help="do not start the ground-station web page"),
     max_time: Optional[float] = typer.Option(None, "--max-time", min=0.1, help="land after S seconds"),
     goal_bearing: Optional[float] = typer.Option(None, "--goal-bearing", help="head this many degrees right of the nose when clear"),
+    goal: Optional[str] = typer.Option(None, "--goal", help="head for X,Y metres from take-off (x forward / north, y right / east); needs a vehicle that reports its position"),
     rate: float = typer.Option(30.0, "--rate", min=1.0, max=200.0, help="control loop rate, Hz"),
 ) -> None:
     """Fly a vehicle with the pipeline under the safety supervisor (a dry run unless --arm)."""
     from flowavoid.avoidance.supervisor import SafetySupervisor
     from flowavoid.cli.app import build_overrides, make_pipeline
-    from flowavoid.fly import fly, watch_keyboard
+    from flowavoid.fly import fly, goal_bearing_toward, watch_keyboard
 
+    if goal is not None and goal_bearing is not None:
+        raise ConfigError("--goal and --goal-bearing: expected one of them, got both")
+    heading: Any = goal_bearing
+    if goal is not None:
+        try:
+            gx, gy = (float(v) for v in goal.split(","))
+        except ValueError:
+            raise ConfigError(f"--goal: expected X,Y in metres, e.g. 20,0, got {goal!r}", key="goal") from None
+        heading = goal_bearing_toward((gx, gy))
     pipe = make_pipeline(config, pipeline, build_overrides(planner=planner, sets=sets))
     cfg = pipe.config
     if cfg.planner.name in ("threat", "default") and cfg.tracking.name == "none":
@@ -132,7 +145,7 @@ def fly_command(
                                  # the dry run takes one frame per step: enough frames for the whole flight
                                  demo_frames=DEMO_FRAMES if max_time is None else int(math.ceil(max_time * rate * 1.5)) + 30)
     armed = bool(getattr(drone.settings, "arm", False)) and bool(getattr(drone, "real", False))
-    console.print(_banner(vehicle, armed))
+    console.print(_banner(vehicle, armed, bool(getattr(drone, "real", False))))
     for note in notes:
         console.print(f"[yellow]note:[/] {note}")
     if armed and not yes:
@@ -153,7 +166,7 @@ def fly_command(
             watch_keyboard(supervisor.estop)
             console.print("press Enter here (or Ctrl-C) for an emergency landing")
         summary = fly(drone, pipe, supervisor, record_dir=record, groundstation=groundstation, max_time_s=max_time,
-                      goal_bearing_deg=goal_bearing, control_rate_hz=rate)
+                      goal_bearing_deg=heading, control_rate_hz=rate)
     finally:
         if groundstation is not None:
             groundstation.close()
@@ -166,6 +179,11 @@ def fly_command(
         console.print("commands sent: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.commands.items())))
     if summary.interventions:
         console.print("supervisor: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.interventions.items())))
+    outcome = {k: summary.vehicle_info[k] for k in ("collided", "collided_with", "goal_reached", "progress",
+                                                     "min_clearance_m") if k in summary.vehicle_info}
+    if outcome:
+        console.print("vehicle: " + ", ".join(f"{k} {round(v, 3) if isinstance(v, float) else v}"
+                                               for k, v in outcome.items()))
     if summary.estop:
         console.print(f"[red]emergency stop[/] from {summary.estop['source']}: {summary.estop['reason']}")
     for kind, path in summary.outputs.items():
