@@ -103,7 +103,7 @@ def fly_command(
     vehicle: str = typer.Argument("dryrun", help="dryrun (default: moves nothing), tello, mavlink or sim"),
     arm: bool = typer.Option(False, "--arm", help="allow the motors to start (real vehicles); without it nothing moves"),
     yes: bool = typer.Option(False, "--yes", help="with --arm: skip the typed confirmation"),
-    config: Optional[Path] = typer.Option(None, "--config", help="TOML config file; its [supervisor.params] section sets the safety rules"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML config file (its supervisor.params table sets the safety rules)"),
     pipeline: Optional[str] = typer.Option(None, "--pipeline", help="built-in preset to start from"),
     planner: Optional[str] = typer.Option(None, "--planner", help="planner name (threat, baseline)"),
     sets: Optional[list[str]] = typer.Option(None, "--set", help="any config field, e.g. --set supervisor.params.max_height_m=3 (repeatable)"),
