@@ -11,27 +11,11 @@ from flowavoid.types import Command
 from flowavoid.vehicles.dryrun import DryRunVehicle
 from flowavoid.vehicles.tello import TelloVehicle
 
-#: Name of the flow backend the tests register when the package has no dense backend yet.
-TEST_FLOW = "fly_test_dis"
+#: The flow backend of the flight tests (fast; what the default preset uses).
+TEST_FLOW = "dis_fast"
 
 
 def flow_backend_name() -> str:
-    """``dis_fast`` when the package has it; otherwise a test-only DIS backend registered here."""
-    from flowavoid.flow.base import FLOW_BACKENDS, DenseFlowBackend, as_gray
-
-    if "dis_fast" in FLOW_BACKENDS:
-        return "dis_fast"
-    if TEST_FLOW not in FLOW_BACKENDS:
-        @FLOW_BACKENDS.register(TEST_FLOW)
-        class _TestDis(DenseFlowBackend):
-            summary = "test only: OpenCV DIS, ultrafast preset"
-
-            def compute(self, prev, nxt):  # type: ignore[no-untyped-def]
-                import cv2
-
-                a, b = self.check_pair(prev, nxt)
-                dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST)
-                return self.wrap(dis.calc(as_gray(a), as_gray(b), None), TEST_FLOW)
     return TEST_FLOW
 
 
