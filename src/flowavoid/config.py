@@ -118,6 +118,12 @@ class PipelineConfig(_Strict):
                 cls.Settings.model_validate(cfg.params)  # type: ignore[attr-defined]
             except ValidationError as exc:
                 raise format_validation_error(f"{stage}.params", exc) from None
+        from flowavoid.avoidance.supervisor import SafetySupervisor
+
+        try:
+            SafetySupervisor.Settings.model_validate(self.supervisor.params)
+        except ValidationError as exc:
+            raise format_validation_error("supervisor.params", exc) from None
         return self
 
 

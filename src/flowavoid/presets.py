@@ -35,7 +35,7 @@ DEFAULT: dict[str, Any] = {
     "egomotion": {"name": "auto"},
     "detection": {"name": "residual"},
     "tracking": {"name": "kalman"},
-    "planner": {"name": "baseline"},
+    "planner": {"name": "threat"},
 }
 
 PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT}

@@ -200,6 +200,9 @@ def _mount() -> None:
     from flowavoid.sim.cli import sim_app
 
     app.add_typer(sim_app, name="sim", help="Simulated flights with exact ground truth: list, export, run.")
+    from flowavoid.cli.fly_cli import fly_command
+
+    app.command("fly", help="Fly: dry-run (default), the simulator, a DJI Tello or a MAVLink autopilot.")(fly_command)
 
 
 def _registries() -> dict[str, Any]:
