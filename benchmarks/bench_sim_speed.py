@@ -9,7 +9,9 @@ milliseconds and frames per second, and writes JSON with ``--json``.
     python benchmarks/bench_sim_speed.py --frames 120 --json bench_sim_speed.json
 
 Threads are pinned to one (numpy/BLAS, OpenCV) before anything heavy is imported; TinyRenderer
-itself is single-threaded.
+itself is single-threaded.  Times are the thread's CPU time (``time.thread_time``), which is
+what one core spends and does not grow when other processes share the machine; wall-clock
+medians are reported beside them.
 """
 
 from __future__ import annotations
@@ -42,23 +44,24 @@ def bench(scenario: str, frames: int, width: int, height: int, fps: float, flow_
     render_ms: list[float] = []
     flow_ms: list[float] = []
     step_ms: list[float] = []
+    wall_ms: list[float] = []
     seed = 0
     env.reset(seed=seed)
 
     def timed_render(render):
         def wrapper(*a, **k):
-            t = time.perf_counter()
+            t = time.thread_time()
             out = render(*a, **k)
-            render_ms.append((time.perf_counter() - t) * 1e3)
+            render_ms.append((time.thread_time() - t) * 1e3)
             return out
         return wrapper
 
     original_flow = truth_module.compute_flow
 
     def timed_flow(*a, **k):
-        t = time.perf_counter()
+        t = time.thread_time()
         out = original_flow(*a, **k)
-        flow_ms.append((time.perf_counter() - t) * 1e3)
+        flow_ms.append((time.thread_time() - t) * 1e3)
         return out
 
     import flowavoid.sim.env as env_module
@@ -71,12 +74,13 @@ def bench(scenario: str, frames: int, width: int, height: int, fps: float, flow_
         while len(step_ms) < frames:
             t_s = env.state.time_s
             cmd = Command(forward_mps=1.5, yaw_rate_dps=30.0 * math.sin(1.3 * t_s), label=CommandLabel.FORWARD)
-            t = time.perf_counter()
+            t, w = time.thread_time(), time.perf_counter()
             result = env.step(cmd)
-            dt = (time.perf_counter() - t) * 1e3
+            dt, dw = (time.thread_time() - t) * 1e3, (time.perf_counter() - w) * 1e3
             i += 1
             if i > warmup:
                 step_ms.append(dt)
+                wall_ms.append(dw)
             if result.terminated or result.truncated:
                 seed += 1
                 env.reset(seed=seed)
@@ -95,6 +99,7 @@ def bench(scenario: str, frames: int, width: int, height: int, fps: float, flow_
         "step_ms": round(med_step, 2), "truth_and_step_ms": round(med_step - med_render, 2),
         "render_fps": round(1e3 / med_render, 1), "step_fps": round(1e3 / med_step, 1),
         "step_p90_ms": round(sorted(step_ms)[int(0.9 * (len(step_ms) - 1))], 2),
+        "step_wall_ms": round(statistics.median(wall_ms), 2),
     }
 
 
@@ -110,18 +115,21 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
     rows = [bench(s, args.frames, args.width, args.height, args.fps, not args.no_flow) for s in args.scenarios]
-    print(f"{'scenario':<12} {'render ms':>10} {'flow ms':>8} {'step ms':>8} {'p90 ms':>7} {'step fps':>9}")
+    print(f"{'scenario':<12} {'render ms':>10} {'flow ms':>8} {'step ms':>8} {'p90 ms':>7} {'step fps':>9} "
+          f"{'wall ms':>8}")
     for r in rows:
         print(f"{r['scenario']:<12} {r['render_ms']:>10.2f} {r['flow_truth_ms'] or 0:>8.2f} {r['step_ms']:>8.2f} "
-              f"{r['step_p90_ms']:>7.2f} {r['step_fps']:>9.1f}")
+              f"{r['step_p90_ms']:>7.2f} {r['step_fps']:>9.1f} {r['step_wall_ms']:>8.2f}")
     overall = statistics.median([r["step_ms"] for r in rows])
-    print(f"median over scenarios: {overall:.2f} ms per frame = {1e3 / overall:.1f} fps "
-          f"({args.width}x{args.height}, flow truth {'off' if args.no_flow else 'on'}, one thread)")
+    print(f"median over scenarios: {overall:.2f} ms CPU per frame = {1e3 / overall:.1f} fps "
+          f"({args.width}x{args.height}, flow truth {'off' if args.no_flow else 'on'}, one thread; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs)")
     if args.json:
         out = {"benchmark": "sim_speed", "machine": platform.processor() or platform.machine(),
                "python": platform.python_version(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d"),
                "settings": {"width": args.width, "height": args.height, "fps": args.fps,
                             "flow_truth": not args.no_flow, "frames": args.frames},
+               "clock": "thread CPU time", "load_average": round(os.getloadavg()[0], 2),
                "rows": rows, "median_step_ms": round(overall, 2), "median_step_fps": round(1e3 / overall, 1)}
         args.json.write_text(json.dumps(out, indent=2) + "\n")
     return 0

@@ -16,7 +16,7 @@ from flowavoid.sim.geometry import Box, Cylinder, Pose, ShapeSet, Sphere, quat_x
 from flowavoid.sim.scenarios import SCENARIOS, build_scene, parse_seeds
 from flowavoid.sim.spec import ObjectSpec, PartSpec, SceneSpec, part_poses
 from flowavoid.sim.textures import TEXTURES, make_texture, texture_level
-from flowavoid.sim.trajectories import Ballistic, Drift, Linear, Static, Swing, Waypoints, velocity
+from flowavoid.sim.trajectories import Drift, Linear, Static, Swing, Waypoints, velocity
 from flowavoid.types import Command
 
 

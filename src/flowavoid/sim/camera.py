@@ -8,7 +8,7 @@ to ``u = fx X / Z + cx``, ``v = fy Y / Z + cy`` with ``cx = (W - 1) / 2``, ``cy 
 exactly as :class:`CameraModel` states.
 
 TinyRenderer samples pixel column ``i`` at screen ``x = i`` and row ``j`` at screen
-``y = H - 1 - j`` (measured with edge sweeps; see ``tests/test_sim_render.py``), which puts its
+``y = H - 1 - j`` (measured with edge sweeps; see ``tests/test_sim_truth.py``), which puts its
 natural principal point at ``(W / 2, H / 2 - 1)``; :func:`projection_matrix` shifts the frustum
 by half a pixel on each axis so that rendered images follow the ``CameraModel`` convention.
 """

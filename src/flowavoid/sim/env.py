@@ -22,7 +22,8 @@ observation carries the flow of the frame pair that ends at it; ``reset`` has no
 (:class:`~flowavoid.sim.truth.FlowTruth` or None), ``collided`` (bool), ``collided_with``
 (object name, ``"ground"`` or None), ``goal_reached``, ``clearance_m`` (now),
 ``min_clearance_m`` (so far this episode), ``progress`` (0..1 along the course), ``time_s``,
-``scenario``, ``seed`` and ``goal_m``.  An episode is *terminated* by a collision or by reaching the goal,
+``scenario``, ``seed`` and ``goal_m``.  ``Telemetry.position_m`` is the drone's position in the
+scene's world frame (metres, z up, the start at the origin).  An episode is *terminated* by a collision or by reaching the goal,
 *truncated* at ``max_time_s``.
 """
 
@@ -106,14 +107,14 @@ class SimEnv(Vehicle):
     @property
     def scene(self) -> Scene:
         if self._scene is None:
-            raise ConfigError("SimEnv.scene: call reset() first")
+            raise EnvironmentStateError("SimEnv.scene: call reset() first")
         return self._scene
 
     @property
     def spec(self) -> SceneSpec:
         """The current episode's scene description."""
         if self._spec is None:
-            raise ConfigError("SimEnv.spec: call reset() first")
+            raise EnvironmentStateError("SimEnv.spec: call reset() first")
         return self._spec
 
     @property
@@ -163,7 +164,7 @@ class SimEnv(Vehicle):
         prev = self._drone
         new = self.kinematics.step(prev, command, self.dt_s)
         new, hit, sweep_min, poses = self._sweep(prev, new)
-        scene.set_time(new.time_s)
+        scene.set_time(new.time_s, (poses[0][:, 0], poses[1][:, 0]))
         render = scene.render(*self._camera_pose(new))
         flow = None
         if self.settings.flow_truth:

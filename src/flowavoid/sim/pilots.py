@@ -102,19 +102,22 @@ class OraclePilot:
         Times to contact beyond this count as free.
     margin_m:
         Extra clearance added to the drone's radius when sweeping candidate paths.
+    escape_speed_mps:
+        Speed of evasive moves when something is about to hit the drone.
     """
 
     wants_observation = True
     CANDIDATES_DEG = (0.0, -12.0, 12.0, -25.0, 25.0, -40.0, 40.0, -60.0, 60.0, -85.0, 85.0)
 
     def __init__(self, env: object = None, *, speed_mps: float = 1.2, horizon_s: float = 4.0,
-                 margin_m: float = 0.35) -> None:
+                 margin_m: float = 0.35, escape_speed_mps: float = 2.5) -> None:
         self.env = None
         if env is not None:
             self.bind(env)
         self.speed_mps = float(speed_mps)
         self.horizon_s = float(horizon_s)
         self.margin_m = float(margin_m)
+        self.escape_speed_mps = float(escape_speed_mps)
 
     def bind(self, env: object) -> None:
         """Fly this environment (the closed-loop runner calls it with the episode's env)."""
@@ -167,11 +170,31 @@ class OraclePilot:
             if score > best_score:
                 best, best_score, best_free = offset, score, free
         climb = 1.0 * (goal[2] - pos[2])
-        if best_free < 0.6:
-            # Nothing is safe at cruise speed: stop and let things pass (or back off).
-            hold = self._time_free(pos, np.zeros(3))
-            return PilotOutput(Command(vertical_mps=climb, label=CommandLabel.BRAKE, reason="oracle: brake"),
-                               {"free_s": best_free, "hold_free_s": hold})
+        if best_free < 1.0:
+            # Nothing is comfortably free at cruise speed (something flies at us): take the escape
+            # velocity, in any direction and up or down, that stays free longest.
+            escape, escape_free = np.zeros(3), self._time_free(pos, np.zeros(3))
+            for deg in range(0, 360, 30):
+                ang = base + math.radians(deg)
+                for speed in (self.speed_mps, self.escape_speed_mps):
+                    v = np.array([speed * math.cos(ang), speed * math.sin(ang), 0.0])
+                    free = self._time_free(pos, v)
+                    if free > escape_free + 1e-6:
+                        escape, escape_free = v, free
+            for vz in (1.0, -0.8):
+                if pos[2] + vz > 0.6:
+                    free = self._time_free(pos, np.array([0.0, 0.0, vz]))
+                    if free > escape_free + 1e-6:
+                        escape, escape_free = np.array([0.0, 0.0, vz]), free
+            if escape_free > best_free:
+                tel = observation.telemetry
+                heading = -math.radians(tel.yaw_deg) if math.isfinite(tel.yaw_deg) else 0.0
+                fwd = float(escape[0] * math.cos(heading) + escape[1] * math.sin(heading))
+                lat = float(escape[0] * math.sin(heading) - escape[1] * math.cos(heading))
+                vz = float(escape[2]) if escape[2] else climb
+                label = CommandLabel.BRAKE if not np.any(escape[:2]) else (CommandLabel.RIGHT if lat > 0 else CommandLabel.LEFT)
+                return PilotOutput(Command(forward_mps=fwd, lateral_mps=lat, vertical_mps=vz, label=label,
+                                           reason="oracle: escape"), {"free_s": min(escape_free, self.horizon_s)})
         ang = base - math.radians(best)
         world = np.array([math.cos(ang), math.sin(ang)])
         tel = observation.telemetry

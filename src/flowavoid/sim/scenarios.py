@@ -375,6 +375,8 @@ class ThrownBall(Scenario):
                 origin = (xc + float(rng.uniform(-2.0, 2.0)), side * float(rng.uniform(5.0, 8.0)), 1.6)
             else:  # from ahead, towards the drone
                 origin = (xc + float(rng.uniform(6.0, 9.0)), float(rng.uniform(-1.5, 1.5)), 1.6)
+                if math.hypot(origin[0] - length, origin[1]) < 3.0:  # nobody stands on the goal
+                    origin = (origin[0], math.copysign(3.0, origin[1]), origin[2])
             flight = float(rng.uniform(0.8, 1.3))
             traj = throw_at(origin, target, flight, t_meet - flight)
             objs.append(ball(f"ball_{i}", traj, radius_m=float(rng.uniform(0.08, 0.12))))

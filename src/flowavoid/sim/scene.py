@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from flowavoid.errors import MissingDependencyError
+from flowavoid.errors import EnvironmentStateError, MissingDependencyError
 from flowavoid.sim.camera import camera_rotation, linearize_depth, pixel_rays, projection_matrix, view_matrix
 from flowavoid.sim.geometry import ShapeSet, quat_xyzw
 from flowavoid.sim.meshes import shape_mesh
@@ -50,7 +50,7 @@ GROUND_GRID_OFFSET_M = (0.3719, 0.6173, 0.0)
 TILED_MARGIN_M = 24.0  # ground tiles reach this far around the start and the goal
 FINE_CORRIDOR_M = 8.0  # ground cells closer than this to the course line are split in four
 LOD_HYSTERESIS = 0.15  # in levels (log2 of the footprint ratio)
-LOD_BIAS = 0.7  # a level is used while the pixel footprint is below LOD_BIAS x its feature size
+LOD_BIAS = 1.0  # a level is used while the pixel footprint is below LOD_BIAS x its feature size
 
 
 class SimulatorUnavailableError(MissingDependencyError):
@@ -346,9 +346,22 @@ class Scene:
             vel[k] = (p[2] - p[0]) / (2 * dt)
         return pos, vel
 
-    def set_time(self, t: float) -> None:
-        """Move every moving part to its pose at ``t`` seconds (all parts on the first call)."""
+    def set_time(self, t: float, poses: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """Move every moving part to its pose at ``t`` seconds (all parts on the first call).
+
+        ``poses``: the parts' poses at ``t`` if already known (``(P, 3, 3)``, ``(P, 3)``, from
+        :meth:`part_poses`), which saves evaluating the trajectories again.
+        """
         if self._time_s is not None and self._time_s == t:
+            return
+        if poses is not None and self._time_s is not None:
+            rot, pos = poses
+            for i in self.moving_parts:
+                self._p.resetBasePositionAndOrientation(int(self._bodies[i]), pos[i].tolist(), quat_xyzw(rot[i]),
+                                                        physicsClientId=self._client)
+                self._part_center[i] = pos[i]
+                self._part_rot[i] = rot[i]
+            self._time_s = float(t)
             return
         objects = range(len(self.spec.objects)) if self._time_s is None else self.moving_objects
         ts = np.array([t], np.float64)
@@ -365,7 +378,7 @@ class Scene:
         """Render the view from the camera pose ``(R_wc, c)`` at the current scene time
         (texture levels are updated for this viewpoint first)."""
         if self._client is None:
-            raise RuntimeError("Scene.render: the scene is closed")
+            raise EnvironmentStateError("Scene.render: the scene is closed")
         p = self._p
         cam = self.camera
         changed = self.update_lod(position)

@@ -75,7 +75,6 @@ class SimSource(FrameSource):
                 self.truth = obs.info["truth"]
                 self.flow_truth = obs.info["flow_truth"]
                 self.last_info = {k: v for k, v in obs.info.items() if k not in ("truth", "flow_truth")}
-                assert obs.frame is not None  # the simulator always renders a frame
                 yield obs.frame.index, obs.frame.timestamp_s, obs.frame.image, "bgr"
                 if i == s.frames - 1:
                     return

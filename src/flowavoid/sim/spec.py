@@ -128,7 +128,7 @@ class SceneSpec:
     start_heading_rad: float = 0.0
     goal_radius_m: float = 4.0
     ground_texture: str = "grass"
-    ground_tile_m: float = 2.0
+    ground_tile_m: float = 4.0
     ground_size_m: float = 160.0
     sky_seed: int = 0
     description: str = ""

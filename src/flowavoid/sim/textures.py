@@ -35,7 +35,7 @@ FEATURE_TEXELS = 3.0
 #: feature is ``FEATURE_TEXELS * 2**k`` texels of level 0, and stored at ``size / 2**k``.
 LOD_LEVELS = 5
 
-_VERSION = 4  # bump when a generator changes, so cached files are regenerated
+_VERSION = 5  # bump when a generator changes, so cached files are regenerated
 
 
 def _periodic_noise(size: int | tuple[int, int], sigma_px: float, rng: np.random.Generator, channels: int = 1,
@@ -88,8 +88,8 @@ def _to_bgr(base_bgr: tuple[float, float, float], shade: np.ndarray, color_noise
 
 def _grass(size: int, rng: np.random.Generator) -> np.ndarray:
     patches = _octaves(size, rng, (48.0, 16.0), (1.0, 0.7))
-    blades = _periodic_noise(size, 3.0, rng, stretch=(3.0, 1.0))
-    shade = 0.85 * patches + 0.4 * blades
+    tufts = _periodic_noise(size, 3.0, rng)  # isotropic: seen from above, grass has no direction
+    shade = 0.85 * patches + 0.5 * tufts
     dry = np.clip(_periodic_noise(size, 30.0, rng) - 0.6, 0.0, None)
     img = _to_bgr((45, 135, 80), shade, _octaves(size, rng, (10.0, 4.0), (1.0, 0.5), channels=3), contrast=0.3)
     tan = np.array([70, 150, 170], np.float32)
