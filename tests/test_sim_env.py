@@ -56,6 +56,10 @@ def test_observation_carries_frame_telemetry_and_truth():
         assert set(result.info) >= {"collided", "goal_reached", "clearance_m", "progress", "min_clearance_m"}
         assert "truth" not in result.info
         assert 0.0 < result.info["progress"] < 0.05
+        # The gyro-like rotation: turning right by the yaw rate integrated over the step.
+        rot = result.info["rotation_since_previous"]
+        turned = math.degrees(math.atan2(rot[0, 2], rot[0, 0]))
+        assert np.allclose(rot @ rot.T, np.eye(3)) and turned == pytest.approx(-tel.yaw_deg, abs=1e-6)
 
 
 def test_reset_without_seed_counts_up_from_the_setting():

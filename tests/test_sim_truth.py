@@ -27,7 +27,7 @@ def _spec(*objects: ObjectSpec, ground: str = "concrete") -> SceneSpec:
 
 
 # ---------------------------------------------------------------------------------- rendering
-@pytest.mark.parametrize("size", [(320, 240), (160, 120)])
+@pytest.mark.parametrize("size", [(320, 240), (160, 120), (201, 151)])
 def test_rendered_pixels_follow_the_camera_model(size):
     """Sweep a wall edge by fractions of a pixel: pixel i is covered exactly when its centre
     (CameraModel convention, cx = (W - 1) / 2) lies beyond the projected edge."""

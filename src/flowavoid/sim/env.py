@@ -22,7 +22,9 @@ observation carries the flow of the frame pair that ends at it; ``reset`` has no
 (:class:`~flowavoid.sim.truth.FlowTruth` or None), ``collided`` (bool), ``collided_with``
 (object name, ``"ground"`` or None), ``goal_reached``, ``clearance_m`` (now),
 ``min_clearance_m`` (so far this episode), ``progress`` (0..1 along the course), ``time_s``,
-``scenario``, ``seed`` and ``goal_m``.  ``Telemetry.position_m`` is the drone's position in the
+``scenario``, ``seed``, ``goal_m`` and ``rotation_since_previous`` (the exact ``(3, 3)`` camera
+rotation from the previous frame, what a gyro would give: a direction ``d`` in the previous
+camera frame is ``R @ d`` in this one).  ``Telemetry.position_m`` is the drone's position in the
 scene's world frame (metres, z up, the start at the origin).  An episode is *terminated* by a collision or by reaching the goal,
 *truncated* at ``max_time_s``.
 """
@@ -175,7 +177,8 @@ class SimEnv(Vehicle):
         truth = self._frame_truth(render, new, poses)
         self._min_clearance = min(self._min_clearance, sweep_min, self._clearance(truth))
         self._collided_with = hit
-        obs = self._observation(truth, flow)
+        r_prev, r_now = self._camera_pose(prev)[0], self._camera_pose(new)[0]
+        obs = self._observation(truth, flow, rotation=r_now.T @ r_prev)
         goal = bool(obs.info["goal_reached"])
         terminated = hit is not None or goal
         truncated = (not terminated) and new.time_s >= self.settings.max_time_s - 1e-9
@@ -312,7 +315,7 @@ class SimEnv(Vehicle):
     def _clearance(truth: FrameTruth) -> float:
         return min((o.distance_m for o in truth.objects), default=math.inf)
 
-    def _observation(self, truth: FrameTruth, flow: FlowTruth | None) -> Observation:
+    def _observation(self, truth: FrameTruth, flow: FlowTruth | None, rotation: np.ndarray | None = None) -> Observation:
         state = self._drone
         spec = self.spec
         v = state.velocity_body_mps
@@ -328,6 +331,7 @@ class SimEnv(Vehicle):
             "clearance_m": self._clearance(truth), "min_clearance_m": self._min_clearance,
             "progress": spec.progress(state.position_m), "time_s": float(state.time_s),
             "scenario": spec.name, "seed": spec.seed, "goal_m": spec.goal_m,
+            "rotation_since_previous": np.eye(3) if rotation is None else rotation,
         }
         return Observation(frame=frame, telemetry=telemetry, frame_age_s=0.0, info=info)
 
