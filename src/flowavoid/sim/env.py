@@ -22,7 +22,10 @@ observation carries the flow of the frame pair that ends at it; ``reset`` has no
 (:class:`~flowavoid.sim.truth.FlowTruth` or None), ``collided`` (bool), ``collided_with``
 (object name, ``"ground"`` or None), ``goal_reached``, ``clearance_m`` (now),
 ``min_clearance_m`` (so far this episode), ``progress`` (0..1 along the course), ``time_s``,
-``scenario``, ``seed`` and ``goal_m``.  An episode is *terminated* by a collision or by reaching the goal,
+``scenario``, ``seed``, ``goal_m`` and ``rotation_since_previous`` (the exact ``(3, 3)`` camera
+rotation from the previous frame, what a gyro would give: a direction ``d`` in the previous
+camera frame is ``R @ d`` in this one).  ``Telemetry.position_m`` is the drone's position in the
+scene's world frame (metres, z up, the start at the origin).  An episode is *terminated* by a collision or by reaching the goal,
 *truncated* at ``max_time_s``.
 """
 
@@ -106,14 +109,14 @@ class SimEnv(Vehicle):
     @property
     def scene(self) -> Scene:
         if self._scene is None:
-            raise ConfigError("SimEnv.scene: call reset() first")
+            raise EnvironmentStateError("SimEnv.scene: call reset() first")
         return self._scene
 
     @property
     def spec(self) -> SceneSpec:
         """The current episode's scene description."""
         if self._spec is None:
-            raise ConfigError("SimEnv.spec: call reset() first")
+            raise EnvironmentStateError("SimEnv.spec: call reset() first")
         return self._spec
 
     @property
@@ -163,7 +166,7 @@ class SimEnv(Vehicle):
         prev = self._drone
         new = self.kinematics.step(prev, command, self.dt_s)
         new, hit, sweep_min, poses = self._sweep(prev, new)
-        scene.set_time(new.time_s)
+        scene.set_time(new.time_s, (poses[0][:, 0], poses[1][:, 0]))
         render = scene.render(*self._camera_pose(new))
         flow = None
         if self.settings.flow_truth:
@@ -174,7 +177,8 @@ class SimEnv(Vehicle):
         truth = self._frame_truth(render, new, poses)
         self._min_clearance = min(self._min_clearance, sweep_min, self._clearance(truth))
         self._collided_with = hit
-        obs = self._observation(truth, flow)
+        r_prev, r_now = self._camera_pose(prev)[0], self._camera_pose(new)[0]
+        obs = self._observation(truth, flow, rotation=r_now.T @ r_prev)
         goal = bool(obs.info["goal_reached"])
         terminated = hit is not None or goal
         truncated = (not terminated) and new.time_s >= self.settings.max_time_s - 1e-9
@@ -311,7 +315,7 @@ class SimEnv(Vehicle):
     def _clearance(truth: FrameTruth) -> float:
         return min((o.distance_m for o in truth.objects), default=math.inf)
 
-    def _observation(self, truth: FrameTruth, flow: FlowTruth | None) -> Observation:
+    def _observation(self, truth: FrameTruth, flow: FlowTruth | None, rotation: np.ndarray | None = None) -> Observation:
         state = self._drone
         spec = self.spec
         v = state.velocity_body_mps
@@ -327,6 +331,7 @@ class SimEnv(Vehicle):
             "clearance_m": self._clearance(truth), "min_clearance_m": self._min_clearance,
             "progress": spec.progress(state.position_m), "time_s": float(state.time_s),
             "scenario": spec.name, "seed": spec.seed, "goal_m": spec.goal_m,
+            "rotation_since_previous": np.eye(3) if rotation is None else rotation,
         }
         return Observation(frame=frame, telemetry=telemetry, frame_age_s=0.0, info=info)
 
