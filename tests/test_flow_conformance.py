@@ -23,7 +23,6 @@ from flowavoid.testing import shift_image, textured_image
 from flowavoid.types import FlowField, Frame, SparseFlow
 
 NAMES = FLOW_BACKENDS.names()
-DENSE = [n for n in NAMES if FLOW_BACKENDS.get(n).kind == "dense"]
 HEIGHT_PX, WIDTH_PX = 96, 128
 SHIFT_PX = (2.5, -1.5)
 #: Pixels ignored at each border when scoring the synthetic shift: the shifted image's border
@@ -327,8 +326,7 @@ def test_reset_forgets_the_previous_frame(name: str) -> None:
     a, _ = _pair(seed=1)
     c, d = _pair(seed=2)
     backend = FLOW_BACKENDS.create(name)
-    backend.update(a)
-    backend.update(d)
+    backend.update(a)  # without the reset, the next update would give the flow a -> c
     backend.reset()
     assert backend.update(c) is None
     result = backend.update(d)
@@ -473,6 +471,15 @@ def test_rlof_equals_opencv_dense_rlof() -> None:
     expected = cv2.optflow.calcOpticalFlowDenseRLOF(cv2.cvtColor(ga, cv2.COLOR_GRAY2BGR),
                                                     cv2.cvtColor(gb, cv2.COLOR_GRAY2BGR), None)
     np.testing.assert_array_equal(FLOW_BACKENDS.create("rlof").compute(ga, gb).flow, expected)
+
+
+def test_rlof_rejects_a_grid_too_sparse_for_epic() -> None:
+    a, b = _pair()
+    with pytest.raises(ShapeError, match="grid vectors"):
+        FLOW_BACKENDS.create("rlof", grid_step=12).compute(a, b)  # 8x11 = 88 vectors < 2 x 128
+    _check_output("rlof", FLOW_BACKENDS.create("rlof", grid_step=12, epic_k=32).compute(a, b), (HEIGHT_PX, WIDTH_PX))
+    _check_output("rlof", FLOW_BACKENDS.create("rlof", grid_step=12, interpolation="geo").compute(a, b),
+                  (HEIGHT_PX, WIDTH_PX))
 
 
 @pytest.mark.parametrize(("name", "preset"), [("dis", "fast"), ("dis_fast", "fast"), ("dis_ultrafast", "ultrafast"),

@@ -33,7 +33,7 @@ from pydantic import Field, model_validator
 from flowavoid.errors import ConfigError, ShapeError
 from flowavoid.flow.base import FLOW_BACKENDS, DenseFlowBackend, ImageLike, _as_array, as_bgr, as_gray
 from flowavoid.settings import Settings
-from flowavoid.types import FlowField, Frame
+from flowavoid.types import FlowField
 
 __all__ = [
     "OpenCVDenseBackend",
@@ -86,8 +86,8 @@ class OpenCVDenseBackend(DenseFlowBackend):
             raise ShapeError(f"{self.name}: {what}: expected at least {min_w}x{min_h} pixels, "
                              f"got {arr.shape[1]}x{arr.shape[0]}")
         out = as_gray(image, what) if self.input_kind == "gray" else as_bgr(image, what)
-        if keep and not isinstance(image, Frame) and np.may_share_memory(out, arr):
-            out = out.copy()  # kept across frames: the caller may reuse its buffer
+        if keep and np.may_share_memory(out, arr):
+            out = out.copy()  # kept across frames: the caller (or its Frame) may reuse the buffer
         return out
 
     def compute(self, prev: ImageLike, nxt: ImageLike) -> FlowField:
@@ -259,7 +259,8 @@ class RLOFFlow(OpenCVDenseBackend):
 
     summary: ClassVar[str] = "Robust local optical flow on a grid + edge-aware interpolation (OpenCV DenseRLOF)"
     input_kind: ClassVar[str] = "bgr"
-    #: Smaller images crash, hang or read out of bounds in OpenCV 5.1 (valgrind-checked).
+    #: Smaller images crash, hang (32 px high) or read out of bounds in OpenCV 5.1 at the default
+    #: settings (valgrind-checked); other settings add the grid rule of :meth:`_check_grid`.
     min_size_px: ClassVar[tuple[int, int]] = (96, 96)
 
     class Settings(Settings):
@@ -321,11 +322,24 @@ class RLOFFlow(OpenCVDenseBackend):
             s.epic_lambda, ric_sp_size, ric_slic_type, s.use_post_proc, s.fgs_lambda, s.fgs_sigma,
             s.use_variational_refinement)
 
+    def _check_grid(self, shape: tuple[int, ...]) -> None:
+        """EPIC needs enough grid vectors: with fewer than about twice ``epic_k`` OpenCV reads
+        out of bounds (valgrind, 72x72 at the defaults); this rule is what 96x96 satisfies."""
+        s = self.settings
+        if s.interpolation != "epic" or (s.grid_step == 1 and s.forward_backward_threshold <= 0):
+            return
+        h, w = shape[:2]
+        n_grid = len(range(s.grid_step // 2, h, s.grid_step)) * len(range(s.grid_step // 2, w, s.grid_step))
+        if n_grid < 2 * s.epic_k:
+            raise ShapeError(
+                f"{self.name}: a {w}x{h} image gives {n_grid} grid vectors at grid_step {s.grid_step}; EPIC "
+                f"interpolation with epic_k {s.epic_k} needs at least {2 * s.epic_k}: use a larger image, a smaller "
+                f"grid_step or epic_k, or interpolation 'geo'")
+
     def _flow(self, prev: np.ndarray, nxt: np.ndarray) -> FlowField:
+        self._check_grid(prev.shape)
         return self.wrap(self._engine.calc(prev, nxt, None), self.name)
 
-
-_DIS_PRESETS = ("ultrafast", "fast", "medium")
 
 #: DIS setting -> name of the OpenCV setter.
 _DIS_OVERRIDES = {
