@@ -41,15 +41,19 @@ def test_backends_lists_every_flow_backend_with_settings(capsys):
     assert code == 0 and "residual" in out and "kalman" in out
 
 
-def test_demo_writes_its_outputs(tmp_path, capsys):
-    code, out, err = run(capsys, "demo", "--out", str(tmp_path / "o"), "--frames", "12", "--quiet")
+def test_demo_flies_the_simulated_park_and_writes_its_outputs(tmp_path, capsys):
+    code, out, err = run(capsys, "demo", "--out", str(tmp_path / "o"), "--seconds", "2", "--quiet")
     assert code == 0, err
-    for name in ("annotated.mp4", "events.jsonl", "summary.json", "plot.png", "snapshot.png"):
+    for name in ("annotated.mp4", "events.jsonl", "summary.json", "plot.png", "snapshot.png", "raw.mp4"):
         assert (tmp_path / "o" / name).stat().st_size > 0
     events = [json.loads(line) for line in (tmp_path / "o" / "events.jsonl").read_text().splitlines()]
-    assert len(events) == 11 and {"detections", "command", "timing_ms"} <= set(events[0])
+    assert len(events) >= 25 and {"detections", "command", "supervisor", "sent"} <= set(events[-1])
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert summary["frames_processed"] == 11 and summary["error"] is None
+    assert summary["frames"] >= 25 and summary["vehicle_info"]["collided"] is False
+    assert summary["motion_commands_on_stale_video"] == 0
+    from flowavoid.frames.video import VideoSource
+
+    assert len(list(VideoSource(path=str(tmp_path / "o" / "annotated.mp4")))) == summary["frames"]
     assert "annotated.mp4" in out
 
 

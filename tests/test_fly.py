@@ -233,7 +233,7 @@ class _BrokenPipeline:
     def reset(self):
         pass
 
-    def process(self, frame, telemetry=None, *, goal_bearing_deg=None):
+    def process(self, frame, telemetry=None, *, goal_bearing_deg=None, rotation=None):
         raise RuntimeError("pipeline bug")
 
 

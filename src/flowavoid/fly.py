@@ -346,7 +346,10 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
                     if recorder is not None:
                         recorder.frame(frame)
                     goal = goal_bearing_deg(obs.telemetry) if callable(goal_bearing_deg) else goal_bearing_deg
-                    result = pipeline.process(frame, obs.telemetry, goal_bearing_deg=goal)
+                    # A gyro's rotation since the previous frame, where the vehicle reports one
+                    # (the simulator does; it lets ego-motion derotate before fitting translation).
+                    rotation = obs.info.get("rotation_since_previous") if isinstance(obs.info, dict) else None
+                    result = pipeline.process(frame, obs.telemetry, goal_bearing_deg=goal, rotation=rotation)
                     if result is not None:
                         summary.frames_processed += 1
                         last_result = result

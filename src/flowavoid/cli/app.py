@@ -121,23 +121,30 @@ def run(
 @app.command()
 def demo(
     out: Path = typer.Option(Path("flowavoid-out"), "--out", help="output folder"),
-    frames: int = typer.Option(120, "--frames", min=2, help="frames to generate"),
+    seconds: float = typer.Option(12.0, "--seconds", min=1.0, help="simulated flight time"),
+    scenario: str = typer.Option("park", "--scenario", help="simulator scenario (flowavoid sim list)"),
+    seed: int = typer.Option(0, "--seed", min=0, help="scenario seed"),
     pipeline: str = typer.Option("default", "--pipeline", help="preset: default or baseline"),
     view: str = _VIEW,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
 ) -> None:
-    """Run the pipeline on a built-in scene generated in code (no download, no data folder)."""
-    from flowavoid.frames.base import SOURCES
-    from flowavoid.runner import RunOutputs, run_pipeline
+    """Fly the pipeline in a simulated park (generated in code: no download, no data folder)."""
+    from flowavoid.demo import run_demo
 
     _check_view(view)
-    out.mkdir(parents=True, exist_ok=True)
-    pipe = make_pipeline(None, pipeline, {})
-    outputs = RunOutputs(video=out / "annotated.mp4", events=out / "events.jsonl", summary=out / "summary.json",
-                         plot=out / "plot.png", snapshot=out / "snapshot.png", snapshot_index=frames // 2, view=view)
-    with SOURCES.create("demo", frames=frames) as src:
-        result = run_pipeline(src, pipe, outputs, progress=not quiet)
-    _print_run(result)
+    result = run_demo(out, max_time_s=seconds, scenario=scenario, seed=seed, pipeline=pipeline, view=view,
+                      progress=not quiet)
+    info = result.get("vehicle_info", {})
+    console.print(f"[bold]{result['pipeline']}[/bold] flew {scenario} (seed {seed}) for "
+                  f"{info.get('time_s', 0.0):.1f} s: progress {info.get('progress', 0.0):.0%}, "
+                  f"min clearance {info.get('min_clearance_m', float('nan')):.2f} m, "
+                  f"{'COLLISION' if info.get('collided') else 'no collision'}; {result['frames']} frames, "
+                  f"{result['detections']} detections")
+    fps = result.get("pipeline_fps_p50")
+    if fps:
+        console.print(f"pipeline speed: {fps:.1f} fps (median, this machine)")
+    for kind, path in sorted(result["outputs"].items()):
+        console.print(f"{kind:>9}: {path}")
 
 
 @app.command()

@@ -176,7 +176,9 @@ def _accepts(func: Callable[..., Any], name: str) -> bool:
 def goal_bearing_deg(observation: Any) -> float:
     """Bearing of the goal from the drone's heading in degrees, positive to the right."""
     tel = observation.telemetry
-    pos = np.asarray(tel.position_m, np.float64)
+    from flowavoid.sim.env import world_position
+
+    pos = world_position(tel.position_m)
     goal = np.asarray(observation.info["goal_m"], np.float64)
     heading = -math.radians(tel.yaw_deg)
     want = math.atan2(goal[1] - pos[1], goal[0] - pos[0])
@@ -229,6 +231,8 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
                     kwargs["observation"] = obs
                 if wants_goal:
                     kwargs["goal_bearing_deg"] = goal_bearing_deg(obs)
+                if _accepts(pipeline.process, "rotation"):
+                    kwargs["rotation"] = obs.info.get("rotation_since_previous")
                 out = pipeline.process(obs.frame, telemetry=obs.telemetry, **kwargs)
                 command = _command_of(out)
                 speeds.append(command.speed_mps)

@@ -22,10 +22,11 @@ observation carries the flow of the frame pair that ends at it; ``reset`` has no
 (:class:`~flowavoid.sim.truth.FlowTruth` or None), ``collided`` (bool), ``collided_with``
 (object name, ``"ground"`` or None), ``goal_reached``, ``clearance_m`` (now),
 ``min_clearance_m`` (so far this episode), ``progress`` (0..1 along the course), ``time_s``,
-``scenario``, ``seed``, ``goal_m`` and ``rotation_since_previous`` (the exact ``(3, 3)`` camera
-rotation from the previous frame, what a gyro would give: a direction ``d`` in the previous
-camera frame is ``R @ d`` in this one).  ``Telemetry.position_m`` is the drone's position in the
-scene's world frame (metres, z up, the start at the origin).  An episode is *terminated* by a collision or by reaching the goal,
+``scenario``, ``seed``, ``goal_m`` (world frame) and ``rotation_since_previous`` (the exact
+``(3, 3)`` camera rotation from the previous frame, what a gyro would give: a direction ``d`` in
+the previous camera frame is ``R @ d`` in this one).  ``Telemetry.position_m`` follows the
+package's convention, ``(x forward at take-off, y right, z up)`` from the start; the scene's world
+frame has y to the *left* (:func:`telemetry_position` / :func:`world_position` convert).  An episode is *terminated* by a collision or by reaching the goal,
 *truncated* at ``max_time_s``.
 """
 
@@ -322,7 +323,7 @@ class SimEnv(Vehicle):
         telemetry = Telemetry(
             timestamp_s=float(state.time_s), battery_pct=100.0, height_m=float(state.position_m[2]), roll_deg=0.0,
             pitch_deg=0.0, yaw_deg=state.yaw_deg, forward_mps=float(v[0]), lateral_mps=float(v[1]),
-            vertical_mps=float(v[2]), position_m=tuple(float(x) for x in state.position_m), armed=True, flying=True,
+            vertical_mps=float(v[2]), position_m=telemetry_position(state.position_m), armed=True, flying=True,
             mode="sim")
         frame = Frame(self._render.image, float(state.time_s), self._index)
         info = {
@@ -339,3 +340,16 @@ class SimEnv(Vehicle):
 def _angle_diff(a: float, b: float) -> float:
     """``a - b`` wrapped to ``(-pi, pi]``."""
     return (a - b + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def telemetry_position(world_m: np.ndarray | tuple[float, float, float]) -> tuple[float, float, float]:
+    """World ``(x, y left, z)`` -> Telemetry ``(x forward, y right, z up)`` (start facing +x)."""
+    x, y, z = (float(v) for v in world_m)
+    return (x, -y, z)
+
+
+def world_position(telemetry_m: tuple[float, float, float]) -> np.ndarray:
+    """Telemetry ``(x, y right, z)`` -> world ``(x, y left, z)``."""
+    x, y, z = (float(v) for v in telemetry_m)
+    return np.array([x, -y, z])
+

@@ -47,7 +47,9 @@ def _heading_error_rad(obs: Observation, target_world: np.ndarray) -> float:
 def _position(obs: Observation) -> np.ndarray:
     if obs.telemetry.position_m is None:
         raise ConfigError("pilot: the observation carries no position (not a simulator observation?)")
-    return np.asarray(obs.telemetry.position_m, np.float64)
+    from flowavoid.sim.env import world_position
+
+    return world_position(obs.telemetry.position_m)
 
 
 def _goal(obs: Observation) -> np.ndarray:

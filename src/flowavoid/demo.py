@@ -1,0 +1,104 @@
+"""``flowavoid demo``: a simulated park flight, flown by the full pipeline, with nothing to download.
+
+The drone takes off in the simulator's ``park`` scenario (trees, benches, a thrower with a
+ball, a dog, a kite) and flies toward the goal 20 m ahead under the default pipeline and the
+safety supervisor, in closed loop: its commands change what it sees next.  Outputs, in ``out``:
+
+* ``annotated.mp4``  H.264: detections, tracks with time to contact, FOE, command;
+* ``events.jsonl``   one line per step: detections, tracks, threats, command, supervisor, timing;
+* ``summary.json``   the flight (collided, progress, clearance) and per-stage timings;
+* ``raw.mp4``, ``commands.jsonl``, ``flight.json``  as ``flowavoid fly --record`` writes them;
+* ``plot.png`` and ``snapshot.png``  per-frame quantities and one annotated frame.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["run_demo"]
+
+
+def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park", seed: int = 0,
+             pipeline: str = "default", view: str = "frame", progress: bool = True) -> dict[str, Any]:
+    """Fly the demo and write its outputs; returns the summary."""
+    from contextlib import ExitStack
+
+    from flowavoid.avoidance.supervisor import SafetySupervisor
+    from flowavoid.config import load_config
+    from flowavoid.fly import GS_LAYERS, _View, fly, goal_bearing_toward
+    from flowavoid.io.video import VideoWriter
+    from flowavoid.pipeline import Pipeline
+    from flowavoid.runner import _progress, summarise_timings
+    from flowavoid.sim.env import SimEnv
+    from flowavoid.viz import Annotator
+
+    out = Path(out).expanduser()
+    out.mkdir(parents=True, exist_ok=True)
+    config = load_config(preset=pipeline)
+    pipe = Pipeline(config)
+    supervisor = SafetySupervisor(config.supervisor.params)
+    env = SimEnv(scenario=scenario, max_time_s=max_time_s, flow_truth=False)
+    layers = tuple(GS_LAYERS)
+    if view != "frame":
+        layers = ("hsv" if view == "hsv" else "color", *layers)
+    annotator = Annotator(layers=layers)
+    timings: dict[str, list[float]] = {}
+    series: list[dict[str, Any]] = []
+    snapshot_written = False
+    fps = float(env.settings.fps)
+    with ExitStack() as stack:
+        video = stack.enter_context(VideoWriter(out / "annotated.mp4", fps=fps))
+        advance = stack.enter_context(_progress(progress, int(max_time_s * fps), f"demo: {scenario} flight"))
+
+        def on_step(step: Any) -> None:
+            nonlocal snapshot_written
+            result = step.result
+            if result is None:
+                return
+            advance(1)
+            image = annotator.annotate(result.frame.image, _View(result, step.supervised.command))
+            video.write(image)
+            for stage, ms in result.timings_ms.items():
+                timings.setdefault(stage, []).append(ms)
+            series.append(result.to_event())
+            if not snapshot_written and len(series) >= 0.6 * max_time_s * fps and len(result.obstacles()):
+                import cv2
+
+                cv2.imwrite(str(out / "snapshot.png"), image)
+                snapshot_written = True
+
+        from flowavoid.sim.env import telemetry_position
+        from flowavoid.sim.scenarios import SCENARIOS
+
+        goal_world = SCENARIOS.create(scenario).build(seed).goal_m
+        goal = telemetry_position(goal_world)
+        summary = fly(env, pipe, supervisor, record_dir=out, max_time_s=max_time_s, seed=seed,
+                      goal_bearing_deg=goal_bearing_toward(goal[:2]), control_rate_hz=1e6,
+                      handle_signals=True, on_step=on_step)
+    if not snapshot_written and series:
+        import cv2
+
+        from flowavoid.frames.video import VideoSource
+
+        frames = list(VideoSource(path=str(out / "annotated.mp4")))
+        cv2.imwrite(str(out / "snapshot.png"), frames[len(frames) // 2].image)
+    from flowavoid.viz.plots import plot_run_summary
+
+    plot_run_summary(series, out / "plot.png", title=f"flowavoid demo: {scenario} flight")
+    data = summary.to_json()
+    total = [sum(v) for v in zip(*timings.values())] if timings else []
+    data.update({
+        "scenario": scenario, "seed": seed, "pipeline": config.name,
+        "frames": len(series),
+        "detections": int(sum(e["n_detections"] for e in series)),
+        "timing_ms": summarise_timings(timings),
+        "pipeline_fps_p50": round(1000.0 / float(np.median(total)), 2) if total else None,
+        "outputs": {**data.get("outputs", {}), "annotated": str(out / "annotated.mp4"),
+                    "plot": str(out / "plot.png"), "snapshot": str(out / "snapshot.png")},
+    })
+    (out / "summary.json").write_text(json.dumps(data, indent=2, default=str) + "\n")
+    return data
