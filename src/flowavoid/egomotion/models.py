@@ -209,6 +209,9 @@ class EssentialEgoMotion(EgoMotionEstimator):
 
     class Settings(_Common):
         max_points: int = Field(200, ge=16, description="subsample to at most this many points (the 5-point solver is costly)")
+        velocity_foe: bool = Field(True, description="take the direction of travel from the vehicle's velocity when it reports one")
+        min_speed_mps: float = Field(0.2, ge=0, description="slower than this the velocity says nothing about the FOE")
+        camera_pitch_deg: float = Field(0.0, ge=-90, le=90, description="camera tilt relative to the body, up positive")
         min_translation_px: float = Field(0.3, ge=0, description="derotated flow below this carries no direction; fewer than 10 % of points above it: FOE undefined")
 
     def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
@@ -225,12 +228,26 @@ class EssentialEgoMotion(EgoMotionEstimator):
         n = len(p)
         if n < s.min_points:
             return EgoMotion.invalid(f"too few background points ({n} < {s.min_points})", n_points=n)
+        vdir = self._velocity_dir(telemetry)
         if rotation is not None:
-            return self._with_rotation(p, q, camera, np.asarray(rotation, np.float64))
-        return self._full(p, q, camera)
+            return self._with_rotation(p, q, camera, np.asarray(rotation, np.float64), vdir)
+        return self._full(p, q, camera, vdir)
+
+    def _velocity_dir(self, telemetry: Telemetry | None) -> np.ndarray | None:
+        """The direction of travel in camera axes (x right, y down, z forward), from telemetry."""
+        s = self.settings
+        if not s.velocity_foe or telemetry is None:
+            return None
+        v = np.array([telemetry.lateral_mps, -telemetry.vertical_mps, telemetry.forward_mps], np.float64)
+        if not np.all(np.isfinite(v)) or np.linalg.norm(v) < s.min_speed_mps:
+            return None
+        pitch = math.radians(s.camera_pitch_deg)  # camera tilted up by pitch: rotate body -> camera
+        c, si = math.cos(pitch), math.sin(pitch)
+        cam = np.array([v[0], c * v[1] + si * v[2], -si * v[1] + c * v[2]])
+        return cam / np.linalg.norm(cam)
 
     def _result(self, p: np.ndarray, q: np.ndarray, camera: CameraModel, R: np.ndarray,
-                inl: np.ndarray, reason_prefix: str = "") -> EgoMotion:
+                inl: np.ndarray, reason_prefix: str = "", velocity_dir: np.ndarray | None = None) -> EgoMotion:
         import cv2
 
         s = self.settings
@@ -244,9 +261,13 @@ class EssentialEgoMotion(EgoMotionEstimator):
         mags = np.linalg.norm(derot[inl], axis=1) if inl.any() else np.zeros(0)
         trans_mag = float(np.percentile(mags, 75)) if len(mags) else 0.0
         foe2 = None
+        if velocity_dir is not None and abs(velocity_dir[2]) > 0.2:
+            # The vehicle knows where it is going: the FOE is the velocity's image.
+            e = camera.K @ velocity_dir
+            foe2 = (float(e[0] / e[2]), float(e[1] / e[2]))
         # Distant structure and sky barely move in forward flight; the FOE needs only enough
         # points that do (estimate_foe ignores the still ones).
-        if np.count_nonzero(mags >= s.min_translation_px) >= max(8, 0.1 * len(mags)):
+        elif np.count_nonzero(mags >= s.min_translation_px) >= max(8, 0.1 * len(mags)):
             foe2, _ = estimate_foe(p_rot[inl], derot[inl], min_flow_px=s.min_translation_px, rng=self._rng)
         n_in = int(inl.sum())
         translation = None
@@ -276,11 +297,13 @@ class EssentialEgoMotion(EgoMotionEstimator):
                          valid=valid, reason=reason, translation=translation,
                          scores={"translation_px": trans_mag})
 
-    def _with_rotation(self, p: np.ndarray, q: np.ndarray, camera: CameraModel, R: np.ndarray) -> EgoMotion:
+    def _with_rotation(self, p: np.ndarray, q: np.ndarray, camera: CameraModel, R: np.ndarray,
+                       vdir: np.ndarray | None) -> EgoMotion:
         inl = np.ones(len(p), bool)
-        return self._result(p, q, camera, R, inl, "derotated with the vehicle's rotation")
+        how = "derotated with the vehicle's rotation" + ("; FOE from its velocity" if vdir is not None else "")
+        return self._result(p, q, camera, R, inl, how, vdir)
 
-    def _full(self, p: np.ndarray, q: np.ndarray, camera: CameraModel) -> EgoMotion:
+    def _full(self, p: np.ndarray, q: np.ndarray, camera: CameraModel, vdir: np.ndarray | None = None) -> EgoMotion:
         import cv2
 
         s = self.settings
@@ -290,7 +313,7 @@ class EssentialEgoMotion(EgoMotionEstimator):
             return EgoMotion.invalid("essential fit failed (degenerate or pure rotation)", n_points=len(p))
         inl = mask.ravel().astype(bool)
         _, R, _, _ = cv2.recoverPose(E, p.astype(np.float64), q.astype(np.float64), camera.K, mask=mask.copy())
-        return self._result(p, q, camera, R, inl)
+        return self._result(p, q, camera, R, inl, "FOE from the vehicle's velocity" if vdir is not None else "", vdir)
 
 
 @EGOMOTION.register("auto")
@@ -323,10 +346,10 @@ class AutoEgoMotion(EgoMotionEstimator):
 
         s = self.settings
         if rotation is not None:
-            return self.e.estimate(correspondences, camera, rotation=rotation)
+            return self.e.estimate(correspondences, camera, rotation=rotation, telemetry=telemetry)
         hom = self.h.estimate(correspondences, camera)
         if not hom.valid or hom.matrix is None:
-            ess = self.e.estimate(correspondences, camera)
+            ess = self.e.estimate(correspondences, camera, telemetry=telemetry)
             return ess if ess.valid else hom
         v = correspondences.valid()
         pred = cv2.perspectiveTransform(v.points[None].astype(np.float64), hom.matrix)[0]
@@ -340,7 +363,7 @@ class AutoEgoMotion(EgoMotionEstimator):
         # camera follows (zero flow) as a static point at infinity and miss it.
         if not forward and (p80 < s.parallax_trigger_px or zoom < s.expansion_trigger):
             return _with_scores(hom, {**scores, "chosen": 0.0})
-        ess = self.e.estimate(correspondences, camera)
+        ess = self.e.estimate(correspondences, camera, telemetry=telemetry)
         if not ess.valid or ess.foe is None:
             return _with_scores(hom, {**scores, "chosen": 0.0})
         # Robust per-model scores in comparable units.  The homography's residual is a 2-D
