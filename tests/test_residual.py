@@ -178,10 +178,22 @@ def test_an_exposure_step_does_not_hide_or_invent_motion():
     flow[90:150, 120:180] = (4.0, 0.0)
     f0, f1 = _synthetic_pair(flow, seed=9)
     brighter = np.clip(f1.image.astype(np.float32) * 1.4 + 10, 0, 255).astype(np.uint8)
-    det = ResidualDetector()
+    det = ResidualDetector(work_scale=1.0)  # full size, so the debug maps index like the frame
     dets = det.update(DetectorInput(f0, Frame(brighter, 1 / 30, 1), CAM, FlowField(flow), ego=EgoMotion.identity()))
     assert len(dets) == 1
     assert box_iou(dets.xyxy, np.array([[120, 90, 179, 149]], np.float32))[0, 0] > 0.6
     # The object's own flow explains the brighter frame better almost everywhere on it (without
     # the gain correction only about a third of its pixels would pass).
     assert (det.debug["photometric"][95:145, 125:175] > det.settings.photometric_margin).mean() > 0.95
+
+
+def test_working_at_half_size_gives_full_size_results():
+    flow = np.zeros((H, W, 2), np.float32)
+    flow[90:150, 120:180] = (4.0, 0.0)
+    f0, f1 = _synthetic_pair(flow, seed=11)
+    full = ResidualDetector(work_scale=1.0).update(DetectorInput(f0, f1, CAM, FlowField(flow), ego=EgoMotion.identity()))
+    half = ResidualDetector(work_scale=0.5).update(DetectorInput(f0, f1, CAM, FlowField(flow), ego=EgoMotion.identity()))
+    assert len(full) == len(half) == 1
+    assert half.masks.shape == (1, H, W)
+    assert box_iou(half.xyxy, full.xyxy)[0, 0] > 0.8
+    np.testing.assert_allclose(half.flow[0], full.flow[0], atol=0.5)

@@ -287,6 +287,7 @@ class Pipeline:
         if sparse is not None:
             corr = sparse
         else:
-            step = max(4, int(round(min(camera.width, camera.height) / 30)))
+            # About 20 x 27 samples at 4:3: plenty for 8 parameters, and cheap to fit.
+            step = max(4, int(round(min(camera.width, camera.height) / 20)))
             corr = dense_correspondences(flow, step)
         return self.egomotion.estimate(corr, camera, rotation=rotation, telemetry=telemetry)

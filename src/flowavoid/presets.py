@@ -29,9 +29,9 @@ BASELINE: dict[str, Any] = {
 DEFAULT: dict[str, Any] = {
     "name": "default",
     "preprocess": {"max_width": 320, "normalize": "none"},
-    # DIS "fast" at finest scale 1 without variational refinement: the best J per millisecond
-    # measured on the DAVIS and CDnet samples (BENCHMARKS.md, trade-off table).
-    "flow": {"name": "dis_fast", "params": {"finest_scale": 1, "variational_refinement_iterations": 0}},
+    # DIS "fast" at finest scale 1, patch stride 6, without variational refinement: the best
+    # J and F per millisecond measured on the DAVIS and CDnet samples (BENCHMARKS.md, trade-off).
+    "flow": {"name": "dis_fast", "params": {"finest_scale": 1, "patch_stride": 6, "variational_refinement_iterations": 0}},
     "egomotion": {"name": "auto"},
     "detection": {"name": "residual"},
     "tracking": {"name": "kalman"},

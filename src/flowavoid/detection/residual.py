@@ -89,7 +89,7 @@ def residual_score(flow: np.ndarray, ego: EgoMotion | None) -> tuple[np.ndarray,
 
 
 def robust_threshold(score: np.ndarray, *, k_mad: float, floor_px: float, use_otsu: bool,
-                     sample_step: int = 2, quiet: np.ndarray | None = None) -> tuple[float, dict[str, float]]:
+                     sample_step: int = 3, quiet: np.ndarray | None = None) -> tuple[float, dict[str, float]]:
     """``max(floor, median + k * MAD, Otsu)`` of ``score`` (sampled every ``sample_step`` px).
 
     ``quiet`` (bool, same shape) restricts the statistics to pixels known to be background
@@ -164,6 +164,7 @@ class ResidualDetector(Detector):
     needs = "dense"
 
     class Settings(Settings):
+        work_scale: float = Field(0.75, gt=0.1, le=1.0, description="analyse the flow at this fraction of the processing resolution (DIS's own output is this coarse); masks and boxes come back at full size")
         blur_sigma_frac: float = Field(0.004, ge=0, le=0.05, description="Gaussian blur of the score, sigma as a fraction of the width")
         k_mad: float = Field(2.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
         floor_px: float = Field(0.4, ge=0, description="threshold never below this many pixels per frame")
@@ -213,6 +214,7 @@ class ResidualDetector(Detector):
         self._prev_prob: np.ndarray | None = None
         self._prev_flow: np.ndarray | None = None
         self._noise: np.ndarray | None = None
+        self._px = 1.0
         self._bg: np.ndarray | None = None
         self._bg_frames = 0
         self._moving_frames = 0
@@ -230,10 +232,24 @@ class ResidualDetector(Detector):
 
     # ------------------------------------------------------------------------------------
     def update(self, inp: DetectorInput) -> Detections:
-        import cv2
-
         if inp.flow is None:
             raise ShapeError("residual detector: expected dense flow, got none")
+        scale = self.settings.work_scale
+        if scale >= 1.0:
+            self._px = 1.0
+            return self._update(inp)
+        h, w = inp.flow.shape
+        ws, hs = max(16, int(round(w * scale))), max(16, int(round(h * scale)))
+        # Thresholds in pixels are given at the processing resolution: convert them.
+        self._px = ws / w
+        small = _scaled_input(inp, ws, hs)
+        dets = self._update(small)
+        return _upscaled(dets, (h, w), w / ws, h / hs)
+
+    def _update(self, inp: DetectorInput) -> Detections:
+        import cv2
+
+        assert inp.flow is not None
         s = self.settings
         flow = inp.flow.flow
         h, w = flow.shape[:2]
@@ -254,7 +270,7 @@ class ResidualDetector(Detector):
             evidence = self._photometric(inp, flow, residual, h, w)
             debug["photometric"] = evidence
         quiet = evidence <= s.photometric_margin if (evidence is not None and s.quiet_statistics) else None
-        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px, use_otsu=s.otsu, quiet=quiet)
+        thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px * self._px, use_otsu=s.otsu, quiet=quiet)
         debug.update(parts)
         if s.noise_memory > 0:
             fg = self._noise_test(score, thr, ego, h, w)
@@ -307,21 +323,23 @@ class ResidualDetector(Detector):
         """
         import cv2
 
-        g0 = inp.frame.gray.astype(np.float32)
-        g1 = inp.next_frame.gray.astype(np.float32)
+        g0 = inp.frame.gray
+        g1 = inp.next_frame.gray
         # A global gain / offset change (auto-exposure, flicker) explains nothing about motion:
         # match the next frame's brightness mean and spread to this one's first.
         m0, s0 = cv2.meanStdDev(g0)
         m1, s1 = cv2.meanStdDev(g1)
         gain = float(s0[0, 0]) / max(float(s1[0, 0]), 1e-3)
-        g1 = g1 * gain + (float(m0[0, 0]) - gain * float(m1[0, 0]))
+        g1 = cv2.convertScaleAbs(g1, alpha=gain, beta=float(m0[0, 0]) - gain * float(m1[0, 0]))
         gx, gy = _grid(h, w)
+        # 8-bit remaps and differences: the same test at a fraction of the float cost.
         own = cv2.remap(g1, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        bgf = flow - residual
-        bg = cv2.remap(g1, gx + bgf[..., 0], gy + bgf[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        bx = gx + (flow[..., 0] - residual[..., 0])
+        by = gy + (flow[..., 1] - residual[..., 1])
+        bg = cv2.remap(g1, bx, by, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         k = max(3, int(round(self.settings.photometric_window_frac * w)) | 1)
-        e_own = cv2.boxFilter(np.abs(g0 - own), -1, (k, k))
-        e_bg = cv2.boxFilter(np.abs(g0 - bg), -1, (k, k))
+        e_own = cv2.boxFilter(cv2.absdiff(g0, own), cv2.CV_32F, (k, k))
+        e_bg = cv2.boxFilter(cv2.absdiff(g0, bg), cv2.CV_32F, (k, k))
         return e_bg - e_own
 
     def _background(self, inp: DetectorInput, ego: EgoMotion | None, fg: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -336,7 +354,7 @@ class ResidualDetector(Detector):
 
         s = self.settings
         img = inp.frame.image.astype(np.float32)
-        static = ego is not None and ego.valid and _max_corner_motion(ego, w, h) < s.background_static_px
+        static = ego is not None and ego.valid and _max_corner_motion(ego, w, h) < s.background_static_px * self._px
         # One noisy ego-motion estimate must not throw the model away: it goes after a few
         # consecutive moving frames (and is not used during them).
         self._moving_frames = 0 if static else self._moving_frames + 1
@@ -474,6 +492,7 @@ class ResidualDetector(Detector):
 
         s = self.settings
         out_boxes, out_scores, out_masks, out_flows = [], [], [], []
+        all_parts: list[list[np.ndarray]] = []
         h, w = residual.shape[:2]
         changed = False
         for i in range(len(dets)):
@@ -481,16 +500,22 @@ class ResidualDetector(Detector):
             ys, xs = np.nonzero(m)
             parts = [m]
             if len(xs) >= 200:
-                step = max(1, len(xs) // 800)
+                step = max(1, len(xs) // 300)
                 sel = slice(None, None, step)
                 fl = residual[ys[sel], xs[sel]]
+                if float(fl.std(axis=0).max()) < 0.25 * s.split_min_separation_px * self._px:
+                    parts = [m]  # one coherent motion: nothing to split (and no k-means to pay for)
+                    fl = None
+            else:
+                fl = None
+            if fl is not None:
                 feats = np.column_stack([fl, xs[sel] / (0.1 * w), ys[sel] / (0.1 * w)]).astype(np.float32)
                 crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 10, 0.1)
                 _, lab, centers = cv2.kmeans(feats, 2, None, crit, 1, cv2.KMEANS_PP_CENTERS)
                 sep = float(np.linalg.norm(centers[0, :2] - centers[1, :2]))
                 lab = lab.ravel()
                 small = min(np.count_nonzero(lab == 0), np.count_nonzero(lab == 1))
-                if sep >= s.split_min_separation_px and small >= 0.2 * len(lab):
+                if sep >= s.split_min_separation_px * self._px and small >= 0.2 * len(lab):
                     full = residual[ys, xs]
                     d0 = np.linalg.norm(full - centers[0, :2], axis=1)
                     d1 = np.linalg.norm(full - centers[1, :2], axis=1)
@@ -505,14 +530,16 @@ class ResidualDetector(Detector):
                     changed = changed or len(parts) == 2
                     if not parts:
                         parts = [m]
+            all_parts.append(parts)
+        if not changed:
+            return dets
+        for i, parts in enumerate(all_parts):
             for pm in parts:
                 py, px = np.nonzero(pm)
                 out_boxes.append([px.min(), py.min(), px.max(), py.max()])
                 out_scores.append(float(dets.scores[i]))
                 out_masks.append(pm)
                 out_flows.append(residual[pm].mean(axis=0))
-        if not changed:
-            return dets
         return Detections(np.array(out_boxes, np.float32), np.array(out_scores, np.float32), np.stack(out_masks),
                           np.array(out_flows, np.float32))
 
@@ -536,7 +563,7 @@ class ResidualDetector(Detector):
         rn = np.sqrt(rx * rx + ry * ry) + 1e-3
         radial = (translational[..., 0] * rx + translational[..., 1] * ry) / rn
         with np.errstate(divide="ignore", invalid="ignore"):
-            tau = np.where(radial > s.looming_min_flow_px, rn / radial, np.inf).astype(np.float32)
+            tau = np.where(radial > s.looming_min_flow_px * self._px, rn / radial, np.inf).astype(np.float32)
         self.debug["ttc_frames"] = tau
         cw, ch = s.looming_central_frac * w / 2.0, s.looming_central_frac * h / 2.0
         central = (np.abs(np.arange(w) - (w - 1) / 2.0)[None, :] <= cw) & (np.abs(np.arange(h) - (h - 1) / 2.0)[:, None] <= ch)
@@ -559,6 +586,62 @@ class ResidualDetector(Detector):
         self.debug["looming_ttc_frames"] = [float(np.median(tau[mk])) for mk in masks]
         return Detections(np.array(boxes, np.float32), np.array(scores, np.float32), np.stack(masks),
                           np.array(flows, np.float32), kinds=("looming",) * len(boxes))
+
+
+def _scaled_input(inp: DetectorInput, w: int, h: int) -> DetectorInput:
+    """The same frame pair at ``w x h``: images, flow (vectors scaled), camera and ego-motion."""
+    import cv2
+    from dataclasses import replace
+
+    from flowavoid.types import FlowField, Frame
+
+    assert inp.flow is not None
+    H0, W0 = inp.flow.shape
+    sx, sy = w / W0, h / H0
+    # INTER_AREA is fast only for integer factors; elsewhere linear is ~4x cheaper.
+    integer = abs(W0 / w - round(W0 / w)) < 1e-6 and abs(H0 / h - round(H0 / h)) < 1e-6
+    interp = cv2.INTER_AREA if integer else cv2.INTER_LINEAR
+    flow = cv2.resize(inp.flow.flow, (w, h), interpolation=interp)
+    flow[..., 0] *= sx
+    flow[..., 1] *= sy
+    conf = None if inp.flow.confidence is None else cv2.resize(inp.flow.confidence, (w, h), interpolation=interp)
+
+    def frame(f: Frame) -> Frame:
+        return Frame(cv2.resize(f.image, (w, h), interpolation=interp), f.timestamp_s, f.index)
+
+    ego = inp.ego
+    if ego is not None:
+        S = np.diag([sx, sy, 1.0])
+        ego = replace(ego, matrix=None if ego.matrix is None else S @ ego.matrix @ np.linalg.inv(S),
+                      foe=None if ego.foe is None else ((ego.foe[0] + 0.5) * sx - 0.5, (ego.foe[1] + 0.5) * sy - 0.5))
+    # The next frame is only compared in gray: resize that and expand (a third of the work).
+    g1 = cv2.resize(inp.next_frame.gray, (w, h), interpolation=interp)
+    nxt = Frame(cv2.cvtColor(g1, cv2.COLOR_GRAY2BGR), inp.next_frame.timestamp_s, inp.next_frame.index)
+    nxt.__dict__["gray"] = g1  # cached_property: the gray the detector reads
+    return DetectorInput(frame(inp.frame), nxt, inp.camera.scaled(w, h),
+                         FlowField(flow, conf, inp.flow.backend), inp.sparse, ego, inp.backward_flow)
+
+
+def _upscaled(dets: Detections, shape: tuple[int, int], fx: float, fy: float) -> Detections:
+    """Detections found at a reduced size, back at ``shape`` (H, W)."""
+    import cv2
+
+    if not len(dets):
+        return Detections.empty(shape)
+    h, w = shape
+    boxes = dets.xyxy.copy()
+    # Inclusive pixel corners: pixel i at the small size covers [i*f, (i+1)*f - 1] at full size.
+    boxes[:, 0] = boxes[:, 0] * fx
+    boxes[:, 1] = boxes[:, 1] * fy
+    boxes[:, 2] = np.minimum((boxes[:, 2] + 1) * fx - 1, w - 1)
+    boxes[:, 3] = np.minimum((boxes[:, 3] + 1) * fy - 1, h - 1)
+    masks = None
+    if dets.masks is not None:
+        # Bilinear, then halfway: smooth boundaries instead of nearest-neighbour blocks.
+        masks = np.stack([cv2.resize(m.astype(np.uint8) * 255, (w, h), interpolation=cv2.INTER_LINEAR) > 127
+                          for m in dets.masks])
+    flows = None if dets.flow is None else dets.flow * np.array([fx, fy], np.float32)
+    return Detections(boxes.astype(np.float32), dets.scores, masks, flows, dets.kinds)
 
 
 _GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
@@ -594,11 +677,12 @@ def _illumination_change(img: np.ndarray, bg: np.ndarray, g: np.ndarray, gb: np.
     """
     import cv2
 
-    ratio = (img + 1.0) / (bg + 1.0)
-    rmin, rmax = ratio.min(axis=2), ratio.max(axis=2)
+    r0, r1, r2 = cv2.split((img + 1.0) / (bg + 1.0))
+    rmin = cv2.min(cv2.min(r0, r1), r2)
+    rmax = cv2.max(cv2.max(r0, r1), r2)
     darker = (rmin >= min_ratio) & (rmax <= max_ratio)
     lighter = (rmin >= 1.0 / max_ratio) & (rmax <= 1.0 / min_ratio)
-    same_color = (rmax - rmin) <= chroma_tolerance * np.maximum(1.0, rmax)
+    same_color = (rmax - rmin) <= chroma_tolerance * cv2.max(rmax, 1.0)
     k = (window, window)
     mg, mb = cv2.boxFilter(g, -1, k), cv2.boxFilter(gb, -1, k)
     vg = cv2.boxFilter(g * g, -1, k) - mg * mg

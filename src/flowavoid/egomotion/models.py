@@ -150,7 +150,7 @@ class _Common(Settings):
     max_iterations: int = Field(500, ge=10, le=100000, description="RANSAC iterations")
     min_points: int = Field(16, ge=8, description="fewer tracked background points than this: invalid estimate")
     min_inlier_ratio: float = Field(0.3, ge=0, le=1, description="fewer inliers than this fraction: invalid estimate")
-    max_points: int = Field(600, ge=16, description="subsample to at most this many points (speed)")
+    max_points: int = Field(400, ge=16, description="subsample to at most this many points (speed)")
 
 
 def _prepare(corr: SparseFlow, max_points: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
