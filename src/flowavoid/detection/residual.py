@@ -44,8 +44,14 @@ from flowavoid.types import Detections, EgoMotion
 __all__ = ["ResidualDetector", "residual_score", "robust_threshold"]
 
 
-def residual_score(flow: np.ndarray, ego: EgoMotion | None) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+def residual_score(flow: np.ndarray, ego: EgoMotion | None, *,
+                   relative_error: float = 0.0) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Independent-motion evidence per pixel.
+
+    ``relative_error`` is the flow's error in proportion to its own size, for the translation
+    model: that fraction of the FOE-consistent flow is allowed before a pixel counts as violating
+    it (a close tree flowing 8 px/frame with a 5 % direction error is off its FOE line by 0.4 px;
+    under a homography the background flows alike everywhere and the absolute threshold serves).
 
     Returns
     -------
@@ -85,6 +91,9 @@ def residual_score(flow: np.ndarray, ego: EgoMotion | None) -> tuple[np.ndarray,
     consistent = np.maximum(0.0, sign * along)
     residual[..., 0] = derot[..., 0] - consistent * ux
     residual[..., 1] = derot[..., 1] - consistent * uy
+    if relative_error > 0:
+        ex, ey = flow[..., 0] - residual[..., 0], flow[..., 1] - residual[..., 1]
+        score = np.maximum(0.0, score - relative_error * np.sqrt(ex * ex + ey * ey))
     return score.astype(np.float32), residual, derot
 
 
@@ -165,6 +174,7 @@ class ResidualDetector(Detector):
 
     class Settings(Settings):
         work_scale: float = Field(0.75, gt=0.1, le=1.0, description="analyse the flow at this fraction of the processing resolution (DIS's own output is this coarse); masks and boxes come back at full size")
+        relative_flow_error: float = Field(0.15, ge=0, le=1, description="translation model: allow this fraction of the FOE-consistent flow as error before a pixel violates it")
         blur_sigma_frac: float = Field(0.004, ge=0, le=0.05, description="Gaussian blur of the score, sigma as a fraction of the width")
         k_mad: float = Field(2.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
         floor_px: float = Field(0.4, ge=0, description="threshold never below this many pixels per frame")
@@ -258,7 +268,8 @@ class ResidualDetector(Detector):
         ego = inp.ego
         if ego is not None and not ego.valid and ego.model != "none":
             debug["state"] = f"ego-motion invalid: {ego.reason}"
-        score, residual, translational = residual_score(flow, ego if ego is not None and ego.valid else None)
+        score, residual, translational = residual_score(flow, ego if ego is not None and ego.valid else None,
+                                                        relative_error=s.relative_flow_error)
         if inp.flow.confidence is not None:
             score = score * inp.flow.confidence
         sigma = s.blur_sigma_frac * w
