@@ -102,10 +102,16 @@ def test_registry_and_no_tracker():
 
 def test_threats_bearing_corridor_and_ttc():
     cam = CameraModel(320, 240)
-    ahead = Track(1, np.array(box(160, 120, 40, 40), np.float32), np.zeros(2, np.float32), ttc_s=1.5, hits=3, score=1.0)
-    right = Track(2, np.array(box(300, 120, 20, 20), np.float32), np.zeros(2, np.float32), ttc_s=math.inf, hits=3, score=1.0)
-    far = Track(3, np.array(box(160, 120, 20, 20), np.float32), np.zeros(2, np.float32), ttc_s=30.0, hits=3, score=1.0)
-    th = ThreatAssessor(ThreatConfig()).assess((ahead, right, far), cam)
+    ahead = Track(1, np.array(box(160, 120, 40, 40), np.float32), np.zeros(2, np.float32), ttc_s=1.5, hits=3, score=1.0,
+                  confirmed=True)
+    right = Track(2, np.array(box(300, 120, 20, 20), np.float32), np.zeros(2, np.float32), ttc_s=math.inf, hits=3,
+                  score=1.0, confirmed=True)
+    far = Track(3, np.array(box(160, 120, 20, 20), np.float32), np.zeros(2, np.float32), ttc_s=30.0, hits=3, score=1.0,
+                confirmed=True)
+    new = Track(4, np.array(box(100, 120, 20, 20), np.float32), np.zeros(2, np.float32), ttc_s=1.0, hits=1, score=1.0)
+    th = ThreatAssessor(ThreatConfig()).assess((ahead, right, far, new), cam)
+    assert len(th) == 3  # the unconfirmed track is no threat yet
+    assert len(ThreatAssessor(ThreatConfig(confirmed_only=False)).assess((new,), cam)) == 1
     assert th[0].in_corridor and th[0].ttc_s == 1.5 and abs(th[0].bearing_deg) < 0.5
     assert not th[1].in_corridor and th[1].bearing_deg == pytest.approx(float(cam.bearing_deg(300)), abs=0.01)
     assert math.isinf(th[2].ttc_s)  # beyond max_ttc_s

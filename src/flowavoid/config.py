@@ -74,6 +74,7 @@ class ThreatConfig(_Strict):
     corridor_half_height_deg: float = Field(15.0, gt=0, le=90, description="half-angle of the flight corridor, vertical")
     min_confidence: float = Field(0.0, ge=0, le=1, description="drop threats below this confidence")
     max_ttc_s: float = Field(10.0, gt=0, description="ignore threats whose time to contact exceeds this")
+    confirmed_only: bool = Field(True, description="only confirmed tracks are threats (the tracker's min_hits)")
 
 
 class SupervisorConfig(_Strict):

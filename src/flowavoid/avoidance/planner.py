@@ -142,7 +142,7 @@ class ThreatPlanner(Planner):
         max_goal_yaw_rate_dps: float = Field(30.0, ge=0, le=360, description="largest yaw rate toward the goal")
         ttc_horizon_s: float = Field(4.0, gt=0, le=60, description="times to contact beyond this are not urgent")
         brake_ttc_s: float = Field(0.8, ge=0, le=60, description="brake when a threat in the corridor is closer than this")
-        unknown_ttc_urgency: float = Field(0.3, ge=0, le=1, description="urgency of a threat in the corridor with unknown time to contact")
+        unknown_ttc_urgency: float = Field(0.15, ge=0, le=1, description="urgency of a threat in the corridor with unknown time to contact")
         escape_angle_deg: float = Field(25.0, gt=0, le=90, description="angle from the optical axis at which each escape direction is evaluated")
         proximity_sigma_deg: float = Field(15.0, gt=0, le=90, description="angular width of a threat's influence on a direction")
         clear_cost: float = Field(0.1, ge=0, description="forward cost below which the corridor is clear")

@@ -25,6 +25,8 @@ class ThreatAssessor:
         cfg = self.config
         threats = []
         for track in tracks:
+            if cfg.confirmed_only and not track.confirmed:
+                continue  # one-frame flickers are not obstacles; a real one is confirmed next frame
             x0, y0, x1, y1 = (float(v) for v in track.box)
             cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
             bearing = float(camera.bearing_deg(cx))
