@@ -98,6 +98,7 @@ def test_parallax_of_static_structure_is_not_motion_but_a_close_pole_looms():
     assert 140 <= (x0 + x1) / 2 <= 200
     # Time to contact: (Z - tz) / tz = 7 frames for the pole.
     assert det.debug["looming_ttc_frames"][0] == pytest.approx(7.0, rel=0.2)
+    assert det.debug["looming_ttc_s"][0] == pytest.approx(7.0 / 30, rel=0.2)  # frames 1/30 s apart
     # With a homography instead (no translation model) the same parallax would look like motion.
     score, _, _ = residual_score(flow, EgoMotion.identity())
     assert score[130, 170] > 1.0

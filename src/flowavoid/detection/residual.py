@@ -213,7 +213,7 @@ class ResidualDetector(Detector):
         guided_eps: float = Field(0.01, gt=0, description="guided-filter regularisation")
         temporal_decay: float = Field(0.0, ge=0, lt=1, description="carry the previous mask along the flow with this weight (0 = off)")
         looming: bool = Field(True, description="report static obstacles with a short time to contact (needs an FOE)")
-        looming_ttc_frames: float = Field(45.0, gt=0, description="looming when time to contact is below this many frames")
+        looming_ttc_s: float = Field(3.0, gt=0, description="looming when the time to contact is below this (seconds, from the frames' timestamps)")
         looming_central_frac: float = Field(0.5, gt=0, le=1, description="looming only within this central fraction of the frame")
         looming_min_flow_px: float = Field(0.5, ge=0, description="radial flow below this is too small to time")
 
@@ -578,7 +578,11 @@ class ResidualDetector(Detector):
         self.debug["ttc_frames"] = tau
         cw, ch = s.looming_central_frac * w / 2.0, s.looming_central_frac * h / 2.0
         central = (np.abs(np.arange(w) - (w - 1) / 2.0)[None, :] <= cw) & (np.abs(np.arange(h) - (h - 1) / 2.0)[:, None] <= ch)
-        near = (tau < s.looming_ttc_frames) & central
+        dt = inp.next_frame.timestamp_s - inp.frame.timestamp_s
+        if not (0 < dt < 1.0):
+            dt = 1.0 / 30.0  # timestamps that do not advance: assume a video rate
+        limit_frames = s.looming_ttc_s / dt
+        near = (tau < limit_frames) & central
         if exclude is not None:
             near &= ~exclude
         k = max(1, int(round(s.morph_frac * w)))
@@ -591,10 +595,11 @@ class ResidualDetector(Detector):
             mm = labels == i
             t = float(np.median(tau[mm]))
             boxes.append([x, y, x + bw - 1, y + bh - 1])
-            scores.append(float(np.clip(1.0 - t / s.looming_ttc_frames, 0.05, 1.0)))
+            scores.append(float(np.clip(1.0 - t / limit_frames, 0.05, 1.0)))
             masks.append(mm)
             flows.append(translational[mm].mean(axis=0))
         self.debug["looming_ttc_frames"] = [float(np.median(tau[mk])) for mk in masks]
+        self.debug["looming_ttc_s"] = [t * dt for t in self.debug["looming_ttc_frames"]]
         return Detections(np.array(boxes, np.float32), np.array(scores, np.float32), np.stack(masks),
                           np.array(flows, np.float32), kinds=("looming",) * len(boxes))
 
