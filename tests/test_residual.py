@@ -86,22 +86,22 @@ def _essential(foe=(CAM.cx, CAM.cy)):
 
 def test_parallax_of_static_structure_is_not_motion_but_a_close_pole_looms():
     depth = np.full((H, W), 30.0, np.float32)
-    depth[60:200, 150:190] = 4.0  # a pole straight ahead, 4 m away
-    flow = _forward_flight(depth)
+    depth[40:220, 150:190] = 4.0  # a pole straight ahead, 4 m away
+    flow = _forward_flight(depth, tz=0.1)  # 3 m/s at 30 frames per second
     f0, f1 = _synthetic_pair(flow, seed=2)
     det = ResidualDetector()
     dets = det.update(DetectorInput(f0, f1, CAM, FlowField(flow), ego=_essential()))
     assert [k for k in dets.kinds if k == "moving"] == []
     looming = [i for i, k in enumerate(dets.kinds) if k == "looming"]
-    assert len(looming) == 1
+    assert len(looming) == 1  # the pole (1.3 s away), not the background (10 s away)
     x0, y0, x1, y1 = dets.xyxy[looming[0]]
     assert 140 <= (x0 + x1) / 2 <= 200
-    # Time to contact: (Z - tz) / tz = 7 frames for the pole.
-    assert det.debug["looming_ttc_frames"][0] == pytest.approx(7.0, rel=0.2)
-    assert det.debug["looming_ttc_s"][0] == pytest.approx(7.0 / 30, rel=0.2)  # frames 1/30 s apart
+    # Time to contact: (Z - tz) / tz = 39 frames = 1.3 s for the pole.
+    assert det.debug["looming_ttc_frames"][0] == pytest.approx(39.0, rel=0.2)
+    assert det.debug["looming_ttc_s"][0] == pytest.approx(1.3, rel=0.2)
     # With a homography instead (no translation model) the same parallax would look like motion.
     score, _, _ = residual_score(flow, EgoMotion.identity())
-    assert score[130, 170] > 1.0
+    assert score[40, 170] > 1.0
 
 
 def test_an_object_crossing_in_forward_flight_is_exactly_one_moving_detection():
