@@ -46,7 +46,7 @@ from flowavoid.sim.drone import DroneKinematics, DroneLimits, DroneState
 from flowavoid.sim.scene import RenderOutput, Scene
 from flowavoid.sim.spec import SceneSpec
 from flowavoid.sim.truth import FlowTruth, FrameTruth, ObjectTruth, compute_flow, object_boxes
-from flowavoid.types import CameraModel, Command, Frame, Telemetry
+from flowavoid.types import CameraModel, Command, CommandLabel, Frame, Telemetry
 from flowavoid.vehicles.base import Observation, StepResult, Vehicle
 
 __all__ = ["SimEnv"]
@@ -181,9 +181,12 @@ class SimEnv(Vehicle):
         r_prev, r_now = self._camera_pose(prev)[0], self._camera_pose(new)[0]
         obs = self._observation(truth, flow, rotation=r_now.T @ r_prev)
         goal = bool(obs.info["goal_reached"])
-        terminated = hit is not None or goal
+        # LAND and STOP end the flight: the simulated drone sets down where it is.
+        landed = command.label in (CommandLabel.LAND, CommandLabel.STOP)
+        terminated = hit is not None or goal or landed
         truncated = (not terminated) and new.time_s >= self.settings.max_time_s - 1e-9
         info = {k: v for k, v in obs.info.items() if k not in ("truth", "flow_truth")}
+        info["landed"] = landed
         return StepResult(obs, terminated=terminated, truncated=truncated, info=info)
 
     # ------------------------------------------------------------------ internals
