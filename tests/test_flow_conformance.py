@@ -83,7 +83,7 @@ def _as_input(image: np.ndarray, form: str) -> np.ndarray | Frame:
 
 
 def _min_size(name: str) -> tuple[int, int]:
-    return getattr(FLOW_BACKENDS.get(name), "min_size_px", (8, 8))
+    return FLOW_BACKENDS.get(name).min_size_px
 
 
 def _translation_error(result: FlowField | SparseFlow) -> tuple[float, ...]:

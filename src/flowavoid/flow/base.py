@@ -24,7 +24,7 @@ from flowavoid.registry import Registry
 from flowavoid.settings import Configurable
 from flowavoid.types import FlowField, Frame, SparseFlow
 
-__all__ = ["FlowBackend", "DenseFlowBackend", "SparseFlowBackend", "FLOW_BACKENDS", "as_gray", "as_bgr"]
+__all__ = ["FlowBackend", "DenseFlowBackend", "SparseFlowBackend", "FLOW_BACKENDS", "as_gray", "as_bgr", "check_image"]
 
 FLOW_BACKENDS: Registry[FlowBackend] = Registry(
     "flow backend", builtin_modules=("flowavoid.flow.sparse", "flowavoid.flow.dense"),
@@ -33,7 +33,8 @@ FLOW_BACKENDS: Registry[FlowBackend] = Registry(
 ImageLike = Frame | np.ndarray
 
 
-def _as_array(image: ImageLike, what: str) -> np.ndarray:
+def check_image(image: ImageLike, what: str) -> np.ndarray:
+    """The uint8 ``(H, W)`` or ``(H, W, 3)`` array of a Frame or array; ShapeError otherwise."""
     arr = image.image if isinstance(image, Frame) else image
     if not isinstance(arr, np.ndarray):
         raise ShapeError(f"{what}: expected a Frame or a numpy array, got {type(image).__name__}")
@@ -54,7 +55,7 @@ def as_gray(image: ImageLike, what: str = "image") -> np.ndarray:
 
     if isinstance(image, Frame):
         return image.gray
-    arr = _as_array(image, what)
+    arr = check_image(image, what)
     return arr if arr.ndim == 2 else cv2.cvtColor(arr, cv2.COLOR_BGR2GRAY)
 
 
@@ -62,7 +63,7 @@ def as_bgr(image: ImageLike, what: str = "image") -> np.ndarray:
     """``(H, W, 3)`` uint8 BGR from a Frame or an array (gray or BGR)."""
     import cv2
 
-    arr = _as_array(image, what)
+    arr = check_image(image, what)
     return cv2.cvtColor(arr, cv2.COLOR_GRAY2BGR) if arr.ndim == 2 else arr
 
 
@@ -75,6 +76,8 @@ class FlowBackend(Configurable, ABC):
     summary: ClassVar[str] = ""
     #: Whether the backend is meant for offline reference use only (too slow for flight).
     reference_only: ClassVar[bool] = False
+    #: Smallest ``(height, width)`` the backend accepts (below it OpenCV misbehaves).
+    min_size_px: ClassVar[tuple[int, int]] = (8, 8)
 
     def __init__(self, settings: Any = None, **overrides: Any) -> None:
         super().__init__(settings, **overrides)
@@ -85,8 +88,8 @@ class FlowBackend(Configurable, ABC):
         return self.registry_name or type(self).__name__
 
     def check_pair(self, prev: ImageLike, nxt: ImageLike) -> tuple[np.ndarray, np.ndarray]:
-        a = _as_array(prev, f"{self.name}: prev")
-        b = _as_array(nxt, f"{self.name}: next")
+        a = check_image(prev, f"{self.name}: prev")
+        b = check_image(nxt, f"{self.name}: next")
         if a.shape[:2] != b.shape[:2]:
             raise ShapeError(f"{self.name}: prev is {a.shape[1]}x{a.shape[0]} but next is {b.shape[1]}x{b.shape[0]}; frames must have one size")
         return a, b

@@ -31,7 +31,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from flowavoid.errors import ConfigError, ShapeError
-from flowavoid.flow.base import FLOW_BACKENDS, DenseFlowBackend, ImageLike, _as_array, as_bgr, as_gray
+from flowavoid.flow.base import FLOW_BACKENDS, DenseFlowBackend, ImageLike, check_image, as_bgr, as_gray
 from flowavoid.settings import Settings
 from flowavoid.types import FlowField
 
@@ -80,7 +80,7 @@ class OpenCVDenseBackend(DenseFlowBackend):
         """Flow between two converted, validated images of one size."""
 
     def _prepare(self, image: ImageLike, what: str, *, keep: bool = False) -> np.ndarray:
-        arr = _as_array(image, f"{self.name}: {what}")
+        arr = check_image(image, f"{self.name}: {what}")
         min_h, min_w = self.min_size_px
         if arr.shape[0] < min_h or arr.shape[1] < min_w:
             raise ShapeError(f"{self.name}: {what}: expected at least {min_w}x{min_h} pixels, "

@@ -21,7 +21,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from flowavoid.errors import ShapeError
-from flowavoid.flow.base import FLOW_BACKENDS, ImageLike, SparseFlowBackend, _as_array, as_gray
+from flowavoid.flow.base import FLOW_BACKENDS, ImageLike, SparseFlowBackend, check_image, as_gray
 from flowavoid.settings import Settings
 from flowavoid.types import Frame, SparseFlow
 
@@ -188,7 +188,7 @@ class PyrLKFlow(SparseFlowBackend):
     # ----------------------------------------------------------------------------------------
 
     def _gray(self, image: ImageLike, what: str) -> np.ndarray:
-        arr = _as_array(image, f"{self.name}: {what}")
+        arr = check_image(image, f"{self.name}: {what}")
         min_h, min_w = self.min_size_px
         if arr.shape[0] < min_h or arr.shape[1] < min_w:
             raise ShapeError(f"{self.name}: {what}: expected at least {min_w}x{min_h} pixels, "
