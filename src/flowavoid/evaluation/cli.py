@@ -1,4 +1,4 @@
-"""Command-line front ends of the measurements: ``flowavoid eval flow|detect`` and ``flowavoid bench``.
+"""Command-line front ends of the measurements: ``flowavoid eval flow|detect|ttc`` and ``flowavoid bench``.
 
 The main CLI mounts them::
 
@@ -21,7 +21,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-__all__ = ["eval_app", "bench_command", "flow_command", "detect_command"]
+__all__ = ["eval_app", "bench_command", "flow_command", "detect_command", "ttc_command"]
 
 eval_app = typer.Typer(
     name="eval",
@@ -125,6 +125,51 @@ def detect_command(
         table.add_row(*(_fmt(row[c]) if c != "fps" else _fmt(row[c], 1) for c in columns))
     s = result["summary"]
     table.add_row("[bold]all[/bold]", *(_fmt(s[c]) if c != "fps" else _fmt(s[c], 1) for c in columns[1:]))
+    console.print(table)
+    if json is not None:
+        console.print(f"wrote {write_json(json, result)}")
+
+
+@eval_app.command("ttc")
+def ttc_command(
+    path: Path = typer.Argument(..., help="simulator export (flowavoid sim export SCENARIO --out DIR), or one sequence"),
+    flow: Optional[str] = typer.Option(None, "--flow", help="flow backend (see `flowavoid backends`)"),
+    detector: Optional[str] = typer.Option(None, "--detector", help="detector name"),
+    config: Optional[Path] = typer.Option(None, "--config", help="TOML config file (sections mirror the pipeline stages)"),
+    pipeline: Optional[str] = typer.Option(None, "--pipeline", help="built-in preset to start from: default or baseline"),
+    max_width: Optional[int] = typer.Option(None, "--max-width", help="process frames at most this wide (0 = native)"),
+    sets: Optional[list[str]] = typer.Option(None, "--set", help="any config field, e.g. --set tracking.params.min_hits=3 (repeatable)"),
+    horizon: float = typer.Option(3.0, "--horizon", help="score objects whose true time to contact is below this, s"),
+    iou: float = typer.Option(0.3, "--iou", help="least box IoU between an object and the track that estimates it"),
+    sequences: Optional[str] = typer.Option(None, "--sequences", help="comma-separated sequences (default: all)"),
+    max_frames: Optional[int] = typer.Option(None, "--max-frames", min=2, help="stop each sequence after N frames"),
+    json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
+) -> None:
+    """Time-to-contact accuracy of the configured pipeline against a simulator export's exact truth."""
+    from flowavoid.cli.app import build_overrides, make_pipeline
+    from flowavoid.evaluation.bench import write_json
+    from flowavoid.evaluation.flow_eval import parse_names
+    from flowavoid.evaluation.ttc import evaluate_ttc
+
+    overrides = build_overrides(flow=flow, detector=detector, max_width=max_width, sets=sets)
+    cfg = make_pipeline(config, pipeline, overrides).config  # config errors before any data is read
+    result = evaluate_ttc(path, config=cfg, max_frames=max_frames, horizon_s=horizon, iou_threshold=iou,
+                          sequences=parse_names(sequences, "--sequences"))
+    table = Table(title=f"time to contact: pipeline {cfg.name} on {path} (true TTC < {horizon:g} s, IoU >= {iou:g})")
+    columns = ("sequence", "cases", "estimated", "coverage", "median |rel. error|", "from looming")
+    for column in columns:
+        table.add_column(column, justify="left" if column == "sequence" else "right")
+
+    def cells(r: dict[str, Any]) -> list[str]:
+        return [str(r["n_truth"]), str(r["n_estimated"]), _fmt(r["coverage"]), _fmt(r["median_rel_error"]),
+                str(r["n_from_looming"])]
+
+    for row in result["rows"]:
+        table.add_row(row["sequence"], *cells(row))
+    s = result["summary"]
+    table.add_row("[bold]all[/bold]", *cells(s))
+    table.add_row("  moving", *cells(s["moving"]))
+    table.add_row("  static", *cells(s["static"]))
     console.print(table)
     if json is not None:
         console.print(f"wrote {write_json(json, result)}")
