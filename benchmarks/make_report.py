@@ -12,7 +12,10 @@ keys, so re-running this on the same results gives the same bytes.  Sections:
 * flow backend speed at several sizes;
 * moving-object detection (DAVIS J, CDnet F, box precision / recall, fps), with J/F-vs-fps plots;
 * end-to-end pipeline speed (default vs baseline, same run);
-* simulator success rates, from ``sim_*.json`` when present.
+* the speed / accuracy trade-off (flow backend x processing width on DAVIS), with a J-vs-fps plot;
+* time to contact against the simulator's exact truth;
+* simulator speed (render + ground truth);
+* closed-loop success rates (``closed_loop.json``, and any older ``sim_*.json`` without a ``kind``).
 """
 
 from __future__ import annotations
@@ -196,6 +199,14 @@ def _detect_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) 
         lines += ["F: CDnet's F-measure from the pixel counts summed over the temporal ROI (ROI mask applied; "
                   "85 and 170 ignored, shadow 50 counted as background). Box precision / recall at IoU >= 0.5. "
                   "knn and mog2 are static-camera background subtractors (OpenCV), kept as references.", ""]
+    elif any(r["result"].get("format") == "folder" for r in runs) and (doc.get("settings") or {}).get("scenarios"):
+        st = doc["settings"]
+        lines += [f"Simulator export: {', '.join(st['scenarios'])}, seeds {_cell(st.get('seeds'))}, "
+                  f"{st.get('frames')} frames per sequence at {_cell(st.get('size'))} px, {st.get('fps')} fps, "
+                  f"pilot `{st.get('pilot')}`. The pipeline gets the drone's velocity and the gyro's rotation "
+                  "from the recorded truth. J: mask IoU with the exact masks of the independently moving "
+                  "objects, mean over frames then over sequences; box precision / recall at IoU >= 0.5 "
+                  "against their boxes.", ""]
     else:
         lines += ["J: region similarity (mask IoU), mean over frames then over sequences. "
                   "Box precision / recall at IoU >= 0.5 against the ground-truth components.", ""]
@@ -232,12 +243,152 @@ def _bench_section(doc: dict[str, Any]) -> list[str]:
     return lines + _failures(doc)
 
 
-def _sim_section(docs: list[tuple[str, dict[str, Any]]]) -> list[str]:
+def _ttc_section(doc: dict[str, Any]) -> list[str]:
+    res = doc.get("result") or {}
+    rows = res.get("rows") or []
+    summary = res.get("summary") or {}
+    st = doc.get("settings") or {}
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'ttc'))}", ""] + _provenance(doc)
+    if not rows:
+        return lines + ["(no rows)", ""] + _failures(doc)
+
+    def cells(r: dict[str, Any]) -> list[str]:
+        return [_cell(r.get("n_truth", "-")), _cell(r.get("n_estimated", "-")), _num(r.get("coverage")),
+                _num(r.get("median_rel_error")), _num(r.get("median_ratio")), _cell(r.get("n_from_looming", "-"))]
+
+    header = ["sequence", "frames", "cases", "estimated", "coverage", "median relative error",
+              "median estimate / truth", "from looming"]
+    body = [[_cell(r["sequence"]), _cell(r.get("frames", "-")), *cells(r)] for r in rows]
+    if summary:
+        body.append(["**all**", _cell(sum(int(r.get("frames") or 0) for r in rows)), *cells(summary)])
+        for part in ("moving", "static"):
+            if isinstance(summary.get(part), dict):
+                body.append([f"{part} objects", "", *cells(summary[part])])
+    lines += _table(header, body) + [""]
+    horizon = res.get("horizon_s", st.get("horizon_s"))
+    iou = res.get("iou_threshold")
+    lines += [f"A case: a visible object, in a frame that has a successor, whose exact time to contact is "
+              f"below {_num(horizon, 1)} s. Its estimate: the track with a finite time to contact (or, for a "
+              f"static object, the looming detection) whose box overlaps it best, IoU >= {_num(iou, 2)}. "
+              "Coverage: cases with an estimate; relative error |estimate - truth| / truth and estimate / truth "
+              "(above 1: contact predicted too late), medians over the estimated cases; from looming: estimates "
+              "that came from looming detections."
+              + (f" Flown with pilot `{st['pilot']}`, {st.get('frames')} frames per sequence at most."
+                 if st.get("pilot") else ""), ""]
+    return lines + _failures(doc)
+
+
+def _sim_speed_section(doc: dict[str, Any]) -> list[str]:
+    res = doc.get("result") or {}
+    rows = res.get("rows") or []
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'sim_speed'))}", ""] + _provenance(doc)
+    if not rows:
+        return lines + ["(no rows)", ""] + _failures(doc)
+    header = ["scenario", "frames", "render ms", "flow truth ms", "truth + physics ms", "step ms", "step p90 ms",
+              "render fps", "step fps", "step wall ms"]
+    body = [[_cell(r.get("scenario")), _cell(r.get("frames", "-")), _ms(r.get("render_ms")), _ms(r.get("flow_truth_ms")),
+             _ms(r.get("truth_and_step_ms")), _ms(r.get("step_ms")), _ms(r.get("step_p90_ms")),
+             _num(r.get("render_fps"), 1), _num(r.get("step_fps"), 1), _ms(r.get("step_wall_ms"))] for r in rows]
+    lines += _table(header, body) + [""]
+    st = res.get("settings") or {}
+    if _finite(res.get("median_step_ms")):
+        lines += [f"**Median over scenarios: {_ms(res['median_step_ms'])} ms per simulated frame = "
+                  f"{_num(res.get('median_step_fps'), 1)} fps** ({st.get('width', '?')}x{st.get('height', '?')}, "
+                  f"exact flow {'on' if st.get('flow_truth', True) else 'off'}, one thread"
+                  + (f"; load average {_num(res['load_average'], 1)} while it ran" if _finite(res.get("load_average")) else "")
+                  + ").", ""]
+    lines += ["A step: kinematics, contact sweep, the render (TinyRenderer) and the exact ground truth (flow with "
+              "occlusions, masks, boxes, distances, times to contact). Times are the thread's CPU time, medians "
+              "after 5 warm-up steps; wall-clock beside them.", ""]
+    return lines + _failures(doc)
+
+
+def _closed_loop_section(doc: dict[str, Any]) -> list[str]:
+    res = doc.get("result") or {}
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'closed_loop'))}", ""] + _provenance(doc)
+    summary = res.get("summary") or {}
+    if summary:
+        lines += _table(["planner", "episodes", "success rate", "collision rate", "mean progress",
+                         "mean min clearance (m)", "mean time (s)"],
+                        [[p, _cell(s.get("episodes", "-")), _num(s.get("success_rate")), _num(s.get("collision_rate")),
+                          _num(s.get("mean_progress")), _num(s.get("mean_min_clearance_m"), 2),
+                          _num(s.get("mean_time_s"), 1)] for p, s in sorted(summary.items())]) + [""]
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in res.get("rows") or []:
+        groups.setdefault((str(r.get("scenario")), str(r.get("planner"))), []).append(r)
+    if groups:
+        body = []
+        for (scenario, planner), rs in sorted(groups.items()):
+            clear = sorted(float(r["min_clearance_m"]) for r in rs if _finite(r.get("min_clearance_m")))
+            prog = [float(r["progress"]) for r in rs if _finite(r.get("progress"))]
+            body.append([scenario, planner, str(len(rs)), _num(sum(bool(r.get("success")) for r in rs) / len(rs)),
+                         str(sum(bool(r.get("collided")) for r in rs)),
+                         _num(sum(prog) / len(prog) if prog else None, 3),
+                         _num(clear[0] if clear else None, 2), _num(clear[len(clear) // 2] if clear else None, 2)])
+        lines += _table(["scenario", "planner", "episodes", "success rate", "collisions", "mean progress",
+                         "lowest min clearance (m)", "median min clearance (m)"], body,
+                        ["l", "l", "r", "r", "r", "r", "r", "r"]) + [""]
+    st = res.get("settings") or doc.get("settings") or {}
+    lines += ["Success: the goal reached without a collision. Progress: fraction of the start-goal distance "
+              "covered; min clearance: the closest the drone's collision sphere came to any obstacle surface "
+              f"over the episode. Seeds {st.get('seed', 0)} to {int(st.get('seed', 0)) + int(st.get('episodes', 1)) - 1} "
+              f"per scenario, {_num(st.get('max_time_s'), 0)} s at most per episode; both planners fly the same "
+              "worlds.", ""]
+    return lines + _failures(doc)
+
+
+def _tradeoff_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) -> list[str]:
+    res = doc.get("result") or {}
+    rows = res.get("rows") or []
+    st = doc.get("settings") or {}
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'tradeoff'))}", ""] + _provenance(doc)
+    if not rows:
+        return lines + ["(no rows)", ""] + _failures(doc)
+    backends = list(st.get("backends") or dict.fromkeys(r["backend"] for r in rows))
+    backends += [b for b in dict.fromkeys(r["backend"] for r in rows) if b not in backends]
+    widths = sorted({int(r["max_width"]) for r in rows})
+    by = {(r["backend"], int(r["max_width"])): r for r in rows}
+    order = sorted(rows, key=lambda r: (backends.index(r["backend"]), int(r["max_width"])))
+    body = [[r["backend"], str(r["max_width"]), _num(r.get("J")), _num(r.get("precision")), _num(r.get("recall")),
+             _num(r.get("fps"), 1)] for r in order]
+    lines += _table(["flow", "max width (px)", "J", "box precision", "box recall", "fps*"], body,
+                    ["l", "r", "r", "r", "r", "r"]) + [""]
+    for metric, digits, title in (("J", 3, "J"), ("fps", 1, "fps*")):
+        lines += _table([f"{title} by flow \\ max width", *[str(w) for w in widths]],
+                        [[b, *[_num(by.get((b, w), {}).get(metric), digits) for w in widths]] for b in backends]) + [""]
+    params = {r["backend"]: r.get("flow_params") for r in rows if r.get("flow_params")}
+    notes = ["\\* fps: frames through the whole pipeline per second while `flowavoid eval detect` ran it "
+             "(decoding excluded), on this machine. `flowavoid bench` takes no `--set` overrides, so the "
+             "frame rate comes from the evaluation itself."]
+    if params:
+        notes.append("Flow parameters kept from the default preset: "
+                     + "; ".join(f"`{b}`: " + ", ".join(f"{k}={v}" for k, v in sorted(p.items()))
+                                 for b, p in sorted(params.items())) + "; the other backends run with their defaults.")
+    if st.get("max_frames"):
+        notes.append(f"Quick run: the first {st['max_frames']} frames of each sequence.")
+    lines += [" ".join(notes), ""] + _failures(doc)
+    if plots:
+        points = [{"label": f"{r['backend']}@{r['max_width']}", "x": float(r["fps"]), "y": float(r["J"])}
+                  for r in order if _finite(r.get("fps")) and _finite(r.get("J"))]
+        if points:
+            from flowavoid.viz.plots import plot_pareto
+
+            path = img_dir / f"pareto_{doc.get('benchmark', 'tradeoff')}.png"
+            plot_pareto(points, path, "frames per second (this machine)", "J (higher is better)",
+                        title=doc.get("title", ""), lower_x_is_better=False, higher_y_is_better=True)
+            lines += [_img_link(path, out, f"J vs fps, {doc.get('title', '')}"), ""]
+    return lines
+
+
+def _sim_section(docs: list[tuple[str, dict[str, Any]]], closed_loop: list[dict[str, Any]] | None = None) -> list[str]:
     lines = ["## Simulator: closed-loop success rates", ""]
-    if not docs:
-        return lines + ["No simulator results yet: this section reads `results/sim_*.json` "
+    if not docs and not closed_loop:
+        return lines + ["No simulator results yet: this section reads `results/closed_loop.json` "
+                        "(`python benchmarks/run_all.py --only closed_loop`) and `results/sim_*.json` "
                         "(`{\"rows\": [{\"scenario\", \"seed\", \"planner\", \"collided\", \"min_clearance_m\", "
                         "\"progress\"}], \"summary\": {\"<planner>\": {\"success_rate\", \"episodes\"}}}`).", ""]
+    for doc in closed_loop or []:
+        lines += _closed_loop_section(doc)
     for name, doc in docs:
         lines += [f"### {doc.get('title', name)}", ""]
         if doc.get("commands") or doc.get("command"):
@@ -289,10 +440,10 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
     by_kind: dict[str, list[dict[str, Any]]] = {}
     sims = []
     for name, doc in docs:
-        if name.startswith("sim_"):
-            sims.append((name, doc))
-        elif isinstance(doc, dict) and "kind" in doc:
+        if isinstance(doc, dict) and "kind" in doc:
             by_kind.setdefault(doc["kind"], []).append(doc)
+        elif name.startswith("sim_"):  # closed-loop results written before run_all.py recorded a kind
+            sims.append((name, doc))
     lines = ["# Benchmarks", "",
              "Generated by `python benchmarks/make_report.py` from the JSON files in `benchmarks/results/`, "
              "which `python benchmarks/run_all.py` writes (data: `../shared/data`, or `--data DIR`). "
@@ -335,7 +486,21 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
         lines += ["## End-to-end pipeline speed", ""]
         for doc in by_kind["bench"]:
             lines += _bench_section(doc)
-    lines += _sim_section(sims)
+    if by_kind.get("tradeoff"):
+        lines += ["## Speed / accuracy trade-off", "",
+                  "The default pipeline with one flow backend and one processing width at a time, everything "
+                  "else unchanged.", ""]
+        for doc in by_kind["tradeoff"]:
+            lines += _tradeoff_section(doc, img_dir, out, plots)
+    if by_kind.get("ttc"):
+        lines += ["## Time to contact", ""]
+        for doc in by_kind["ttc"]:
+            lines += _ttc_section(doc)
+    if by_kind.get("sim_speed"):
+        lines += ["## Simulator speed", ""]
+        for doc in by_kind["sim_speed"]:
+            lines += _sim_speed_section(doc)
+    lines += _sim_section(sims, by_kind.get("closed_loop"))
     return "\n".join(lines).rstrip() + "\n"
 
 

@@ -17,7 +17,19 @@ Benchmarks (file in the results folder):
   references ``knn`` and ``mog2`` on CDnet highway;
 * ``bench_640x480.json``: end-to-end fps, default vs baseline, alternating rounds (``flowavoid bench``);
 * ``flow_speed.json``: ms per backend at 320x240 and 640x480 (the flow helper's
-  ``benchmarks/bench_flow_speed.py --json FILE`` when present, else measured here).
+  ``benchmarks/bench_flow_speed.py --json FILE`` when present, else measured here);
+* ``sim_detect.json`` and ``sim_ttc.json`` (``--only sim_export``): simulator exports with exact
+  truth, written to ``--sim-data DIR`` (default: a temporary folder, removed afterwards; never
+  the repository): ``crossing``, ``thrown_ball`` and ``park`` flown by the oracle pilot, scored
+  with ``flowavoid eval detect --format folder`` (default and baseline); the same scenarios
+  flown straight at the obstacles (so that times to contact fall below the horizon) scored
+  with ``flowavoid eval ttc`` (default);
+* ``sim_speed.json``: the simulator's render + ground-truth speed at 320x240
+  (``benchmarks/bench_sim_speed.py``);
+* ``closed_loop.json``: closed-loop success rates of the default and baseline pipelines on
+  every benchmark scenario (``flowavoid sim run --scenario all``);
+* ``tradeoff_davis.json``: J and fps on DAVIS for flow backend x processing width
+  (``flowavoid eval detect --set flow.name=... --set preprocess.max_width=...``).
 
 Each file holds ``{"benchmark", "kind", "title", "commands", "suite_command", "date", "machine",
 "quick", "settings", "result", "failures"}``: ``commands`` are the ``flowavoid`` command lines
@@ -33,8 +45,10 @@ import datetime as _dt
 import os
 import platform
 import shlex
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -43,8 +57,16 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 if str(REPO_ROOT / "src") not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(REPO_ROOT / "src"))
 
-BENCHMARKS = ("flow", "detect", "bench", "speed")
+BENCHMARKS = ("flow", "detect", "bench", "speed", "sim_export", "sim_speed", "closed_loop", "tradeoff")
 SPEED_SIZES = ((320, 240), (640, 480))
+
+SIM_EXPORT_SCENARIOS = ("crossing", "thrown_ball", "park")
+#: Backends and processing widths of the trade-off study (full run; quick: the first two of each
+#: ``TRADEOFF_QUICK_*``).  ``dis_fast`` keeps the default preset's parameters.
+TRADEOFF_BACKENDS = ("dis_ultrafast", "dis_fast", "dis_medium", "farneback")
+TRADEOFF_WIDTHS = (160, 240, 320, 427)
+TRADEOFF_QUICK_BACKENDS = ("dis_fast", "farneback")
+TRADEOFF_QUICK_WIDTHS = (160, 320)
 
 
 def machine_info() -> dict[str, Any]:
@@ -80,17 +102,39 @@ def _rel(path: Path) -> str:
     return rel if parts.count("..") <= 1 else str(Path(path).resolve())
 
 
+class _Raw(str):
+    """A command-line word written as is (a shell variable such as ``$SIM_DATA/detect``)."""
+
+
 def _command(*parts: Any) -> str:
-    return " ".join(shlex.quote(str(p)) for p in parts if p is not None and p != "")
+    return " ".join(p if isinstance(p, _Raw) else shlex.quote(str(p)) for p in parts if p is not None and p != "")
+
+
+def _error(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+
+
+def _fresh_rng() -> None:
+    """Reset OpenCV's global random generator to its start-up state before each evaluation.
+
+    Robust fits draw from it and ``Pipeline.reset()`` does not reseed it, so without this a
+    result would depend on what ran before it in this process; with it, each table matches its
+    command run on its own.
+    """
+    import cv2
+
+    cv2.setRNGSeed(0)
 
 
 class Suite:
     """Shared state of one run: where results go, the metadata every file carries."""
 
-    def __init__(self, data: Path | None, out: Path, quick: bool, argv: list[str]) -> None:
+    def __init__(self, data: Path | None, out: Path, quick: bool, argv: list[str],
+                 sim_data: Path | None = None) -> None:
         self.data = data
         self.out = out
         self.quick = quick
+        self.sim_data = sim_data
         self.suite_command = _command("python", "benchmarks/run_all.py", *argv)
         self.machine = machine_info()
         self.date = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
@@ -330,6 +374,214 @@ def run_speed(suite: Suite) -> None:
                 result, failures)
 
 
+# --------------------------------------------------------------------------------------------
+# Simulator exports, simulator speed, closed loop, trade-off
+# --------------------------------------------------------------------------------------------
+
+
+def _sim_folder(suite: Suite) -> tuple[Path, str, bool]:
+    """(folder for the exports, the shell line that names it in the commands, whether it is temporary)."""
+    if suite.sim_data is not None:
+        suite.sim_data.mkdir(parents=True, exist_ok=True)
+        return suite.sim_data, f"SIM_DATA={shlex.quote(str(suite.sim_data))}", False
+    return (Path(tempfile.mkdtemp(prefix="flowavoid-sim-data-")),
+            "SIM_DATA=$(mktemp -d)  # any folder outside the repository", True)
+
+
+def _seed_text(seeds: list[int]) -> str:
+    if len(seeds) > 1 and seeds == list(range(seeds[0], seeds[-1] + 1)):
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ",".join(str(x) for x in seeds)
+
+
+def _export(folder: Path, seeds: list[int], frames: int, pilot: str) -> tuple[list[str], list[dict[str, Any]]]:
+    """Export every scenario of :data:`SIM_EXPORT_SCENARIOS`; returns (commands, manifest sequences)."""
+    import json
+
+    from flowavoid.sim.export import export_dataset
+
+    if folder.exists() and any(folder.iterdir()):
+        manifest_path = folder / "manifest.json"
+        ours = False
+        if manifest_path.is_file():
+            try:
+                ours = json.loads(manifest_path.read_text(encoding="utf-8")).get("format") == "flowavoid-sim"
+            except json.JSONDecodeError:
+                ours = False
+        if not ours:
+            raise SystemExit(f"error: {folder} holds files that are not a simulator export; "
+                             "expected an empty folder or an earlier export (--sim-data)")
+        shutil.rmtree(folder)  # an earlier export: start afresh so that no stale sequence is scored
+    folder.mkdir(parents=True, exist_ok=True)
+    commands = []
+    for scenario in SIM_EXPORT_SCENARIOS:
+        print(f"  export {scenario} seeds {_seed_text(seeds)}, {frames} frames, pilot {pilot}", flush=True)
+        export_dataset(scenario, seeds, folder, frames=frames, pilot=pilot)
+        commands.append(_command("flowavoid", "sim", "export", scenario, "--seeds", _seed_text(seeds), "--frames",
+                                 frames, *(("--pilot", pilot) if pilot != "oracle" else ()),
+                                 "--out", _Raw(f"$SIM_DATA/{folder.name}")))
+    manifest = json.loads((folder / "manifest.json").read_text(encoding="utf-8"))
+    sequences = [{k: s.get(k) for k in ("name", "frames", "ended_by")} for s in manifest.get("sequences", [])]
+    return commands, sequences
+
+
+def run_sim_export(suite: Suite) -> None:
+    from flowavoid.cli.app import build_overrides, make_pipeline
+    from flowavoid.errors import FlowavoidError
+    from flowavoid.evaluation.detect import evaluate_detection
+    from flowavoid.evaluation.ttc import DEFAULT_HORIZON_S, evaluate_ttc
+
+    root, where, temporary = _sim_folder(suite)
+    try:
+        # Detection: the oracle pilot flies the course as a careful drone would.
+        seeds = [0] if suite.quick else [0, 1]
+        frames = 60  # movers are far and a few pixels big early on: fewer frames would score little
+        print(f"sim_export: detection data in {root / 'detect'}", flush=True)
+        t0 = time.perf_counter()
+        commands, sequences = _export(root / "detect", seeds, frames, "oracle")
+        commands = [where, *commands]
+        runs, failures = [], []
+        for label in ("default", "baseline"):
+            print(f"sim_detect: {label}", flush=True)
+            commands.append(_command("flowavoid", "eval", "detect", _Raw("$SIM_DATA/detect"), "--format", "folder",
+                                     "--pipeline", label))
+            try:
+                config = make_pipeline(None, label, build_overrides()).config
+                _fresh_rng()
+                result = evaluate_detection(root / "detect", "folder", config=config)
+            except FlowavoidError as exc:
+                failures.append({"pipeline": label, "error": _error(exc)})
+                print(f"  {label}: FAILED {failures[-1]['error']}", flush=True)
+                continue
+            runs.append({"label": label, "preset": label, "detector": config.detection.name,
+                         "flow": config.flow.name, "result": result})
+        suite.write("sim_detect", "detect",
+                    f"Moving-object detection: simulator ({', '.join(SIM_EXPORT_SCENARIOS)}; exact masks)", commands,
+                    {"scenarios": list(SIM_EXPORT_SCENARIOS), "seeds": seeds, "frames": frames, "pilot": "oracle",
+                     "size": [320, 240], "fps": 15.0, "sequences": sequences,
+                     "wall_s": round(time.perf_counter() - t0, 1)}, {"runs": runs}, failures)
+
+        # Time to contact: flown straight at the goal, through whatever stands on the line.
+        seeds = [1] if suite.quick else [0, 1]
+        frames = 150
+        print(f"sim_export: time-to-contact data in {root / 'ttc'}", flush=True)
+        t0 = time.perf_counter()
+        commands, sequences = _export(root / "ttc", seeds, frames, "straight")
+        commands = [where, *commands, _command("flowavoid", "eval", "ttc", _Raw("$SIM_DATA/ttc"), "--pipeline", "default")]
+        print("sim_ttc: default", flush=True)
+        failures = []
+        result: Any = {"rows": [], "summary": {}}
+        try:
+            config = make_pipeline(None, "default", build_overrides()).config
+            _fresh_rng()
+            result = evaluate_ttc(root / "ttc", config=config)
+        except FlowavoidError as exc:
+            failures.append({"pipeline": "default", "error": _error(exc)})
+            print(f"  default: FAILED {failures[-1]['error']}", flush=True)
+        suite.write("sim_ttc", "ttc", f"Time to contact: simulator ({', '.join(SIM_EXPORT_SCENARIOS)}, flown straight)",
+                    commands, {"scenarios": list(SIM_EXPORT_SCENARIOS), "seeds": seeds, "frames": frames,
+                               "pilot": "straight", "size": [320, 240], "fps": 15.0, "sequences": sequences,
+                               "horizon_s": DEFAULT_HORIZON_S, "wall_s": round(time.perf_counter() - t0, 1)},
+                    result, failures)
+    finally:
+        if temporary:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+def run_sim_speed(suite: Suite) -> None:
+    import json
+
+    helper = REPO_ROOT / "benchmarks" / "bench_sim_speed.py"
+    if not helper.is_file():
+        print("sim_speed: no benchmarks/bench_sim_speed.py; skipped", flush=True)
+        return
+    frames = 30 if suite.quick else 120
+    args = ["--frames", str(frames), "--width", "320", "--height", "240"]
+    with tempfile.TemporaryDirectory(prefix="flowavoid-sim-speed-") as tmp:
+        target = Path(tmp) / "sim_speed.json"
+        argv = [sys.executable, str(helper), *args, "--json", str(target)]
+        print(f"sim_speed: {_command(*argv)}", flush=True)
+        t0 = time.perf_counter()
+        proc = subprocess.run(argv, cwd=REPO_ROOT, check=False)
+        if proc.returncode != 0 or not target.is_file():
+            print(f"sim_speed: bench_sim_speed.py exited {proc.returncode} without its JSON; skipped", flush=True)
+            return
+        result = json.loads(target.read_text(encoding="utf-8"))
+    suite.write("sim_speed", "sim_speed", "Simulator speed: render + exact ground truth at 320x240 (one thread)",
+                [_command("python", "benchmarks/bench_sim_speed.py", *args)],
+                {"source": "benchmarks/bench_sim_speed.py", "frames": frames, "size": [320, 240],
+                 "wall_s": round(time.perf_counter() - t0, 1)}, result)
+
+
+def run_closed_loop(suite: Suite) -> None:
+    from flowavoid.errors import FlowavoidError
+    from flowavoid.sim.cli import make_pipeline_factory
+    from flowavoid.sim.closed_loop import run_batch
+
+    episodes = 1 if suite.quick else 3
+    planners = ["default", "baseline"]
+    max_time_s, fps = 40.0, 15.0  # the `flowavoid sim run` defaults
+    print(f"closed_loop: every benchmark scenario x {episodes} episode(s) x {', '.join(planners)}", flush=True)
+
+    def show(r: Any) -> None:
+        outcome = "ok" if r.success else ("collision" if r.collided else "timeout")
+        print(f"  {r.scenario:<12} seed {r.seed:<3} {r.planner:<9} {outcome:<9} progress {r.progress:.2f} "
+              f"min clearance {r.min_clearance_m:.2f} m", flush=True)
+
+    t0 = time.perf_counter()
+    _fresh_rng()
+    try:
+        result = run_batch("all", episodes, 0, make_pipeline_factory("default"), planners=planners,
+                           max_time_s=max_time_s, env_settings={"fps": fps}, on_episode=show)
+    except FlowavoidError as exc:
+        print(f"closed_loop: FAILED {_error(exc)}", flush=True)
+        return
+    suite.write("closed_loop", "closed_loop", "Closed loop: default vs baseline pipeline on every benchmark scenario",
+                [_command("flowavoid", "sim", "run", "--scenario", "all", "--episodes", episodes, "--json",
+                          "closed_loop.json")],
+                {"episodes": episodes, "first_seed": 0, "planners": planners, "max_time_s": max_time_s, "fps": fps,
+                 "wall_s": round(time.perf_counter() - t0, 1)}, result)
+
+
+def run_tradeoff(suite: Suite) -> None:
+    from flowavoid.cli.app import build_overrides, make_pipeline
+    from flowavoid.errors import FlowavoidError
+    from flowavoid.evaluation.detect import evaluate_detection
+
+    path = suite.data_path("davis")
+    if path is None:
+        print("tradeoff: no davis/ in the data folder; skipped", flush=True)
+        return
+    backends = TRADEOFF_QUICK_BACKENDS if suite.quick else TRADEOFF_BACKENDS
+    widths = TRADEOFF_QUICK_WIDTHS if suite.quick else TRADEOFF_WIDTHS
+    max_frames = 30 if suite.quick else None
+    rows, failures, commands = [], [], []
+    t0 = time.perf_counter()
+    for backend in backends:
+        for width in widths:
+            sets = [f"flow.name={backend}", f"preprocess.max_width={width}"]
+            print(f"tradeoff: {backend} at {width} px", flush=True)
+            commands.append(_command("flowavoid", "eval", "detect", _rel(path), "--format", "davis", "--pipeline",
+                                     "default", *[w for kv in sets for w in ("--set", kv)],
+                                     *(("--max-frames", max_frames) if max_frames else ())))
+            try:
+                config = make_pipeline(None, "default", build_overrides(sets=sets)).config
+                _fresh_rng()
+                result = evaluate_detection(path, "davis", config=config, max_frames=max_frames)
+            except FlowavoidError as exc:
+                failures.append({"backend": backend, "size": f"max width {width}", "error": _error(exc)})
+                print(f"  FAILED {failures[-1]['error']}", flush=True)
+                continue
+            s = result["summary"]
+            rows.append({"backend": backend, "max_width": width, "flow_params": dict(config.flow.params or {}),
+                         "J": s.get("J"), "precision": s.get("precision"), "recall": s.get("recall"),
+                         "fps": s.get("fps"), "per_sequence": {r["sequence"]: r.get("J") for r in result["rows"]}})
+    suite.write("tradeoff_davis", "tradeoff", "Speed / accuracy trade-off: flow backend x processing width (DAVIS)",
+                commands, {"backends": list(backends), "widths": list(widths), "max_frames": max_frames,
+                           "pipeline": "default", "fps_source": "flowavoid eval detect (pipeline only, decoding excluded)",
+                           "wall_s": round(time.perf_counter() - t0, 1)}, {"rows": rows}, failures)
+
+
 def main(argv: list[str] | None = None) -> int:
     from flowavoid.evaluation.data import data_root
 
@@ -341,6 +593,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer pairs, frames and repeats (an end-to-end check)")
     parser.add_argument("--only", default=",".join(BENCHMARKS),
                         help=f"comma-separated subset of: {', '.join(BENCHMARKS)}")
+    parser.add_argument("--sim-data", type=Path, default=None,
+                        help="where sim_export writes its simulator exports (kept); default: a temporary folder, "
+                             "removed afterwards. Must lie outside the repository")
     args = parser.parse_args(args_list)
     only = [s.strip() for s in args.only.split(",") if s.strip()]
     unknown = [s for s in only if s not in BENCHMARKS]
@@ -351,10 +606,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--data: {data} is not a folder")
     if data is None:
         print("no evaluation data found (set FLOWAVOID_DATA or use --data); only data-free benchmarks run", flush=True)
-    suite = Suite(Path(data) if data is not None else None, args.out, args.quick, args_list)
+    if args.sim_data is not None:
+        sim_data = args.sim_data.resolve()
+        if sim_data == REPO_ROOT or REPO_ROOT in sim_data.parents:
+            parser.error(f"--sim-data: {args.sim_data} lies inside the repository; expected a folder outside it")
+    suite = Suite(Path(data) if data is not None else None, args.out, args.quick, args_list,
+                  sim_data=args.sim_data.resolve() if args.sim_data is not None else None)
     print(f"machine: {suite.machine['cpu']}, {suite.machine['cores']} cores, OpenCV {suite.machine['opencv']}", flush=True)
     started = time.perf_counter()
-    steps = {"flow": run_flow, "detect": run_detect, "bench": run_bench, "speed": run_speed}
+    steps = {"flow": run_flow, "detect": run_detect, "bench": run_bench, "speed": run_speed,
+             "sim_export": run_sim_export, "sim_speed": run_sim_speed, "closed_loop": run_closed_loop,
+             "tradeoff": run_tradeoff}
     for name in BENCHMARKS:
         if name in only:
             steps[name](suite)

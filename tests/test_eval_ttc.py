@@ -117,16 +117,17 @@ def test_matching_coverage_and_medians_are_exact(export):
     a, b = result["rows"]
     # Cases: ball in frames 0-3 (frame 4 has no successor), pole in 0, 1, 3 (frame 2: 5 s > horizon).
     # Estimates: ball 0.25 (f0), 0.0 (f3); pole 0.2 (f0, looming), 0.5 (f1, track).
+    # Estimate / truth: 1.25, 1.0 (ball), 0.8, 1.5 (pole).
     assert a == {"sequence": "a_seq", "frames": 5, "n_truth": 7, "n_estimated": 4, "median_rel_error": 0.225,
-                 "coverage": round(4 / 7, 4), "n_from_looming": 1}
+                 "median_ratio": 1.125, "coverage": round(4 / 7, 4), "n_from_looming": 1}
     assert b == {"sequence": "b_quiet", "frames": 3, "n_truth": 0, "n_estimated": 0, "median_rel_error": None,
-                 "coverage": None, "n_from_looming": 0}
+                 "median_ratio": None, "coverage": None, "n_from_looming": 0}
     s = result["summary"]
     assert (s["n_truth"], s["n_estimated"], s["median_rel_error"], s["coverage"]) == (7, 4, 0.225, round(4 / 7, 4))
-    assert s["moving"] == {"n_truth": 4, "n_estimated": 2, "median_rel_error": 0.125, "coverage": 0.5,
-                           "n_from_looming": 0}
-    assert s["static"] == {"n_truth": 3, "n_estimated": 2, "median_rel_error": 0.35, "coverage": round(2 / 3, 4),
-                           "n_from_looming": 1}
+    assert s["moving"] == {"n_truth": 4, "n_estimated": 2, "median_rel_error": 0.125, "median_ratio": 1.125,
+                           "coverage": 0.5, "n_from_looming": 0}
+    assert s["static"] == {"n_truth": 3, "n_estimated": 2, "median_rel_error": 0.35, "median_ratio": 1.15,
+                           "coverage": round(2 / 3, 4), "n_from_looming": 1}
     assert result["pipeline"] == "fake" and result["horizon_s"] == 3.0 and result["iou_threshold"] == 0.3
 
 
@@ -147,9 +148,10 @@ def test_horizon_iou_and_max_frames_change_the_cases(export):
     assert wide["n_truth"] == 8 and wide["n_estimated"] == 4  # the pole in frame 2 counts, unestimated
     strict = evaluate_ttc(export, pipeline=FakePipeline(), sequences=["a_seq"], iou_threshold=0.96)["rows"][0]
     assert strict["n_estimated"] == 2 and strict["median_rel_error"] == 0.125  # pole boxes (IoU 0.95) now miss
+    assert strict["median_ratio"] == 1.125
     short = evaluate_ttc(export, pipeline=FakePipeline(), sequences=["a_seq"], max_frames=2)["rows"][0]
     assert short == {"sequence": "a_seq", "frames": 2, "n_truth": 2, "n_estimated": 2, "median_rel_error": 0.225,
-                     "coverage": 1.0, "n_from_looming": 1}
+                     "median_ratio": 1.025, "coverage": 1.0, "n_from_looming": 1}
 
 
 def test_estimates_convert_boxes_to_source_pixel_edges():

@@ -156,13 +156,13 @@ def ttc_command(
     result = evaluate_ttc(path, config=cfg, max_frames=max_frames, horizon_s=horizon, iou_threshold=iou,
                           sequences=parse_names(sequences, "--sequences"))
     table = Table(title=f"time to contact: pipeline {cfg.name} on {path} (true TTC < {horizon:g} s, IoU >= {iou:g})")
-    columns = ("sequence", "cases", "estimated", "coverage", "median |rel. error|", "from looming")
+    columns = ("sequence", "cases", "estimated", "coverage", "median |rel. error|", "median est./true", "from looming")
     for column in columns:
         table.add_column(column, justify="left" if column == "sequence" else "right")
 
     def cells(r: dict[str, Any]) -> list[str]:
         return [str(r["n_truth"]), str(r["n_estimated"]), _fmt(r["coverage"]), _fmt(r["median_rel_error"]),
-                str(r["n_from_looming"])]
+                _fmt(r["median_ratio"]), str(r["n_from_looming"])]
 
     for row in result["rows"]:
         table.add_row(row["sequence"], *cells(row))

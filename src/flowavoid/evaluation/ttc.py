@@ -37,7 +37,7 @@ import numpy as np
 
 from flowavoid.config import PipelineConfig
 from flowavoid.errors import ConfigError, FormatError
-from flowavoid.evaluation.metrics import box_iou, median_ttc_relative_error, ttc_relative_error
+from flowavoid.evaluation.metrics import box_iou, median_ttc_relative_error
 
 __all__ = ["evaluate_ttc", "truth_cases", "estimates", "DEFAULT_HORIZON_S", "DEFAULT_TTC_IOU"]
 
@@ -77,10 +77,12 @@ def evaluate_ttc(path: str | Path, *, config: PipelineConfig | None = None, pipe
 
     Returns
     -------
-    ``{"rows": [{"sequence", "frames", "n_truth", "n_estimated", "median_rel_error", "coverage",
-    "n_from_looming"}], "summary": {the same counts, "fps", "moving": {...}, "static": {...}},
-    "pipeline", "horizon_s", "iou_threshold"}``.  ``median_rel_error`` is the median over the
-    cases with an estimate (None when none has one), ``coverage`` the fraction of cases with an
+    ``{"rows": [{"sequence", "frames", "n_truth", "n_estimated", "median_rel_error",
+    "median_ratio", "coverage", "n_from_looming"}], "summary": {the same numbers, "fps",
+    "moving": {...}, "static": {...}}, "pipeline", "horizon_s", "iou_threshold"}``.
+    ``median_rel_error`` is the median relative error over the cases with an estimate and
+    ``median_ratio`` the median of estimate / truth there (> 1: contact predicted too late;
+    both None when no case has an estimate), ``coverage`` the fraction of cases with an
     estimate (None without cases), ``n_from_looming`` how many estimates came from looming
     detections rather than tracks; ``moving`` / ``static`` give the same numbers for
     independently moving and static objects.
@@ -264,9 +266,11 @@ def _score(cases: list[tuple[bool, float, float, bool]]) -> dict[str, Any]:
     n = len(cases)
     est = np.array([c[2] for c in cases], np.float64)
     true = np.array([c[1] for c in cases], np.float64)
-    n_est = int(np.count_nonzero(~np.isnan(est)))
+    has = ~np.isnan(est)
+    n_est = int(np.count_nonzero(has))
     med = median_ttc_relative_error(est, true) if n_est else math.nan
-    return {"n_truth": n, "n_estimated": n_est, "median_rel_error": _round(med),
+    ratio = float(np.median(est[has] / true[has])) if n_est else math.nan
+    return {"n_truth": n, "n_estimated": n_est, "median_rel_error": _round(med), "median_ratio": _round(ratio),
             "coverage": _round(n_est / n) if n else None, "n_from_looming": sum(1 for c in cases if c[3])}
 
 
