@@ -207,7 +207,14 @@ class Pipeline:
         return self._camera
 
     def reset(self) -> None:
-        """Forget every frame and every track."""
+        """Forget every frame and every track.
+
+        Also reseeds OpenCV's random generator (RANSAC / MAGSAC draw from it), so that the same
+        frames give the same results however many runs came before in the process.
+        """
+        import cv2
+
+        cv2.setRNGSeed(0)
         for part in (self.flow, self.egomotion, self.detector, self.tracker, self.planner, self.preprocessor):
             part.reset()
         self._prev = None

@@ -134,7 +134,7 @@ class ThreatPlanner(Planner):
 
     class Settings(Settings):
         cruise_speed_mps: float = Field(1.0, ge=0, le=10, description="forward speed when the corridor is clear")
-        escape_forward_speed_mps: float = Field(0.15, ge=0, le=10, description="forward speed while escaping")
+        escape_forward_speed_mps: float = Field(0.5, ge=0, le=10, description="forward speed while escaping")
         escape_lateral_speed_mps: float = Field(0.5, ge=0, le=10, description="sideways speed of a left/right escape")
         escape_vertical_speed_mps: float = Field(0.4, ge=0, le=10, description="climb/descent speed of an up/down escape")
         escape_yaw_rate_dps: float = Field(15.0, ge=0, le=360, description="yaw rate toward a left/right escape")
