@@ -115,3 +115,29 @@ def test_threats_bearing_corridor_and_ttc():
     assert th[0].in_corridor and th[0].ttc_s == 1.5 and abs(th[0].bearing_deg) < 0.5
     assert not th[1].in_corridor and th[1].bearing_deg == pytest.approx(float(cam.bearing_deg(300)), abs=0.01)
     assert math.isinf(th[2].ttc_s)  # beyond max_ttc_s
+
+
+def test_measured_ttc_from_the_detections_leads_the_box_scale():
+    """With a per-detection TTC (flow expansion), the track reports it at once, smoothed."""
+    tr = KalmanTracker(measured_ttc_gain=1.0)
+    for k, ttc in enumerate([2.0, 1.9, 1.8]):
+        d = Detections(np.array([box(160, 120, 40, 40)], np.float32), np.ones(1, np.float32),
+                       ttc_s=np.array([ttc], np.float32))
+        out = tr.update(d, k * DT)
+    assert out[0].ttc_s == pytest.approx(1.8)
+    d = Detections(np.array([box(160, 120, 40, 40)], np.float32), np.ones(1, np.float32),
+                   ttc_s=np.array([np.inf], np.float32))
+    assert math.isinf(tr.update(d, 3 * DT)[0].ttc_s)  # receding / not expanding
+
+
+def test_expansion_ttc_of_a_growing_region():
+    from flowavoid.detection.residual import expansion_ttc_frames
+
+    h, w = 60, 80
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    cx, cy, tau = 40.0, 30.0, 25.0  # a surface 25 frames away: flow = (x - c) / tau
+    flow = np.stack([(xs - cx) / tau, (ys - cy) / tau], axis=2)
+    mask = np.zeros((h, w), bool)
+    mask[10:50, 20:60] = True
+    assert expansion_ttc_frames(flow, mask) == pytest.approx(tau, rel=0.01)  # div = 2 / tau
+    assert math.isinf(expansion_ttc_frames(-flow, mask))  # contracting: receding

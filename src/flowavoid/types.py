@@ -369,6 +369,9 @@ class Detections:
     kinds:
         ``N`` strings: ``"moving"`` (moves independently of the camera) or ``"looming"``
         (static but approaching).
+    ttc_s:
+        Optional ``(N,)`` float32 time to contact measured in this frame pair, seconds (``inf``
+        when not approaching): from the expansion of each detection's own flow.
     """
 
     xyxy: np.ndarray
@@ -376,6 +379,7 @@ class Detections:
     masks: np.ndarray | None = None
     flow: np.ndarray | None = None
     kinds: tuple[str, ...] = ()
+    ttc_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         _check_array("Detections.xyxy", self.xyxy, shape=(None, 4), dtype=np.float32)
@@ -389,6 +393,8 @@ class Detections:
             _check_array("Detections.flow", self.flow, shape=(n, 2), dtype=np.float32)
         if self.kinds and len(self.kinds) != n:
             raise ShapeError(f"Detections.kinds: expected {n} entries, got {len(self.kinds)}")
+        if self.ttc_s is not None:
+            _check_array("Detections.ttc_s", self.ttc_s, shape=(n,), dtype=np.float32)
         if n and np.any(self.xyxy[:, 2:] < self.xyxy[:, :2]):
             raise ShapeError("Detections.xyxy: expected x_max >= x_min and y_max >= y_min")
         if not self.kinds:
@@ -433,14 +439,20 @@ class Detections:
             None if self.masks is None else self.masks[keep],
             None if self.flow is None else self.flow[keep],
             tuple(k for k, m in zip(self.kinds, keep) if m),
+            None if self.ttc_s is None else self.ttc_s[keep],
         )
 
     def to_json(self) -> list[dict[str, Any]]:
-        return [
-            {"box": [round(float(v), 2) for v in d.box], "score": round(d.score, 4), "kind": d.kind,
-             **({"flow": [round(float(v), 3) for v in d.flow]} if d.flow is not None else {})}
-            for d in self
-        ]
+        out = []
+        for i, d in enumerate(self):
+            item: dict[str, Any] = {"box": [round(float(v), 2) for v in d.box], "score": round(d.score, 4), "kind": d.kind}
+            if d.flow is not None:
+                item["flow"] = [round(float(v), 3) for v in d.flow]
+            if self.ttc_s is not None:
+                t = float(self.ttc_s[i])
+                item["ttc_s"] = round(t, 3) if math.isfinite(t) else None
+            out.append(item)
+        return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -321,6 +321,8 @@ class ResidualDetector(Detector):
         dets = self._to_detections(labels, stats, score, thr, residual, h, w)
         if s.split_motions and len(dets) and residual is not None:
             dets = self._split(dets, residual)
+        if len(dets):
+            dets = _with_expansion_ttc(dets, flow if translational is None else translational, inp)
         looming = self._looming(translational, ego, inp, h, w, exclude=dets.union_mask((h, w)) if len(dets) else None)
         return _concat(dets, looming, (h, w))
 
@@ -601,7 +603,46 @@ class ResidualDetector(Detector):
         self.debug["looming_ttc_frames"] = [float(np.median(tau[mk])) for mk in masks]
         self.debug["looming_ttc_s"] = [t * dt for t in self.debug["looming_ttc_frames"]]
         return Detections(np.array(boxes, np.float32), np.array(scores, np.float32), np.stack(masks),
-                          np.array(flows, np.float32), kinds=("looming",) * len(boxes))
+                          np.array(flows, np.float32), kinds=("looming",) * len(boxes),
+                          ttc_s=np.array(self.debug["looming_ttc_s"], np.float32))
+
+
+def expansion_ttc_frames(flow: np.ndarray, mask: np.ndarray, *, max_samples: int = 400) -> float:
+    """Time to contact, in frames, from the expansion of ``flow`` over ``mask``.
+
+    An approaching surface's image grows about its own centre: fitting ``flow ~ A x + b`` over the
+    region, the divergence ``trace(A)`` is ``2 / tau`` for a fronto-parallel surface.  ``inf``
+    when the region does not expand (or is too small to fit).
+    """
+    ys, xs = np.nonzero(mask)
+    n = len(xs)
+    if n < 12:
+        return float("inf")
+    if n > max_samples:
+        sel = np.linspace(0, n - 1, max_samples).astype(np.intp)
+        xs, ys = xs[sel], ys[sel]
+    if np.ptp(xs) < 3 or np.ptp(ys) < 3:
+        return float("inf")
+    X = np.column_stack([xs - xs.mean(), ys - ys.mean(), np.ones(len(xs))]).astype(np.float64)
+    f = flow[ys, xs].astype(np.float64)
+    coef, *_ = np.linalg.lstsq(X, f, rcond=None)
+    div = float(coef[0, 0] + coef[1, 1])
+    return 2.0 / div if div > 1e-4 else float("inf")
+
+
+def _with_expansion_ttc(dets: Detections, flow: np.ndarray, inp: DetectorInput) -> Detections:
+    """``dets`` with ``ttc_s`` from each mask's flow expansion (looming ones keep theirs)."""
+    from dataclasses import replace
+
+    dt = inp.next_frame.timestamp_s - inp.frame.timestamp_s
+    if not (0 < dt < 1.0):
+        dt = 1.0 / 30.0
+    ttc = np.full(len(dets), np.inf, np.float32) if dets.ttc_s is None else dets.ttc_s.copy()
+    if dets.masks is not None:
+        for i, kind in enumerate(dets.kinds):
+            if kind == "moving":
+                ttc[i] = expansion_ttc_frames(flow, dets.masks[i]) * dt
+    return replace(dets, ttc_s=ttc)
 
 
 def _scaled_input(inp: DetectorInput, w: int, h: int) -> DetectorInput:
@@ -657,7 +698,7 @@ def _upscaled(dets: Detections, shape: tuple[int, int], fx: float, fy: float) ->
         masks = np.stack([cv2.resize(m.astype(np.uint8) * 255, (w, h), interpolation=cv2.INTER_LINEAR) > 127
                           for m in dets.masks])
     flows = None if dets.flow is None else dets.flow * np.array([fx, fy], np.float32)
-    return Detections(boxes.astype(np.float32), dets.scores, masks, flows, dets.kinds)
+    return Detections(boxes.astype(np.float32), dets.scores, masks, flows, dets.kinds, dets.ttc_s)
 
 
 _GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
@@ -765,7 +806,11 @@ def _concat(a: Detections, b: Detections | None, shape: tuple[int, int]) -> Dete
         return a
     if not len(a):
         return b
+    ttc = None
+    if a.ttc_s is not None or b.ttc_s is not None:
+        ttc = np.concatenate([a.ttc_s if a.ttc_s is not None else np.full(len(a), np.inf, np.float32),
+                              b.ttc_s if b.ttc_s is not None else np.full(len(b), np.inf, np.float32)])
     return Detections(np.concatenate([a.xyxy, b.xyxy]), np.concatenate([a.scores, b.scores]),
                       np.concatenate([a.masks, b.masks]) if a.masks is not None and b.masks is not None else None,
                       np.concatenate([a.flow, b.flow]) if a.flow is not None and b.flow is not None else None,
-                      a.kinds + b.kinds)
+                      a.kinds + b.kinds, ttc)

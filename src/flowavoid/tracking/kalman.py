@@ -71,6 +71,8 @@ class _TrackState:
     mask: np.ndarray | None = None
     trail: list[tuple[float, float]] = field(default_factory=list)
     detection_index: int = -1
+    #: Smoothed approach rate (1 / time to contact, 1/s) from the detections' own TTC, or None.
+    rate_measured: float | None = None
 
 
 @TRACKERS.register("kalman", aliases=("sort",))
@@ -90,6 +92,7 @@ class KalmanTracker(Tracker):
         scale_acceleration: float = Field(2.0, gt=0, description="process noise: change of scale rate, 1/s^2")
         min_ttc_hits: int = Field(3, ge=1, description="matches before a track reports a time to contact")
         min_scale_rate: float = Field(0.05, ge=0, description="scale rates below this (1/s) mean not approaching")
+        measured_ttc_gain: float = Field(0.8, gt=0, le=1, description="smoothing gain for the detections' own time-to-contact measurements")
         trail_length: int = Field(20, ge=0, description="centres kept for drawing the trail")
         default_dt_s: float = Field(1 / 30, gt=0, description="frame interval when timestamps do not advance")
 
@@ -144,6 +147,14 @@ class KalmanTracker(Tracker):
         self._next_id += 1
         return t
 
+    def _measure_rate(self, t: _TrackState, detections: Detections, c: int) -> None:
+        if detections.ttc_s is None:
+            return
+        ttc = float(detections.ttc_s[c])
+        r = 1.0 / ttc if (math.isfinite(ttc) and ttc > 0) else 0.0
+        a = self.settings.measured_ttc_gain
+        t.rate_measured = r if t.rate_measured is None else a * r + (1 - a) * t.rate_measured
+
     # ------------------------------------------------------------------------------------
     def update(self, detections: Detections, timestamp_s: float) -> tuple[Track, ...]:
         from scipy.optimize import linear_sum_assignment
@@ -191,6 +202,7 @@ class KalmanTracker(Tracker):
             t.misses = 0
             t.score = float(detections.scores[c])
             t.detection_index = c
+            self._measure_rate(t, detections, c)
             t.mask = detections.masks[c] if detections.masks is not None else None
         for i, t in enumerate(self._tracks):
             if i not in matched_t:
@@ -203,6 +215,7 @@ class KalmanTracker(Tracker):
                 track = self._new_track(boxes[c], detections.kinds[c], float(detections.scores[c]),
                                         detections.masks[c] if detections.masks is not None else None)
                 track.detection_index = c
+                self._measure_rate(track, detections, c)
                 self._tracks.append(track)
         out = []
         for t in self._tracks:
@@ -211,7 +224,12 @@ class KalmanTracker(Tracker):
                 t.trail.append((cx, cy))
                 del t.trail[:-s.trail_length]
             rate = float(t.x[6])
-            ttc = 1.0 / rate if (t.hits >= s.min_ttc_hits and rate > s.min_scale_rate) else math.inf
+            if t.rate_measured is not None:
+                # The detections measure the approach directly (flow expansion, looming): that
+                # leads the box-scale estimate, which lags behind a filter's smoothing.
+                ttc = 1.0 / t.rate_measured if t.rate_measured > s.min_scale_rate else math.inf
+            else:
+                ttc = 1.0 / rate if (t.hits >= s.min_ttc_hits and rate > s.min_scale_rate) else math.inf
             out.append(Track(
                 track_id=t.track_id, box=state_to_box(t.x),
                 velocity_pxpf=np.array([t.x[4] * dt, t.x[5] * dt], np.float32),
