@@ -40,7 +40,8 @@ def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park
     out.mkdir(parents=True, exist_ok=True)
     config = load_config(preset=pipeline)
     pipe = Pipeline(config)
-    supervisor = SafetySupervisor(config.supervisor.params)
+    # The course runs 20 m from take-off: a geofence tighter than that would end the demo early.
+    supervisor = SafetySupervisor({"geofence_radius_m": 40.0, **config.supervisor.params})
     env = SimEnv(scenario=scenario, max_time_s=max_time_s, flow_truth=False)
     layers = tuple(GS_LAYERS)
     if view != "frame":

@@ -134,7 +134,7 @@ class ThreatPlanner(Planner):
 
     class Settings(Settings):
         cruise_speed_mps: float = Field(1.0, ge=0, le=10, description="forward speed when the corridor is clear")
-        escape_forward_speed_mps: float = Field(0.5, ge=0, le=10, description="forward speed while escaping")
+        escape_forward_speed_mps: float = Field(0.5, ge=0, le=10, description="forward speed while escaping with the way ahead clear; it falls to 0 as the forward cost reaches blocked_cost")
         escape_lateral_speed_mps: float = Field(0.5, ge=0, le=10, description="sideways speed of a left/right escape")
         escape_vertical_speed_mps: float = Field(0.4, ge=0, le=10, description="climb/descent speed of an up/down escape")
         escape_yaw_rate_dps: float = Field(15.0, ge=0, le=360, description="yaw rate toward a left/right escape")
@@ -240,7 +240,7 @@ class ThreatPlanner(Planner):
         if choice != current:
             self._escape = choice
             self._escape_since_s = now_s
-        return self._escape_target(choice, f"{why}: forward cost {forward_cost:.2f}; {cost_text}")
+        return self._escape_target(choice, f"{why}: forward cost {forward_cost:.2f}; {cost_text}", forward_cost)
 
     def _forward(self, inp: PlannerInput, forward_cost: float) -> _Target:
         s = self.settings
@@ -254,9 +254,12 @@ class ThreatPlanner(Planner):
         return _Target(forward, 0.0, 0.0, yaw, CommandLabel.FORWARD,
                        f"clear: forward cost {forward_cost:.2f} < {s.clear_cost:.2f}; {where}")
 
-    def _escape_target(self, name: str, reason: str) -> _Target:
+    def _escape_target(self, name: str, reason: str, forward_cost: float = 0.0) -> _Target:
         s = self.settings
-        fwd = s.escape_forward_speed_mps
+        # Keep moving forward while sidestepping only as far as the way ahead allows: nothing
+        # once the forward direction itself is blocked (a wall across the course).
+        ahead = max(0.0, 1.0 - forward_cost / s.blocked_cost)
+        fwd = s.escape_forward_speed_mps * ahead
         if name == "left":
             return _Target(fwd, -s.escape_lateral_speed_mps, 0.0, -s.escape_yaw_rate_dps, CommandLabel.LEFT, reason)
         if name == "right":
