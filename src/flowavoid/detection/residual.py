@@ -44,6 +44,15 @@ from flowavoid.types import Detections, EgoMotion
 __all__ = ["ResidualDetector", "residual_score", "robust_threshold"]
 
 
+def foe_radial(foe: tuple[float, float], h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Offsets of every pixel from the FOE, ``(rx, ry, |r|)`` float32 ``(H, W)`` (|r| >= 1e-3)."""
+    xs = np.arange(w, dtype=np.float32) - np.float32(foe[0])
+    ys = np.arange(h, dtype=np.float32) - np.float32(foe[1])
+    rx = np.broadcast_to(xs[None, :], (h, w))
+    ry = np.broadcast_to(ys[:, None], (h, w))
+    return rx, ry, np.sqrt(rx * rx + ry * ry) + 1e-3
+
+
 def residual_score(flow: np.ndarray, ego: EgoMotion | None, *,
                    relative_error: float = 0.0) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Independent-motion evidence per pixel.
@@ -73,12 +82,7 @@ def residual_score(flow: np.ndarray, ego: EgoMotion | None, *,
     derot = flow - bg
     if ego.model != "essential" or ego.foe is None:
         return np.sqrt(derot[..., 0] ** 2 + derot[..., 1] ** 2), derot, None
-    fx, fy = ego.foe
-    xs = np.arange(w, dtype=np.float32) - np.float32(fx)
-    ys = np.arange(h, dtype=np.float32) - np.float32(fy)
-    rx = np.broadcast_to(xs[None, :], (h, w))
-    ry = np.broadcast_to(ys[:, None], (h, w))
-    rn = np.sqrt(rx * rx + ry * ry) + 1e-3
+    rx, ry, rn = foe_radial(ego.foe, h, w)
     ux, uy = rx / rn, ry / rn
     along = derot[..., 0] * ux + derot[..., 1] * uy
     sign = 1.0
@@ -568,12 +572,7 @@ class ResidualDetector(Detector):
         s = self.settings
         if not s.looming or translational is None or ego is None or ego.foe is None:
             return None
-        fx, fy = ego.foe
-        xs = np.arange(w, dtype=np.float32) - np.float32(fx)
-        ys = np.arange(h, dtype=np.float32) - np.float32(fy)
-        rx = np.broadcast_to(xs[None, :], (h, w))
-        ry = np.broadcast_to(ys[:, None], (h, w))
-        rn = np.sqrt(rx * rx + ry * ry) + 1e-3
+        rx, ry, rn = foe_radial(ego.foe, h, w)
         radial = (translational[..., 0] * rx + translational[..., 1] * ry) / rn
         with np.errstate(divide="ignore", invalid="ignore"):
             tau = np.where(radial > s.looming_min_flow_px * self._px, rn / radial, np.inf).astype(np.float32)

@@ -153,6 +153,17 @@ class _Common(Settings):
     max_points: int = Field(400, ge=16, description="subsample to at most this many points (speed)")
 
 
+class _Seeded(EgoMotionEstimator):
+    """An estimator that subsamples points with its own seeded generator (restarted by reset)."""
+
+    def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(settings, **overrides)
+        self._rng = np.random.default_rng(0)
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(0)
+
+
 def _prepare(corr: SparseFlow, max_points: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     v = corr.valid()
     p, q = v.points, v.next_points
@@ -163,20 +174,13 @@ def _prepare(corr: SparseFlow, max_points: int, rng: np.random.Generator) -> tup
 
 
 @EGOMOTION.register("homography")
-class HomographyEgoMotion(EgoMotionEstimator):
+class HomographyEgoMotion(_Seeded):
     """One robust global homography (rotation-dominated or distant / planar scenes)."""
 
     summary = "robust global homography (USAC / MAGSAC); rotation-dominated or distant scenes"
 
     class Settings(_Common):
         pass
-
-    def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
-        super().__init__(settings, **overrides)
-        self._rng = np.random.default_rng(0)
-
-    def reset(self) -> None:
-        self._rng = np.random.default_rng(0)
 
     def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
                  rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> EgoMotion:
@@ -202,7 +206,7 @@ class HomographyEgoMotion(EgoMotionEstimator):
 
 
 @EGOMOTION.register("essential")
-class EssentialEgoMotion(EgoMotionEstimator):
+class EssentialEgoMotion(_Seeded):
     """Rotation + translation direction from the essential matrix; FOE and parallax-aware residuals."""
 
     summary = "essential matrix (rotation + translation, FOE); forward flight near obstacles"
@@ -213,13 +217,6 @@ class EssentialEgoMotion(EgoMotionEstimator):
         min_speed_mps: float = Field(0.2, ge=0, description="slower than this the velocity says nothing about the FOE")
         camera_pitch_deg: float = Field(0.0, ge=-90, le=90, description="camera tilt relative to the body, up positive")
         min_translation_px: float = Field(0.3, ge=0, description="derotated flow below this carries no direction; fewer than 10 % of points above it: FOE undefined")
-
-    def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
-        super().__init__(settings, **overrides)
-        self._rng = np.random.default_rng(0)
-
-    def reset(self) -> None:
-        self._rng = np.random.default_rng(0)
 
     def estimate(self, correspondences: SparseFlow, camera: CameraModel, *,
                  rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> EgoMotion:
