@@ -205,7 +205,7 @@ class ResidualDetector(Detector):
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
         morph_frac: float = Field(0.0125, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
         min_area_frac: float = Field(0.002, ge=0, le=1, description="smallest detection, fraction of the frame area")
-        keep_frac: float = Field(0.2, ge=0, le=1, description="drop components smaller than this fraction of the largest")
+        keep_frac: float = Field(0.1, ge=0, le=1, description="drop components smaller than this fraction of the largest")
         split_motions: bool = Field(True, description="split components whose residual flow is bimodal (k-means on position + flow)")
         split_min_separation_px: float = Field(3.0, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
         color: bool = Field(False, description="complete masks from a colour model seeded by motion")
