@@ -198,3 +198,51 @@ def test_working_at_half_size_gives_full_size_results():
     assert half.masks.shape == (1, H, W)
     assert box_iou(half.xyxy, full.xyxy)[0, 0] > 0.8
     np.testing.assert_allclose(half.flow[0], full.flow[0], atol=0.5)
+
+
+def test_illumination_change_is_a_shadow_not_an_object():
+    from flowavoid.detection.residual import _illumination_change
+
+    bg = textured_image(60, 80, seed=12).astype(np.float32)
+    shadow = bg * 0.6  # the same texture, darker in every channel
+    other = textured_image(60, 80, seed=13).astype(np.float32)  # something else entirely
+    g = lambda im: cv2.cvtColor(im, cv2.COLOR_BGR2GRAY)  # noqa: E731
+    import cv2
+
+    assert _illumination_change(shadow, bg, g(shadow), g(bg), 0.4, 0.92, 0.12, 7)[10:50, 10:70].mean() > 0.9
+    assert _illumination_change(other, bg, g(other), g(bg), 0.4, 0.92, 0.12, 7)[10:50, 10:70].mean() < 0.2
+
+
+def test_a_hovering_camera_learns_the_background_and_catches_a_slow_mover():
+    """Static camera: after warm-up, an object crawling at 0.25 px/frame (under the flow floor) is found."""
+    base = textured_image(H, W, seed=14)
+    obj = textured_image(40, 40, seed=15)
+    det = ResidualDetector(work_scale=1.0, background_warmup_frames=5)
+    found = []
+    for t in range(12):
+        img = base.copy()
+        x = 100 + int(0.25 * t)
+        if t >= 6:
+            img[100:140, x:x + 40] = obj  # appears after the warm-up
+        nxt = base.copy()
+        if t + 1 >= 6:
+            x1 = 100 + int(0.25 * (t + 1))
+            nxt[100:140, x1:x1 + 40] = obj
+        flow = np.zeros((H, W, 2), np.float32)
+        if t >= 6:
+            flow[100:140, x:x + 40] = (0.25, 0.0)  # far below floor_px
+        dets = det.update(DetectorInput(Frame(img, t / 30, t), Frame(nxt, (t + 1) / 30, t + 1), CAM, FlowField(flow),
+                                        ego=EgoMotion.identity()))
+        assert det.debug["camera_static"]
+        found.append(len(dets))
+    assert found[:6] == [0] * 6 and all(n == 1 for n in found[7:])
+
+
+def test_the_background_image_is_dropped_when_the_camera_moves():
+    det = ResidualDetector(work_scale=1.0, background_reset_frames=2)
+    img = textured_image(H, W, seed=16)
+    flow = np.zeros((H, W, 2), np.float32)
+    pan = EgoMotion(model="homography", matrix=np.array([[1, 0, 3.0], [0, 1, 0], [0, 0, 1]]), valid=True, residual_px=0.1)
+    for t, ego in enumerate([EgoMotion.identity()] * 3 + [pan] * 2):
+        det.update(DetectorInput(Frame(img, t / 30, t), Frame(img, (t + 1) / 30, t + 1), CAM, FlowField(flow), ego=ego))
+    assert det.debug["camera_static"] is False
