@@ -1,6 +1,5 @@
 """The whole pipeline end to end on the built-in scene, with real flow backends."""
 
-import numpy as np
 import pytest
 
 from flowavoid.config import load_config

@@ -330,7 +330,6 @@ class SafetySupervisor(Configurable):
             raise ValueError(f"SafetySupervisor.update: expected a finite now_s, got {now_s!r}")
         if frame_age_s is None or math.isnan(frame_age_s) or frame_age_s < 0:
             raise ValueError(f"SafetySupervisor.update: expected frame_age_s >= 0 (inf for none), got {frame_age_s!r}")
-        s = self.settings
         telemetry = telemetry if telemetry is not None else Telemetry()
         new_perception = command is not None
         if command is not None and command.label not in (CommandLabel.LAND, CommandLabel.STOP):

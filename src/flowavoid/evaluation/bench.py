@@ -80,7 +80,6 @@ def resolve_pipeline(spec: str | Path | PipelineConfig) -> tuple[str, PipelineCo
 
     The label is the preset's name, the config file's stem, or the config's ``name``.
     """
-    import flowavoid.detection.background  # noqa: F401  registers mog2 / knn
     from flowavoid.config import load_config
     from flowavoid.presets import PRESETS
 

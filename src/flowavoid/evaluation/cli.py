@@ -103,7 +103,6 @@ def detect_command(
     json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
 ) -> None:
     """Moving-object detection quality of the configured pipeline on sequences with masks."""
-    import flowavoid.detection.background  # noqa: F401  registers mog2 / knn
     from flowavoid.cli.app import build_overrides, make_pipeline
     from flowavoid.evaluation.bench import write_json
     from flowavoid.evaluation.detect import evaluate_detection

@@ -303,8 +303,6 @@ def texture_level(image: np.ndarray, level: int) -> np.ndarray:
 def texture_level_files(name: str, *, size: int = 256, seed: int = 0,
                         tint_bgr: tuple[float, float, float] | None = None) -> list[Path]:
     """Paths of the :data:`LOD_LEVELS` levels of a texture (level 0 is :func:`texture_file`)."""
-    import cv2
-
     paths = [texture_file(name, size=size, seed=seed, tint_bgr=tint_bgr)]
     base: np.ndarray | None = None
     for level in range(1, LOD_LEVELS):

@@ -28,7 +28,7 @@ from flowavoid.registry import Registry
 from flowavoid.settings import Configurable
 from flowavoid.types import Command, Frame, Telemetry
 
-__all__ = ["Vehicle", "Observation", "StepResult", "VEHICLES"]
+__all__ = ["Vehicle", "Observation", "StepResult", "VEHICLES", "FrameFeed"]
 
 VEHICLES: Registry[Vehicle] = Registry(
     "vehicle",
@@ -72,6 +72,60 @@ class StepResult:
     terminated: bool = False
     truncated: bool = False
     info: dict[str, Any] = field(default_factory=dict)
+
+
+class FrameFeed:
+    """Frames for a vehicle whose camera is not its own: a source the user hands over.
+
+    ``advance()`` takes the next frame (False once the source has run out); ``frame`` is the
+    newest, received ``received_s`` ago on the monotonic clock (``age_s()``).
+    """
+
+    def __init__(self, owner: str) -> None:
+        self.owner = owner
+        self._frames: Any = None
+        self.frame: Frame | None = None
+        self.received_s = math.nan
+
+    @property
+    def active(self) -> bool:
+        return self._frames is not None
+
+    def start(self, source: Any) -> None:
+        self.frame = None
+        self.received_s = math.nan
+        self._frames = iter(source) if source is not None else None
+        if self._frames is not None:
+            self.advance()
+
+    def advance(self) -> bool:
+        import time
+
+        from flowavoid.errors import ShapeError
+
+        if self._frames is None:
+            return False
+        try:
+            frame = next(self._frames)
+        except StopIteration:
+            self._frames = None
+            return False
+        if not isinstance(frame, Frame):
+            raise ShapeError(f"{self.owner}: expected the source to yield Frames, got {type(frame).__name__}")
+        self.frame = frame
+        self.received_s = time.monotonic()
+        return True
+
+    def age_s(self, now_s: float | None = None) -> float:
+        """Seconds since the newest frame arrived (``inf`` without one)."""
+        import time
+
+        if self.frame is None:
+            return math.inf
+        return max(0.0, (time.monotonic() if now_s is None else now_s) - self.received_s)
+
+    def stop(self) -> None:
+        self._frames = None
 
 
 class Vehicle(Configurable, ABC):

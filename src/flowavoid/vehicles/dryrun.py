@@ -18,16 +18,14 @@ from __future__ import annotations
 
 import logging
 import math
-import time
-from collections.abc import Iterator
 from typing import Any
 
 from pydantic import Field
 
 from flowavoid.errors import ShapeError
 from flowavoid.settings import Settings
-from flowavoid.types import Command, CommandLabel, Frame, Telemetry
-from flowavoid.vehicles.base import VEHICLES, Observation, StepResult, Vehicle
+from flowavoid.types import Command, CommandLabel, Telemetry
+from flowavoid.vehicles.base import VEHICLES, FrameFeed, Observation, StepResult, Vehicle
 
 log = logging.getLogger(__name__)
 
@@ -75,9 +73,7 @@ class DryRunVehicle(Vehicle):
                              f"got {type(source).__name__}")
         self.source = source
         self.commands: list[Command] = []
-        self._frames: Iterator[Any] | None = None
-        self._frame: Frame | None = None
-        self._frame_time_s = math.nan
+        self._feed = FrameFeed("DryRunVehicle")
         self._steps = 0
         self._time_s = 0.0
         self._position = [0.0, 0.0, 0.0]
@@ -100,10 +96,7 @@ class DryRunVehicle(Vehicle):
         self._battery_pct = s.battery_pct
         self._flying = s.takeoff_height_m > 0.0
         self._landing = False
-        self._frame = None
-        self._frames = iter(self.source) if self.source is not None else None
-        if self._frames is not None:
-            self._advance_frame()
+        self._feed.start(self.source)
         return self._observation()
 
     def _step(self, command: Command) -> StepResult:
@@ -132,8 +125,8 @@ class DryRunVehicle(Vehicle):
         else:
             self._integrate(command, s.dt_s)
         truncated = False
-        if self._frames is not None:
-            truncated = not self._advance_frame()
+        if self._feed.active:
+            truncated = not self._feed.advance()
         if s.max_steps and self._steps >= s.max_steps:
             truncated = True
         info = {"steps": self._steps, "landed": not self._flying}
@@ -141,7 +134,7 @@ class DryRunVehicle(Vehicle):
                           info=info)
 
     def _close(self) -> None:
-        self._frames = None
+        self._feed.stop()
         self._flying = False
 
     # ------------------------------------------------------------------ keep-alive parity
@@ -166,21 +159,6 @@ class DryRunVehicle(Vehicle):
         if self._position[2] > 0.0:
             self._flying = True
 
-    def _advance_frame(self) -> bool:
-        """Take the next frame from the source; False when it has run out (or there is none)."""
-        if self._frames is None:
-            return False
-        try:
-            frame = next(self._frames)
-        except StopIteration:
-            self._frames = None
-            return False
-        if not isinstance(frame, Frame):
-            raise ShapeError(f"DryRunVehicle: expected the source to yield Frames, got {type(frame).__name__}")
-        self._frame = frame
-        self._frame_time_s = time.monotonic()
-        return True
-
     def _observation(self) -> Observation:
         telemetry = Telemetry(
             timestamp_s=self._time_s,
@@ -197,7 +175,4 @@ class DryRunVehicle(Vehicle):
             flying=self._flying,
             mode="dryrun",
         )
-        if self._frame is None:
-            return Observation(None, telemetry, math.inf, {"dry_run": True})
-        age = max(0.0, time.monotonic() - self._frame_time_s)
-        return Observation(self._frame, telemetry, age, {"dry_run": True})
+        return Observation(self._feed.frame, telemetry, self._feed.age_s(), {"dry_run": True})

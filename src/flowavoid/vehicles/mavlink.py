@@ -35,7 +35,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -43,8 +43,8 @@ from pydantic import Field
 
 from flowavoid.errors import MissingDependencyError, ShapeError, VehicleError, VehicleTimeoutError
 from flowavoid.settings import Settings
-from flowavoid.types import Command, CommandLabel, Frame, Telemetry
-from flowavoid.vehicles.base import VEHICLES, Observation, StepResult, Vehicle
+from flowavoid.types import Command, CommandLabel, Telemetry
+from flowavoid.vehicles.base import VEHICLES, FrameFeed, Observation, StepResult, Vehicle
 
 log = logging.getLogger(__name__)
 
@@ -258,9 +258,7 @@ class MavlinkVehicle(Vehicle):
         self.heartbeats_sent = 0
         self._took_off = False
         self._landing = False  # LAND / STOP given: no setpoints until the next reset
-        self._frames: Iterator[Any] | None = None
-        self._frame: Frame | None = None
-        self._frame_s = math.nan
+        self._feed = FrameFeed("MavlinkVehicle")
 
     # ------------------------------------------------------------------ properties
 
@@ -294,8 +292,7 @@ class MavlinkVehicle(Vehicle):
         with self._lock:
             self._last_command_s = time.monotonic()
         if self.source is not None:
-            self._frames = iter(self.source)
-            self._advance_frame()
+            self._feed.start(self.source)
         log.info("MAVLink: connected to system %d component %d (%s), mode %s, %s",
                  self._target[0], self._target[1], s.autopilot, self._link.mode,
                  "ARMED adapter" if self.armed else "unarmed adapter (no setpoints)")
@@ -322,8 +319,8 @@ class MavlinkVehicle(Vehicle):
                 if self.armed and not self._landing:
                     self._streaming = True
         truncated = False
-        if self._frames is not None:
-            truncated = not self._advance_frame()
+        if self._feed.active:
+            truncated = not self._feed.advance()
         return StepResult(self._observation(), terminated=terminated, truncated=truncated and not terminated,
                           info={"setpoint": self._setpoint, "label": command.label.value})
 
@@ -346,7 +343,7 @@ class MavlinkVehicle(Vehicle):
             if self._conn is not None:
                 self._conn.close()
             self._conn = None
-            self._frames = None
+            self._feed.stop()
         if errors:
             raise errors[0]
 
@@ -639,20 +636,6 @@ class MavlinkVehicle(Vehicle):
             raise VehicleTimeoutError(f"MAVLink: no autopilot HEARTBEAT for {age:.1f} s "
                                       f"(link_timeout_s={self.settings.link_timeout_s})")
 
-    def _advance_frame(self) -> bool:
-        if self._frames is None:
-            return False
-        try:
-            frame = next(self._frames)
-        except StopIteration:
-            self._frames = None
-            return False
-        if not isinstance(frame, Frame):
-            raise ShapeError(f"MavlinkVehicle: expected the source to yield Frames, got {type(frame).__name__}")
-        self._frame = frame
-        self._frame_s = time.monotonic()
-        return True
-
     def _telemetry(self) -> Telemetry:
         m = self._mavlink
         link = self._link
@@ -698,6 +681,4 @@ class MavlinkVehicle(Vehicle):
                 "autopilot": self.settings.autopilot,
                 "armed_adapter": self.armed,
             }
-        if self._frame is None:
-            return Observation(None, telemetry, math.inf, info)
-        return Observation(self._frame, telemetry, max(0.0, now - self._frame_s), info)
+        return Observation(self._feed.frame, telemetry, self._feed.age_s(now), info)
