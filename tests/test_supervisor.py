@@ -324,9 +324,11 @@ def test_settings_and_inputs_are_validated():
     s = sup()
     with pytest.raises(TypeError, match="Command"):
         s.update("FORWARD", now_s=0.0, frame_age_s=0.0)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="frame_age_s"):
+    from flowavoid.errors import ShapeError
+
+    with pytest.raises(ShapeError, match="frame_age_s"):
         s.update(FWD, now_s=0.0, frame_age_s=-1.0)
-    with pytest.raises(ValueError, match="now_s"):
+    with pytest.raises(ShapeError, match="now_s"):
         s.update(FWD, now_s=math.nan, frame_age_s=0.0)
 
 

@@ -48,6 +48,7 @@ from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
+from flowavoid.errors import ShapeError
 from flowavoid.settings import Configurable, Settings
 from flowavoid.types import Command, CommandLabel, EgoMotion, Telemetry
 
@@ -327,9 +328,9 @@ class SafetySupervisor(Configurable):
         if command is not None and not isinstance(command, Command):
             raise TypeError(f"SafetySupervisor.update: expected a Command or None, got {type(command).__name__}")
         if not _finite(now_s):
-            raise ValueError(f"SafetySupervisor.update: expected a finite now_s, got {now_s!r}")
+            raise ShapeError(f"SafetySupervisor.update: expected a finite now_s, got {now_s!r}")
         if frame_age_s is None or math.isnan(frame_age_s) or frame_age_s < 0:
-            raise ValueError(f"SafetySupervisor.update: expected frame_age_s >= 0 (inf for none), got {frame_age_s!r}")
+            raise ShapeError(f"SafetySupervisor.update: expected frame_age_s >= 0 (inf for none), got {frame_age_s!r}")
         telemetry = telemetry if telemetry is not None else Telemetry()
         new_perception = command is not None
         if command is not None and command.label not in (CommandLabel.LAND, CommandLabel.STOP):
