@@ -6,10 +6,13 @@
   translation direction and the focus of expansion; static points then flow along lines through
   the FOE whatever their depth (parallax), which is what lets the detector tell a close pole
   from a moving person in forward flight.
-* ``auto``: fits the homography every frame and the essential model when the homography leaves
-  structured residuals (or the vehicle reports that it is translating), and keeps whichever
-  explains the background better (a GRIC-style score: robust residual plus a penalty per
-  parameter).  The choice and both scores are in ``EgoMotion.scores``.
+* ``auto``: fits the homography every frame, and the essential model too when the vehicle
+  reports flying forward (or the homography shows both strong parallax and strong expansion);
+  keeps whichever explains the background clearly better (robust residuals in comparable units,
+  with a margin for the essential model's extra structure).  The choice and both scores are in
+  ``EgoMotion.scores``.  Without the vehicle's word, hand-held footage stays with the
+  homography: a translation model would take an object the camera follows for a point at
+  infinity.
 
 With a gyro, pass ``rotation`` (camera rotation between the frames): the estimators then
 derotate first and fit only the translation.
@@ -317,7 +320,7 @@ class EssentialEgoMotion(_Seeded):
 class AutoEgoMotion(EgoMotionEstimator):
     """Per frame, the model (homography or essential) that explains the background better."""
 
-    summary = "homography every frame, essential when parallax shows; keeps the better-scoring model"
+    summary = "homography every frame; essential too when the vehicle flies forward (or expansion is strong); keeps the better one"
 
     class Settings(Settings):
         homography: HomographyEgoMotion.Settings = Field(default_factory=HomographyEgoMotion.Settings)
