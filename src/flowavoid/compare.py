@@ -28,7 +28,7 @@ def compare_backends(source: str, names: list[str], out: str | Path, *, max_fram
     from flowavoid.frames.base import open_source
     from flowavoid.frames.preprocess import Preprocessor
     from flowavoid.io.video import VideoWriter
-    from flowavoid.runner import _progress
+    from flowavoid.runner import ProgressBar
     from flowavoid.viz import flow_to_color, flow_to_hsv, tile_grid
 
     if not names:
@@ -48,7 +48,7 @@ def compare_backends(source: str, names: list[str], out: str | Path, *, max_fram
     with open_source(source) as src, VideoWriter(out, fps=src.fps or 30.0) as writer:
         total = getattr(src, "length", None)
         total = total() if callable(total) else total
-        with _progress(progress, max_frames or total, "compare") as advance:
+        with ProgressBar(progress, max_frames or total, "compare") as advance:
             prev = None
             for i, frame in enumerate(src):
                 if max_frames is not None and i >= max_frames:

@@ -29,10 +29,10 @@ def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park
 
     from flowavoid.avoidance.supervisor import SafetySupervisor
     from flowavoid.config import load_config
-    from flowavoid.fly import GS_LAYERS, _View, fly, goal_bearing_toward
+    from flowavoid.fly import GS_LAYERS, CommandedView, fly, goal_bearing_toward
     from flowavoid.io.video import VideoWriter
     from flowavoid.pipeline import Pipeline
-    from flowavoid.runner import _progress, summarise_timings
+    from flowavoid.runner import ProgressBar, summarise_timings
     from flowavoid.sim.env import SimEnv
     from flowavoid.viz import Annotator
 
@@ -53,7 +53,7 @@ def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park
     fps = float(env.settings.fps)
     with ExitStack() as stack:
         video = stack.enter_context(VideoWriter(out / "annotated.mp4", fps=fps))
-        advance = stack.enter_context(_progress(progress, int(max_time_s * fps), f"demo: {scenario} flight"))
+        advance = stack.enter_context(ProgressBar(progress, int(max_time_s * fps), f"demo: {scenario} flight"))
 
         def on_step(step: Any) -> None:
             nonlocal snapshot_written
@@ -61,7 +61,7 @@ def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park
             if result is None:
                 return
             advance(1)
-            image = annotator.annotate(result.frame.image, _View(result, step.supervised.command))
+            image = annotator.annotate(result.frame.image, CommandedView(result, step.supervised.command))
             video.write(image)
             for stage, ms in result.timings_ms.items():
                 timings.setdefault(stage, []).append(ms)

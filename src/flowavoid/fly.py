@@ -108,7 +108,7 @@ class FlightSummary:
         return {k: (round(v, 4) if isinstance(v, float) and math.isfinite(v) else v) for k, v in self.__dict__.items()}
 
 
-class _View:
+class CommandedView:
     """A FrameResult as the annotator sees it, with the command actually sent."""
 
     def __init__(self, result: Any, command: Command) -> None:
@@ -409,7 +409,7 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
                     image = None
                     if new and frame is not None:
                         if result is not None and annotator is not None:
-                            image = annotator.annotate(result.frame.image, _View(result, command))
+                            image = annotator.annotate(result.frame.image, CommandedView(result, command))
                         else:
                             image = frame.image
                     publish(_gs_state(summary, status, i, t_s, frame, sent_age, supervised, last_result,

@@ -24,7 +24,7 @@ from flowavoid.pipeline import STAGES, FrameResult, Pipeline
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RunOutputs", "run_pipeline", "summarise_timings"]
+__all__ = ["RunOutputs", "run_pipeline", "summarise_timings", "ProgressBar"]
 
 
 @dataclass
@@ -100,7 +100,7 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
 
             events = stack.enter_context(EventsWriter(outputs.events))
         total = _length(source, max_frames)
-        bar = stack.enter_context(_progress(progress, total, source.name))
+        bar = stack.enter_context(ProgressBar(progress, total, source.name))
         iterator = iter(source)
         try:
             while max_frames is None or n_read < max_frames:
@@ -213,7 +213,7 @@ def _length(source: FrameSource, max_frames: int | None) -> int | None:
     return n if max_frames is None else min(n, max_frames)
 
 
-class _progress:
+class ProgressBar:
     """A rich progress bar on a terminal; nothing elsewhere (CI logs stay clean)."""
 
     def __init__(self, enabled: bool, total: int | None, description: str) -> None:

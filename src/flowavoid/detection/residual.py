@@ -183,8 +183,6 @@ class ResidualDetector(Detector):
         k_mad: float = Field(2.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
         floor_px: float = Field(0.4, ge=0, description="threshold never below this many pixels per frame")
         otsu: bool = Field(False, description="threshold at least Otsu's split of the score")
-        noise_memory: float = Field(0.0, ge=0, lt=1, description="per-pixel residual noise model (carried with the camera motion); EMA memory per frame, 0 = off")
-        noise_k: float = Field(3.0, ge=0, description="a pixel is moving when its score exceeds noise_k times its own noise level")
         photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
         photometric_margin: float = Field(2.0, ge=0, description="gray levels by which the background hypothesis must be worse")
         photometric_window_frac: float = Field(0.02, ge=0, le=0.2, description="window over which photometric errors are averaged, fraction of the width")
@@ -227,7 +225,6 @@ class ResidualDetector(Detector):
         self._colors = _ColorModel(s.color_bins, s.color_memory)
         self._prev_prob: np.ndarray | None = None
         self._prev_flow: np.ndarray | None = None
-        self._noise: np.ndarray | None = None
         self._px = 1.0
         self._bg: np.ndarray | None = None
         self._bg_frames = 0
@@ -235,7 +232,6 @@ class ResidualDetector(Detector):
         self.debug: dict = {}
 
     def reset(self) -> None:
-        self._noise = None
         self._bg = None
         self._bg_frames = 0
         self._moving_frames = 0
@@ -287,10 +283,7 @@ class ResidualDetector(Detector):
         quiet = evidence <= s.photometric_margin if (evidence is not None and s.quiet_statistics) else None
         thr, parts = robust_threshold(score, k_mad=s.k_mad, floor_px=s.floor_px * self._px, use_otsu=s.otsu, quiet=quiet)
         debug.update(parts)
-        if s.noise_memory > 0:
-            fg = self._noise_test(score, thr, ego, h, w)
-        else:
-            fg = (score > thr).astype(np.uint8)
+        fg = (score > thr).astype(np.uint8)
         if evidence is not None:
             fg &= (evidence > s.photometric_margin).astype(np.uint8)
         if s.background_model != "off":
@@ -425,27 +418,6 @@ class ResidualDetector(Detector):
         self._bg += rate * (img - self._bg)
         self._bg_frames += 1
         return out
-
-    def _noise_test(self, score: np.ndarray, thr: float, ego: EgoMotion | None, h: int, w: int) -> np.ndarray:
-        """Per-pixel test against a running, motion-compensated estimate of the residual noise."""
-        import cv2
-
-        s = self.settings
-        sq = score * score
-        if self._noise is None or self._noise.shape != (h, w):
-            self._noise = sq.copy()
-            fg = (score > thr).astype(np.uint8)
-        else:
-            level = np.sqrt(self._noise)
-            fg = ((score > thr) & (score > s.noise_k * level)).astype(np.uint8)
-        quiet = fg == 0
-        m = s.noise_memory
-        self._noise = np.where(quiet, m * self._noise + (1 - m) * sq, self._noise).astype(np.float32)
-        if ego is not None and ego.valid and ego.matrix is not None:
-            # Carry the noise map into the next frame's coordinates with the camera motion.
-            self._noise = cv2.warpPerspective(self._noise, ego.matrix, (w, h), flags=cv2.INTER_LINEAR,
-                                              borderMode=cv2.BORDER_REPLICATE)
-        return fg
 
     # ------------------------------------------------------------------------------------
     def _components(self, mask: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:

@@ -113,7 +113,7 @@ class KalmanTracker(Tracker):
         F[0, 4] = F[1, 5] = F[2, 6] = dt
         return F
 
-    def _Q(self, dt: float, scale_px: float) -> np.ndarray:
+    def _Q(self, dt: float) -> np.ndarray:
         s = self.settings
         q = np.zeros((_DIM, _DIM))
         a = s.acceleration_pxps2
@@ -167,9 +167,10 @@ class KalmanTracker(Tracker):
         F = self._F(dt)
         H = self._H()
         R = self._R()
+        Q = self._Q(dt)
         for t in self._tracks:
             t.x = F @ t.x
-            t.P = F @ t.P @ F.T + self._Q(dt, math.exp(t.x[2]))
+            t.P = F @ t.P @ F.T + Q
             t.age += 1
         predicted = np.array([state_to_box(t.x) for t in self._tracks], np.float32).reshape(-1, 4)
         boxes = detections.xyxy
