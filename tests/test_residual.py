@@ -246,3 +246,41 @@ def test_the_background_image_is_dropped_when_the_camera_moves():
     for t, ego in enumerate([EgoMotion.identity()] * 3 + [pan] * 2):
         det.update(DetectorInput(Frame(img, t / 30, t), Frame(img, (t + 1) / 30, t + 1), CAM, FlowField(flow), ego=ego))
     assert det.debug["camera_static"] is False
+
+
+def test_colour_completion_fills_an_object_whose_flow_covers_only_part_of_it():
+    """Motion finds the moving part (the left two thirds); the object's colour completes the mask.
+
+    Completion reaches ``roi_margin_frac`` (30 %) beyond the motion seed's box, so the object's
+    still third lies within reach.
+    """
+    img0 = textured_image(H, W, seed=17, scales=(2.0, 6.0))
+    img0 = (img0 * 0.5).astype(np.uint8)  # a dull background
+    obj = np.zeros((60, 80, 3), np.uint8)
+    obj[...] = (30, 200, 240)  # a uniformly coloured object (a yellow kite)
+    img0[90:150, 100:180] = obj
+    flow = np.zeros((H, W, 2), np.float32)
+    flow[90:150, 100:155] = (4.0, 0.0)  # only its left part shows measurable flow
+    f0, f1 = Frame(img0), Frame(img0.copy(), 1 / 30, 1)
+    plain = ResidualDetector(photometric=False, work_scale=1.0)
+    filled = ResidualDetector(photometric=False, work_scale=1.0, color=True)
+    truth = np.zeros((H, W), bool)
+    truth[90:150, 100:180] = True
+    for det in (plain, filled):
+        dets = det.update(DetectorInput(f0, f1, CAM, FlowField(flow), ego=EgoMotion.identity()))
+        det.covered = (dets.union_mask((H, W)) & truth).sum() / truth.sum()
+    assert plain.covered < 0.75 and filled.covered > 0.9
+
+
+def test_temporal_carry_keeps_an_object_that_pauses_for_a_frame():
+    flow_moving = np.zeros((H, W, 2), np.float32)
+    flow_moving[90:150, 120:180] = (3.0, 0.0)
+    img = textured_image(H, W, seed=18)
+    f0, f1 = Frame(img), Frame(img, 1 / 30, 1)
+    still = np.zeros((H, W, 2), np.float32)
+    counts = {}
+    for decay in (0.0, 0.9):
+        det = ResidualDetector(photometric=False, background_model="off", work_scale=1.0, temporal_decay=decay)
+        det.update(DetectorInput(f0, f1, CAM, FlowField(flow_moving), ego=EgoMotion.identity()))
+        counts[decay] = len(det.update(DetectorInput(f0, f1, CAM, FlowField(still), ego=EgoMotion.identity())))
+    assert counts == {0.0: 0, 0.9: 1}  # without the carry the paused object vanishes at once

@@ -209,7 +209,7 @@ class ResidualDetector(Detector):
         color: bool = Field(False, description="complete masks from a colour model seeded by motion")
         color_bins: Literal[4, 8, 16] = Field(8, description="Lab histogram bins per channel")
         color_memory: float = Field(0.7, ge=0, lt=1, description="colour model memory per frame (temporal integration)")
-        color_weight: float = Field(0.5, ge=0, le=1, description="weight of colour against motion in the mask score")
+        color_min_posterior: float = Field(0.6, gt=0.5, le=1, description="colour completion adds a pixel whose colour is at least this likely foreground")
         roi_margin_frac: float = Field(0.3, ge=0, le=2, description="colour completion only within the seed's box grown by this fraction")
         guided_radius_frac: float = Field(0.0125, ge=0, le=0.1, description="guided-filter radius as a fraction of the width (0 = off)")
         guided_eps: float = Field(0.01, gt=0, description="guided-filter regularisation")
@@ -454,8 +454,11 @@ class ResidualDetector(Detector):
             roi[max(0, y - my):min(h, y + bh + my), max(0, x - mx):min(w, x + bw + mx)] = True
         motion_p = np.clip(score / (2.0 * thr), 0.0, 1.0)
         motion_p = np.maximum(motion_p, prob)
-        a = s.color_weight
-        combined = ((1 - a) * motion_p + a * color_p) * roi
+        # Completion only adds: a pixel the motion found stays; a still pixel near the seed joins
+        # when its colour says foreground.  (A weighted mean of the two could never let colour
+        # alone pass the halfway mark, so a still part of an object would never be completed.)
+        colour_only = np.where(color_p >= s.color_min_posterior, color_p, 0.0)
+        combined = np.maximum(motion_p, colour_only) * roi
         r = int(round(s.guided_radius_frac * w))
         if r >= 1:
             combined = cv2.ximgproc.guidedFilter(image, combined.astype(np.float32), r, s.guided_eps)
