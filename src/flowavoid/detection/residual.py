@@ -44,13 +44,25 @@ from flowavoid.types import Detections, EgoMotion
 __all__ = ["ResidualDetector", "residual_score", "robust_threshold"]
 
 
+_LAST_RADIAL: list = []  # one entry: scoring and looming ask for the same FOE within a frame
+
+
 def foe_radial(foe: tuple[float, float], h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Offsets of every pixel from the FOE, ``(rx, ry, |r|)`` float32 ``(H, W)`` (|r| >= 1e-3)."""
+    """Offsets of every pixel from the FOE, ``(rx, ry, |r|)`` float32 ``(H, W)`` (|r| >= 1e-3).
+
+    The result is read-only and remembered for the last ``(foe, h, w)`` asked for.
+    """
+    key = (float(foe[0]), float(foe[1]), h, w)
+    if _LAST_RADIAL and _LAST_RADIAL[0][0] == key:
+        return _LAST_RADIAL[0][1]
     xs = np.arange(w, dtype=np.float32) - np.float32(foe[0])
     ys = np.arange(h, dtype=np.float32) - np.float32(foe[1])
     rx = np.broadcast_to(xs[None, :], (h, w))
     ry = np.broadcast_to(ys[:, None], (h, w))
-    return rx, ry, np.sqrt(rx * rx + ry * ry) + 1e-3
+    rn = np.sqrt(rx * rx + ry * ry) + 1e-3
+    rn.flags.writeable = False
+    _LAST_RADIAL[:] = [(key, (rx, ry, rn))]
+    return rx, ry, rn
 
 
 def residual_score(flow: np.ndarray, ego: EgoMotion | None, *,
