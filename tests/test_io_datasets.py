@@ -741,8 +741,10 @@ def test_real_cdnet_highway():
 @pytest.mark.data
 def test_real_davis_every_frame_annotated():
     ds = open_mask_dataset(require_data("davis"))
-    assert ds.names == ["blackswan", "car-roundabout", "dog", "paragliding-launch"]
-    for seq, n in zip(ds, (50, 75, 60, 80)):
+    expected = {"blackswan": 50, "bmx-trees": 80, "breakdance": 84, "car-roundabout": 75, "car-shadow": 40,
+                "dog": 60, "paragliding-launch": 80, "parkour": 100}
+    assert ds.names == sorted(expected)
+    for seq, n in zip(ds, (expected[name] for name in ds.names)):
         assert len(seq) == n and seq.evaluated_indices == tuple(range(n))
     mask = ds["dog"].mask_for(10)
     assert mask.shape == (480, 854) and 0.01 < mask.mean() < 0.5
