@@ -284,3 +284,24 @@ def test_temporal_carry_keeps_an_object_that_pauses_for_a_frame():
         det.update(DetectorInput(f0, f1, CAM, FlowField(flow_moving), ego=EgoMotion.identity()))
         counts[decay] = len(det.update(DetectorInput(f0, f1, CAM, FlowField(still), ego=EgoMotion.identity())))
     assert counts == {0.0: 0, 0.9: 1}  # without the carry the paused object vanishes at once
+
+
+def test_two_detectors_interleaved_share_no_state():
+    """Issue 15: per-instance memos; two pipelines in one process never read each other's FOE."""
+    import flowavoid.detection.residual as residual_module
+
+    shared = [k for k, v in vars(residual_module).items()
+              if not k.startswith("__") and isinstance(v, (list, dict, set))]
+    assert shared == []  # no module-level mutable state
+    depth = np.full((H, W), 30.0, np.float32)
+    depth[40:220, 150:190] = 4.0
+    flow = _forward_flight(depth, tz=0.1)
+    f0, f1 = _synthetic_pair(flow, seed=2)
+    inputs = [DetectorInput(f0, f1, CAM, FlowField(flow), ego=_essential(foe)) for foe in ((CAM.cx, CAM.cy), (60.0, 50.0))]
+    alone = [ResidualDetector().update(inp) for inp in inputs]
+    a, b = ResidualDetector(), ResidualDetector()
+    for _ in range(2):
+        for det, inp, ref in ((a, inputs[0], alone[0]), (b, inputs[1], alone[1])):
+            got = det.update(inp)
+            assert got.kinds == ref.kinds
+            np.testing.assert_array_equal(got.xyxy, ref.xyxy)

@@ -30,6 +30,7 @@ each step.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -44,29 +45,47 @@ from flowavoid.types import Detections, EgoMotion
 __all__ = ["ResidualDetector", "residual_score", "robust_threshold"]
 
 
-_LAST_RADIAL: list = []  # one entry: scoring and looming ask for the same FOE within a frame
+class _FoeOffsets:
+    """Per-detector memo of :func:`foe_radial` for the last ``(foe, h, w)``.
+
+    Scoring and looming ask for the same FOE within a frame; the memo belongs to one detector
+    instance, so two pipelines in one process (or thread) never read each other's state.
+    """
+
+    def __init__(self) -> None:
+        self._key: tuple[float, float, int, int] | None = None
+        self._value: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, foe: tuple[float, float], h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        key = (float(foe[0]), float(foe[1]), h, w)
+        if self._value is None or self._key != key:
+            self._key, self._value = key, foe_radial(foe, h, w)
+        return self._value
 
 
 def foe_radial(foe: tuple[float, float], h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Offsets of every pixel from the FOE, ``(rx, ry, |r|)`` float32 ``(H, W)`` (|r| >= 1e-3).
 
-    The result is read-only and remembered for the last ``(foe, h, w)`` asked for.
+    The arrays are read-only (``rx`` and ``ry`` are broadcast views).
+
+    Examples
+    --------
+    >>> rx, ry, rn = foe_radial((2.0, 1.0), 3, 5)
+    >>> float(rx[0, 0]), float(ry[0, 0]), round(float(rn[1, 2]), 3)
+    (-2.0, -1.0, 0.001)
     """
-    key = (float(foe[0]), float(foe[1]), h, w)
-    if _LAST_RADIAL and _LAST_RADIAL[0][0] == key:
-        return _LAST_RADIAL[0][1]
     xs = np.arange(w, dtype=np.float32) - np.float32(foe[0])
     ys = np.arange(h, dtype=np.float32) - np.float32(foe[1])
     rx = np.broadcast_to(xs[None, :], (h, w))
     ry = np.broadcast_to(ys[:, None], (h, w))
     rn = np.sqrt(rx * rx + ry * ry) + 1e-3
     rn.flags.writeable = False
-    _LAST_RADIAL[:] = [(key, (rx, ry, rn))]
     return rx, ry, rn
 
 
-def residual_score(flow: np.ndarray, ego: EgoMotion | None, *,
-                   relative_error: float = 0.0) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+def residual_score(flow: np.ndarray, ego: EgoMotion | None, *, relative_error: float = 0.0,
+                   offsets: Callable[[tuple[float, float], int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = foe_radial,
+                   ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Independent-motion evidence per pixel.
 
     ``relative_error`` is the flow's error in proportion to its own size, for the translation
@@ -84,6 +103,31 @@ def residual_score(flow: np.ndarray, ego: EgoMotion | None, *,
     translational:
         ``(H, W, 2)`` float32 derotated flow when the essential model has an FOE (for looming),
         else None.
+
+    Notes
+    -----
+    A static point's translational flow lies on the line through it and the FOE whatever its
+    depth (Longuet-Higgins & Prazdny, "The interpretation of a moving retinal image", Proc. R.
+    Soc. B 1980); the perpendicular part is the plane + parallax residual of Irani & Anandan,
+    "A unified approach to moving object detection in 2D and 3D scenes", PAMI 1998.
+
+    Examples
+    --------
+    Forward flight: every static pixel flows away from the FOE (here the image centre), at any
+    speed, so nothing scores; a patch moving sideways scores its sideways speed.
+
+    >>> import numpy as np
+    >>> from flowavoid.types import EgoMotion
+    >>> ys, xs = np.mgrid[0:48, 0:64].astype(np.float32)
+    >>> zoom = np.dstack([(xs - 31.5) * 0.05, (ys - 23.5) * 0.05]).astype(np.float32)
+    >>> ego = EgoMotion(model="essential", matrix=np.eye(3), foe=(31.5, 23.5), valid=True)
+    >>> score, _, _ = residual_score(zoom, ego)
+    >>> float(score.max()) < 1e-3
+    True
+    >>> zoom[22:26, 50:54, 1] += 2.0  # right of the FOE, moving down: across its FOE line
+    >>> score, _, _ = residual_score(zoom, ego)
+    >>> round(float(score[24, 52]), 2)
+    2.0
     """
     h, w = flow.shape[:2]
     if ego is None or not ego.valid or ego.matrix is None:
@@ -94,7 +138,7 @@ def residual_score(flow: np.ndarray, ego: EgoMotion | None, *,
     derot = flow - bg
     if ego.model != "essential" or ego.foe is None:
         return np.sqrt(derot[..., 0] ** 2 + derot[..., 1] ** 2), derot, None
-    rx, ry, rn = foe_radial(ego.foe, h, w)
+    rx, ry, rn = offsets(ego.foe, h, w)
     ux, uy = rx / rn, ry / rn
     along = derot[..., 0] * ux + derot[..., 1] * uy
     sign = 1.0
@@ -241,6 +285,8 @@ class ResidualDetector(Detector):
         self._bg: np.ndarray | None = None
         self._bg_frames = 0
         self._moving_frames = 0
+        self._offsets = _FoeOffsets()
+        self._grids = _PixelGrid()
         self.debug: dict = {}
 
     def reset(self) -> None:
@@ -281,7 +327,7 @@ class ResidualDetector(Detector):
         if ego is not None and not ego.valid and ego.model != "none":
             debug["state"] = f"ego-motion invalid: {ego.reason}"
         score, residual, translational = residual_score(flow, ego if ego is not None and ego.valid else None,
-                                                        relative_error=s.relative_flow_error)
+                                                        relative_error=s.relative_flow_error, offsets=self._offsets)
         if inp.flow.confidence is not None:
             score = score * inp.flow.confidence
         sigma = s.blur_sigma_frac * w
@@ -317,7 +363,7 @@ class ResidualDetector(Detector):
             fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
         prob = fg.astype(np.float32)
         if s.temporal_decay > 0 and self._prev_prob is not None and self._prev_flow is not None:
-            carried = _carry(self._prev_prob, self._prev_flow)
+            carried = _carry(self._prev_prob, self._prev_flow, self._grids(*self._prev_prob.shape))
             prob = np.maximum(prob, s.temporal_decay * carried)
         labels, stats = self._components(prob > 0.5, h, w)
         if s.fill_holes and len(stats):
@@ -353,7 +399,7 @@ class ResidualDetector(Detector):
         m1, s1 = cv2.meanStdDev(g1)
         gain = float(s0[0, 0]) / max(float(s1[0, 0]), 1e-3)
         g1 = cv2.convertScaleAbs(g1, alpha=gain, beta=float(m0[0, 0]) - gain * float(m1[0, 0]))
-        gx, gy = _grid(h, w)
+        gx, gy = self._grids(h, w)
         # 8-bit remaps and differences: the same test at a fraction of the float cost.
         own = cv2.remap(g1, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         bx = gx + (flow[..., 0] - residual[..., 0])
@@ -559,7 +605,7 @@ class ResidualDetector(Detector):
         s = self.settings
         if not s.looming or translational is None or ego is None or ego.foe is None:
             return None
-        rx, ry, rn = foe_radial(ego.foe, h, w)
+        rx, ry, rn = self._offsets(ego.foe, h, w)
         radial = (translational[..., 0] * rx + translational[..., 1] * ry) / rn
         with np.errstate(divide="ignore", invalid="ignore"):
             tau = np.where(radial > s.looming_min_flow_px * self._px, rn / radial, np.inf).astype(np.float32)
@@ -598,7 +644,23 @@ def expansion_ttc_frames(flow: np.ndarray, mask: np.ndarray, *, max_samples: int
 
     An approaching surface's image grows about its own centre: fitting ``flow ~ A x + b`` over the
     region, the divergence ``trace(A)`` is ``2 / tau`` for a fronto-parallel surface.  ``inf``
-    when the region does not expand (or is too small to fit).
+    when the region does not expand (or is too small to fit).  ``tau`` counts frames from the
+    *later* frame of the pair (the flow ``(x - c) / tau`` of a surface ``tau`` frames away then).
+
+    Method: Cipolla & Blake, "Surface orientation and time to contact from image divergence and
+    deformation", ECCV 1992 (divergence of an affine flow = 2 / tau for a frontal surface).
+
+    Examples
+    --------
+    A pure zoom about ``(40, 30)`` that reaches the camera in 20 frames:
+
+    >>> import numpy as np
+    >>> ys, xs = np.mgrid[0:60, 0:80].astype(np.float32)
+    >>> flow = np.dstack([(xs - 40) / 20, (ys - 30) / 20]).astype(np.float32)
+    >>> round(expansion_ttc_frames(flow, np.ones((60, 80), bool)), 3)
+    20.0
+    >>> expansion_ttc_frames(-flow, np.ones((60, 80), bool))  # contracting: receding
+    inf
     """
     ys, xs = np.nonzero(mask)
     n = len(xs)
@@ -687,26 +749,28 @@ def _upscaled(dets: Detections, shape: tuple[int, int], fx: float, fy: float) ->
     return Detections(boxes.astype(np.float32), dets.scores, masks, flows, dets.kinds, dets.ttc_s)
 
 
-_GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+class _PixelGrid:
+    """Per-detector memo of the pixel coordinate grids for the last size (the hot path reuses them)."""
+
+    def __init__(self) -> None:
+        self._shape: tuple[int, int] | None = None
+        self._grids: tuple[np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+        if self._grids is None or self._shape != (h, w):
+            gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+            self._shape, self._grids = (h, w), (gx, gy)
+        return self._grids
 
 
-def _grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel coordinate grids, cached per size (the per-frame hot path reuses them)."""
-    g = _GRIDS.get((h, w))
-    if g is None:
-        if len(_GRIDS) > 8:
-            _GRIDS.clear()
-        g = tuple(np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)))  # type: ignore[assignment]
-        _GRIDS[(h, w)] = g  # type: ignore[assignment]
-    return g  # type: ignore[return-value]
+def _carry(prob: np.ndarray, flow: np.ndarray, grid: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Move ``prob`` (frame t-1) along ``flow`` (t-1 -> t) into frame t (backward sampling approximation).
 
-
-def _carry(prob: np.ndarray, flow: np.ndarray) -> np.ndarray:
-    """Move ``prob`` (frame t-1) along ``flow`` (t-1 -> t) into frame t (backward sampling approximation)."""
+    ``grid`` is the ``(gx, gy)`` pixel coordinate pair of ``prob``'s size.
+    """
     import cv2
 
-    h, w = prob.shape
-    gx, gy = _grid(h, w)
+    gx, gy = grid
     return cv2.remap(prob, gx - flow[..., 0], gy - flow[..., 1], cv2.INTER_LINEAR, borderValue=0)
 
 

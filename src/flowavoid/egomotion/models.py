@@ -49,6 +49,23 @@ def homography_flow(H: np.ndarray, shape: tuple[int, int], *, step: int = 1) -> 
 
     For ``step > 1`` the result has shape ``(ceil(H/step), ceil(W/step), 2)`` sampled at pixel
     centres ``step//2 + k*step``.
+
+    The flow of pixel ``x`` is ``dehom(H x) - x`` (Hartley & Zisserman, *Multiple View
+    Geometry*, 2nd ed., section 13.1: the homography a plane induces between two views).
+
+    Examples
+    --------
+    A 10 % zoom about the centre ``(31.5, 23.5)`` of a 64 x 48 image: the centre stays, the
+    top-left pixel moves 10 % further out.
+
+    >>> import numpy as np
+    >>> cx, cy, s = 31.5, 23.5, 1.1
+    >>> H = np.array([[s, 0, (1 - s) * cx], [0, s, (1 - s) * cy], [0, 0, 1]])
+    >>> flow = homography_flow(H, (48, 64))
+    >>> flow.shape, flow.dtype.name
+    ((48, 64, 2), 'float32')
+    >>> [round(float(v), 2) for v in flow[0, 0]]
+    [-3.15, -2.35]
     """
     h, w = shape
     off = step // 2 if step > 1 else 0
@@ -82,7 +99,22 @@ def foe_from_homography(H: np.ndarray, *, min_expansion: float = 2e-3) -> tuple[
     """The fixed point of a near-affine homography with significant zoom, or None.
 
     For forward flight over a distant or planar scene the homography is close to
-    ``s * I + t`` with ``s > 1``; its fixed point is the focus of expansion.
+    ``s * I + t`` with ``s > 1``; its fixed point is the focus of expansion (the fixed point
+    solves ``(A - I) p = -t``; Hartley & Zisserman, *Multiple View Geometry*, 2nd ed., section
+    2.9, fixed points of a transformation).
+
+    Examples
+    --------
+    A pure zoom about the centre of a 320 x 240 image puts the FOE at the centre; a pure
+    translation has no fixed point that zooms:
+
+    >>> import numpy as np
+    >>> cx, cy, s = 159.5, 119.5, 1.05
+    >>> H = np.array([[s, 0, (1 - s) * cx], [0, s, (1 - s) * cy], [0, 0, 1]])
+    >>> [round(v, 3) for v in foe_from_homography(H)]
+    [159.5, 119.5]
+    >>> foe_from_homography(np.array([[1.0, 0, 5], [0, 1, 0], [0, 0, 1]])) is None
+    True
     """
     A = H[:2, :2] / H[2, 2]
     t = H[:2, 2] / H[2, 2]
@@ -103,6 +135,22 @@ def estimate_foe(points: np.ndarray, flow: np.ndarray, *, iterations: int = 64, 
     Every static point's translational flow lies on the line through the point and the FOE. Two
     lines give a candidate; the consensus counts flows within ``threshold_deg`` of pointing away
     from (or toward, for backward flight) the candidate.  Returns ``(foe or None, inlier mask)``.
+
+    Method: RANSAC (Fischler & Bolles, CACM 1981) on the flow lines, whose common point is the
+    FOE (Longuet-Higgins & Prazdny, Proc. R. Soc. B 1980), then least squares on the consensus.
+
+    Examples
+    --------
+    A radial field about the centre of a 320 x 240 image, with 20 % outliers:
+
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> pts = rng.uniform((0, 0), (320, 240), (200, 2)).astype(np.float32)
+    >>> flow = ((pts - (159.5, 119.5)) * 0.05).astype(np.float32)
+    >>> flow[:40] = rng.normal(0, 2, (40, 2))
+    >>> foe, inliers = estimate_foe(pts, flow)
+    >>> bool(np.allclose(foe, (159.5, 119.5), atol=0.5)), bool(inliers[40:].all())
+    (True, True)
     """
     rng = rng or np.random.default_rng(0)
     mag = np.linalg.norm(flow, axis=1)
