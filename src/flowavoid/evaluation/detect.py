@@ -1,15 +1,28 @@
 """``flowavoid eval detect``: the whole pipeline, as configured, scored against moving-object masks.
 
-The pipeline sees every frame of every sequence in order (so its temporal state is honest) and
-its result for frame ``t`` (available once ``t + 1`` arrives) is scored against the ground truth
-of frame ``t``.  The last frame of a sequence has no successor and is therefore not scored.
+The pipeline sees every frame of every sequence in order (so its temporal state is honest;
+:func:`~flowavoid.evaluation.feed.feed_sequence`) and its result for frame ``t`` (available once
+``t + 1`` arrives) is scored against the ground truth of frame ``t``.  The last frame of a
+sequence has no successor and is therefore not scored.
 
-* DAVIS / folder: region similarity J (mask IoU; mean over frames, then over sequences).
+An *object* is a ground-truth connected component larger than ``gt_min_area_frac`` of the frame
+(smaller fragments, such as a paraglider's loose lines, are not objects to avoid).  Scores that
+an empty prediction on an empty frame would flatter are kept apart from those it cannot:
+
+* DAVIS / folder: region similarity **J** (mask IoU) over the frames that **contain an object**,
+  mean over frames, then over sequences (with its spread over sequences).  ``J_all_frames``
+  averages every scored frame, as the old protocol did (an empty frame with no detection scores
+  1 there).  A sequence with no object in any scored frame is flagged (``no_object``) and left
+  out of the mean J.
 * CDnet: F-measure with the official protocol (temporal ROI, ROI mask, 85 and 170 ignored,
   50 counted as background), from the counts summed over the sequence.
-* All formats: box precision and recall at IoU >= 0.5 with one-to-one matching, against the
-  bounding boxes of the ground-truth connected components larger than ``gt_min_area_frac`` of
-  the frame (smaller fragments, such as a paraglider's loose lines, are not objects to avoid).
+* All formats, over **all** scored frames: box precision and recall at IoU >= 0.5 with
+  one-to-one matching against the objects' boxes; how often a frame without an object gets a
+  detection anyway (``empty_frame_false_alarm``); fragmentation (detections lying on one
+  object, median and p90; :mod:`~flowavoid.evaluation.objects`).
+* DAVIS / folder (which label object identities): ID switches per object per 100 frames, IDF1,
+  and the time from an object's first frame to its first identified detection, the identities
+  being the pipeline's confirmed tracks (without a tracker every detection is a new identity).
 
 What is scored is the pipeline's output, :meth:`~flowavoid.pipeline.FrameResult.obstacles`: the
 detections that confirmed tracks took up in that frame (every detection when the pipeline has
@@ -19,7 +32,6 @@ ground truth.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -27,17 +39,22 @@ from typing import Any
 import numpy as np
 
 from flowavoid.config import PipelineConfig
-from flowavoid.evaluation.metrics import BoxScore, CDnetScore, MaskIoUScore, boxes_from_labels
+from flowavoid.evaluation.feed import feed_sequence, vehicle_motion
+from flowavoid.evaluation.metrics import BoxScore, CDnetScore, boxes_from_labels, mask_iou
+from flowavoid.evaluation.objects import FragmentationScore, IdentityScore, object_boxes
+from flowavoid.evaluation.stats import spread
 
-__all__ = ["evaluate_detection", "DETECT_FORMATS"]
+__all__ = ["evaluate_detection", "identified_obstacles", "DETECT_FORMATS", "vehicle_motion"]
 
 DETECT_FORMATS = ("davis", "cdnet", "folder")
+#: Formats whose annotations give object identities (DAVIS 2016: its one primary object).
+IDENTITY_FORMATS = ("davis", "folder")
 
 
-def evaluate_detection(path: str | Path, format: str | None = None, *, config: PipelineConfig,
+def evaluate_detection(path: str | Path, format: str | None = None, *, config: PipelineConfig | None = None,
                        every: int = 1, sequences: Sequence[str] | None = None, max_frames: int | None = None,
                        gt_min_area_frac: float = 0.001, progress: bool = False,
-                       vehicle_state: bool = True) -> dict[str, Any]:
+                       vehicle_state: bool = True, pipeline: Any = None) -> dict[str, Any]:
     """Run the configured pipeline on a mask data set and score it.
 
     Parameters
@@ -54,140 +71,200 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
         Only these sequences.
     max_frames:
         Stop each sequence after this many frames (for quick checks).
+    gt_min_area_frac:
+        Ground-truth components smaller than this fraction of the frame are not objects.
     vehicle_state:
         Where a sequence carries the camera's own motion (``truth.jsonl`` of a simulator
-        export), give the pipeline what a drone's IMU would: its body-frame velocity as
-        telemetry and the camera rotation since the previous frame (the gyro).  Frames then use
-        the recorded timestamps.
+        export), give the pipeline what a drone's IMU would (see
+        :func:`~flowavoid.evaluation.feed.feed_sequence`).
+    pipeline:
+        Instead of ``config``: an already built pipeline (``reset()`` and ``process(...)``).
 
     Returns
     -------
-    ``{"rows": [{"sequence", "J", "F", "precision", "recall", "fps"}], "summary": {...}}``; J is
-    None for CDnet and F is None for DAVIS / folder.
+    ``{"rows": [per sequence], "summary": {...}, "pipeline", "format"}``.  Each row has
+    ``sequence``, ``J`` (frames with an object; None for CDnet and for a sequence without
+    objects), ``J_all_frames``, ``F`` (CDnet only), ``precision``, ``recall``, ``frames_scored``,
+    ``frames_with_object``, ``no_object``, ``empty_frame_false_alarm``, the fragmentation and
+    identity numbers and ``fps``; the summary pools them (J: mean over sequences, with
+    ``J_spread``; box and identity counts summed over sequences).
     """
     from flowavoid.errors import ConfigError
     from flowavoid.io.datasets import detect_format, open_mask_dataset
-    from flowavoid.pipeline import Pipeline
 
     if every < 1:
         raise ConfigError(f"--every: expected a positive integer, got {every}")
+    if (config is None) == (pipeline is None):
+        raise ConfigError("evaluate_detection: expected exactly one of config= and pipeline=, got "
+                          + ("neither" if config is None else "both"))
     fmt = format or detect_format(path)
     if fmt not in DETECT_FORMATS:
         raise ConfigError(f"--format: expected one of {', '.join(DETECT_FORMATS)}, got {fmt!r}")
     dataset = open_mask_dataset(path, fmt, **({"sequences": list(sequences)} if sequences else {}))
-    pipeline = Pipeline(config)
-    rows: list[dict[str, Any]] = []
-    total_boxes = BoxScore(0.5)
-    total_time = 0.0
-    total_frames = 0
-    j_per_sequence: list[float] = []
-    f_per_sequence: list[float] = []
-    for seq in dataset:
-        pipeline.reset()
-        ious = MaskIoUScore()
-        cdnet = CDnetScore() if fmt == "cdnet" else None
-        boxes = BoxScore(0.5)
-        n = len(seq) if max_frames is None else min(len(seq), max_frames)
-        h0, w0 = seq.frame_shape
-        min_area = gt_min_area_frac * h0 * w0
-        evaluated = set(seq.evaluated_indices)
-        scored = 0
-        seq_time = 0.0
-        motion = vehicle_motion(seq) if vehicle_state else None
-        for i in range(n):
-            frame = seq.frame(i)
-            telemetry = rotation = None
-            if motion is not None and i < len(motion):
-                from flowavoid.types import Frame
+    if pipeline is None:
+        from flowavoid.pipeline import Pipeline
 
-                telemetry, rotation = motion[i]
-                frame = Frame(frame.image, telemetry.timestamp_s, frame.index)
-            t0 = time.perf_counter()
-            result = pipeline.process(frame, telemetry, rotation=rotation)
-            seq_time += time.perf_counter() - t0
-            if result is None:
-                continue
-            idx = result.source_index
-            if idx not in evaluated:
+        pipeline = Pipeline(config)
+    name = getattr(getattr(pipeline, "config", None), "name", None) or getattr(pipeline, "name", None)
+    scores = []
+    for seq in dataset:
+        score = _SequenceScore(seq, fmt, gt_min_area_frac)
+        timing: dict[str, float] = {}
+        scored = 0
+        for fed in feed_sequence(pipeline, seq, max_frames=max_frames, vehicle_state=vehicle_state, timing=timing):
+            idx = fed.result.source_index
+            if idx not in score.evaluated:
                 continue
             scored += 1
-            if (scored - 1) % every:
-                continue
-            gt_mask, gt_instances, gt_valid = seq.ground_truth(idx)
-            if gt_mask is None:
-                continue
-            moving = result.obstacles("moving")
-            shape = (h0, w0)
-            pred = _mask_at(moving, result, shape)
-            if cdnet is not None:
-                cdnet.add(pred, seq.labels_for(idx), seq.roi)
-            else:
-                ious.add(seq.name, pred, gt_mask, gt_valid)
-            gt_boxes = boxes_from_labels(gt_instances if gt_instances is not None else gt_mask.astype(np.int32),
-                                         min_area_px=min_area)
-            pred_boxes = moving.xyxy * np.float32(result.scale)
-            boxes.add(pred_boxes, gt_boxes)
-            total_boxes.add(pred_boxes, gt_boxes)
-        frames = n
-        total_frames += frames
-        total_time += seq_time
-        row = {
-            "sequence": seq.name,
-            "J": None if cdnet is not None else _round(ious.j),
-            "F": _round(cdnet.f_measure) if cdnet is not None else None,
-            "precision": _round(boxes.precision),
-            "recall": _round(boxes.recall),
-            "fps": _round(frames / seq_time if seq_time > 0 else float("nan"), 2),
-        }
-        if cdnet is not None:
-            f_per_sequence.append(float(cdnet.f_measure))
-        else:
-            j_per_sequence.append(float(ious.j))
-        rows.append(row)
+            if (scored - 1) % every == 0:
+                score.add(idx, fed.result)
+        score.finish(timing)
+        scores.append(score)
         if progress:
             from rich.console import Console
 
-            Console(stderr=True).print(f"{seq.name}: " + ", ".join(f"{k} {v}" for k, v in row.items() if k != "sequence"))
-    summary = {
-        "J": _round(float(np.mean(j_per_sequence))) if j_per_sequence else None,
-        "F": _round(float(np.mean(f_per_sequence))) if f_per_sequence else None,
-        "precision": _round(total_boxes.precision),
-        "recall": _round(total_boxes.recall),
-        "fps": _round(total_frames / total_time if total_time > 0 else float("nan"), 2),
-    }
-    return {"rows": rows, "summary": summary, "pipeline": config.name, "format": fmt}
+            row = score.row()
+            Console(stderr=True).print(f"{seq.name}: " + ", ".join(f"{k} {v}" for k, v in row.items()
+                                                                 if k in ("J", "F", "precision", "recall", "fps")))
+    return {"rows": [s.row() for s in scores], "summary": _summary(scores, fmt), "pipeline": name, "format": fmt}
 
 
-def vehicle_motion(seq: Any) -> list[tuple[Any, np.ndarray | None]] | None:
-    """Per frame ``(Telemetry, rotation since the previous frame)`` from a sequence's ``truth.jsonl``.
+def identified_obstacles(result: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(track ids (N,), boxes (N, 4) source pixels)`` of the moving obstacles of one result.
 
-    The simulator writes the camera pose ``R_wc`` (columns: camera x right, y down, z forward in
-    world coordinates) and the drone's world velocity for every frame.  Returns None when the
-    sequence has no such file.
+    The confirmed tracks that took up a ``"moving"`` detection this frame, with that
+    detection's box (the boxes :meth:`~flowavoid.pipeline.FrameResult.obstacles` scores).
     """
-    import json
+    dets = result.detections
+    ids, boxes = [], []
+    for t in result.tracks:
+        i = int(t.detection_index)
+        if t.confirmed and 0 <= i < len(dets) and dets.kinds[i] == "moving":
+            ids.append(int(t.track_id))
+            boxes.append(np.asarray(dets.xyxy[i], np.float64) * float(result.scale))
+    return np.array(ids, np.int64), np.array(boxes, np.float64).reshape(-1, 4)
 
-    from flowavoid.types import Telemetry
 
-    folder = getattr(seq, "folder", None)
-    if folder is None or not (Path(folder) / "truth.jsonl").is_file():
-        return None
-    out: list[tuple[Any, np.ndarray | None]] = []
-    prev_R = None
-    for line in (Path(folder) / "truth.jsonl").read_text().splitlines():
-        if not line.strip():
-            continue
-        rec = json.loads(line)
-        R = np.array(rec["camera"]["rotation"], np.float64)
-        v = np.array(rec["drone"]["velocity_mps"], np.float64)
-        telemetry = Telemetry(timestamp_s=float(rec["timestamp_s"]), forward_mps=float(v @ R[:, 2]),
-                              lateral_mps=float(v @ R[:, 0]), vertical_mps=float(-(v @ R[:, 1])),
-                              position_m=tuple(float(x) for x in rec["drone"]["position_m"]))
-        # A point P in the earlier camera is R_rel @ P (+ t) in the later one: R_rel = R_wc1^T R_wc0.
-        rotation = None if prev_R is None else R.T @ prev_R
-        out.append((telemetry, rotation))
-        prev_R = R
-    return out
+class _SequenceScore:
+    """Every score of one sequence, frame by frame."""
+
+    def __init__(self, seq: Any, fmt: str, gt_min_area_frac: float) -> None:
+        self.seq = seq
+        self.shape = tuple(seq.frame_shape)
+        self.min_area = gt_min_area_frac * self.shape[0] * self.shape[1]
+        self.evaluated = frozenset(seq.evaluated_indices)
+        self.cdnet = CDnetScore() if fmt == "cdnet" else None
+        self.identity = IdentityScore(0.5) if fmt in IDENTITY_FORMATS else None
+        self.boxes = BoxScore(0.5)
+        self.fragments = FragmentationScore()
+        self.iou_object: list[float] = []
+        self.iou_all: list[float] = []
+        self.empty_frames = 0
+        self.empty_alarms = 0
+        self.frames = 0
+        self.seconds = 0.0
+
+    def add(self, idx: int, result: Any) -> None:
+        gt_mask, gt_instances, gt_valid = self.seq.ground_truth(idx)
+        if gt_mask is None:
+            return
+        moving = result.obstacles("moving")
+        pred = _mask_at(moving, result, self.shape)
+        instances = gt_instances if gt_instances is not None else gt_mask.astype(np.int32)
+        gt_boxes = boxes_from_labels(instances, min_area_px=self.min_area)
+        if self.cdnet is not None:
+            self.cdnet.add(pred, self.seq.labels_for(idx), self.seq.roi)
+        else:
+            iou = mask_iou(pred, gt_mask, gt_valid)
+            self.iou_all.append(iou)
+            if len(gt_boxes):
+                self.iou_object.append(iou)
+        pred_boxes = moving.xyxy * np.float32(result.scale)
+        if not len(gt_boxes):
+            self.empty_frames += 1
+            self.empty_alarms += int(len(pred_boxes) > 0)
+        self.boxes.add(pred_boxes, gt_boxes)
+        self.fragments.add(pred_boxes, gt_boxes)
+        if self.identity is not None:
+            gt_ids, gt_obj_boxes = object_boxes(instances, min_area_px=self.min_area)
+            self.identity.add(idx, gt_ids, gt_obj_boxes, *identified_obstacles(result))
+
+    def finish(self, timing: dict[str, float]) -> None:
+        self.frames = int(timing.get("frames", 0))
+        self.seconds = float(timing.get("seconds", 0.0))
+
+    def row(self) -> dict[str, Any]:
+        no_object = self.cdnet is None and not self.iou_object
+        row: dict[str, Any] = {
+            "sequence": self.seq.name,
+            "J": None if self.cdnet is not None or no_object else _round(float(np.mean(self.iou_object))),
+            "J_all_frames": _round(float(np.mean(self.iou_all))) if self.iou_all else None,
+            "F": _round(self.cdnet.f_measure) if self.cdnet is not None else None,
+            "precision": _round(self.boxes.precision),
+            "recall": _round(self.boxes.recall),
+            "frames_scored": self.boxes.n_frames,
+            "frames_with_object": self.boxes.n_frames - self.empty_frames,
+            "no_object": bool(no_object or (self.boxes.n_frames > 0 and self.empty_frames == self.boxes.n_frames)),
+            "empty_frame_false_alarm": _round(self.empty_alarms / self.empty_frames) if self.empty_frames else None,
+            **self.fragments.as_dict(),
+            **_identity_dict(self.identity, getattr(self.seq, "fps_hz", None)),
+            "fps": _round(self.frames / self.seconds if self.seconds > 0 else float("nan"), 2),
+        }
+        return row
+
+
+def _identity_dict(identity: IdentityScore | None, fps_hz: float | None) -> dict[str, Any]:
+    keys = ("id_switches", "gt_object_frames", "id_switches_per_100", "idf1", "objects", "objects_tracked",
+            "first_track_frames_median", "first_track_s_median")
+    return identity.as_dict(fps_hz) if identity is not None else dict.fromkeys(keys)
+
+
+def _summary(scores: list[_SequenceScore], fmt: str) -> dict[str, Any]:
+    boxes = BoxScore(0.5)
+    fragments = FragmentationScore()
+    for s in scores:
+        boxes.tp, boxes.fp, boxes.fn = boxes.tp + s.boxes.tp, boxes.fp + s.boxes.fp, boxes.fn + s.boxes.fn
+        fragments.counts += s.fragments.counts
+    j_values = [r["J"] for r in (s.row() for s in scores) if r["J"] is not None]
+    j_all = [float(np.mean(s.iou_all)) for s in scores if s.iou_all]
+    f_values = [float(s.cdnet.f_measure) for s in scores if s.cdnet is not None]
+    frames = sum(s.frames for s in scores)
+    seconds = sum(s.seconds for s in scores)
+    empty = sum(s.empty_frames for s in scores)
+    j_spread = spread(j_values)
+    summary: dict[str, Any] = {
+        "J": _round(j_spread.mean) if j_values else None,
+        "J_spread": {k: _round(v) if isinstance(v, float) else v for k, v in j_spread.as_dict().items()}
+        if j_values else None,
+        "J_all_frames": _round(float(np.mean(j_all))) if j_all else None,
+        "F": _round(float(np.mean(f_values))) if f_values else None,
+        "precision": _round(boxes.precision),
+        "recall": _round(boxes.recall),
+        "sequences": len(scores),
+        "sequences_without_object": [s.seq.name for s in scores if s.row()["no_object"]],
+        "empty_frame_false_alarm": _round(sum(s.empty_alarms for s in scores) / empty) if empty else None,
+        **fragments.as_dict(),
+        **_pooled_identity([s.identity for s in scores if s.identity is not None], fmt),
+        "fps": _round(frames / seconds if seconds > 0 else float("nan"), 2),
+    }
+    return summary
+
+
+def _pooled_identity(identities: list[IdentityScore], fmt: str) -> dict[str, Any]:
+    """Identity numbers summed over sequences (identities never carry from one to the next)."""
+    if fmt not in IDENTITY_FORMATS or not identities:
+        return _identity_dict(None, None)
+    switches = sum(i.id_switches for i in identities)
+    gt_frames = sum(i.gt_frames for i in identities)
+    both = gt_frames + sum(i.pred_frames for i in identities)
+    delays = [d for i in identities for d in i.first_track_frames().values()]
+    found = [d for d in delays if d is not None]
+    return {"id_switches": switches, "gt_object_frames": gt_frames,
+            "id_switches_per_100": _round(100.0 * switches / gt_frames) if gt_frames else None,
+            "idf1": _round(2.0 * sum(i.idtp for i in identities) / both) if both else None,
+            "objects": len(delays), "objects_tracked": len(found),
+            "first_track_frames_median": float(np.median(found)) if found else None,
+            "first_track_s_median": None}
 
 
 def _mask_at(detections: Any, result: Any, shape: tuple[int, int]) -> np.ndarray:

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -95,9 +94,8 @@ def evaluate_ttc(path: str | Path, *, config: PipelineConfig | None = None, pipe
     FormatError
         No sequence with ``frames/`` and ``truth.jsonl``, or a malformed ``truth.jsonl``.
     """
-    from flowavoid.evaluation.detect import vehicle_motion
+    from flowavoid.evaluation.feed import feed_sequence, vehicle_motion
     from flowavoid.io.folder import FolderSequence
-    from flowavoid.types import Frame
 
     if (config is None) == (pipeline is None):
         raise ConfigError("evaluate_ttc: expected exactly one of config= and pipeline=, got "
@@ -127,20 +125,10 @@ def evaluate_ttc(path: str | Path, *, config: PipelineConfig | None = None, pipe
             raise FormatError(f"{folder / 'truth.jsonl'}: expected per frame 'timestamp_s', camera 'rotation' and "
                               f"drone 'velocity_mps' / 'position_m', got a record without them ({exc!r})") from None
         n = len(seq) if max_frames is None else min(len(seq), max_frames)
-        pipeline.reset()
-        found: dict[int, Any] = {}
-        seq_time = 0.0
-        for i in range(n):
-            frame = seq.frame(i)
-            telemetry = rotation = None
-            if motion is not None and i < len(motion):
-                telemetry, rotation = motion[i]
-                frame = Frame(frame.image, telemetry.timestamp_s, frame.index)
-            t0 = time.perf_counter()
-            result = pipeline.process(frame, telemetry, rotation=rotation)
-            seq_time += time.perf_counter() - t0
-            if result is not None:
-                found[int(result.source_index)] = estimates(result, fallback_dt_s=1.0 / seq.fps_hz)
+        timing: dict[str, float] = {}
+        found = {int(fed.result.source_index): estimates(fed.result, fallback_dt_s=1.0 / seq.fps_hz)
+                 for fed in feed_sequence(pipeline, seq, max_frames=max_frames, timing=timing)}
+        seq_time = timing.get("seconds", 0.0)
         cases: list[tuple[bool, float, float, bool]] = []
         for i in range(n - 1):  # the last frame has no successor: never scored
             record = truth.get(i)
