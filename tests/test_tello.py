@@ -561,12 +561,12 @@ def test_djitellopy_bgr_option_and_conformance() -> None:
 
 
 def test_last_sps_offset() -> None:
-    from flowavoid.vehicles.tello import _annexb_last_sps
+    from flowavoid.vehicles.tello import annexb_last_sps
 
     stream = b"\x00\x00\x00\x01\x67AAA\x00\x00\x01\x68BB\x00\x00\x00\x01\x65CCC\x00\x00\x00\x01\x67DD\x00\x00\x01\x41E"
-    assert _annexb_last_sps(stream) == stream.rindex(b"\x00\x00\x00\x01\x67")
-    assert _annexb_last_sps(b"\x00\x00\x01\x41\x00\x00\x01\x65") == -1
-    assert _annexb_last_sps(b"\x00\x00\x01") == -1
+    assert annexb_last_sps(stream) == stream.rindex(b"\x00\x00\x00\x01\x67")
+    assert annexb_last_sps(b"\x00\x00\x01\x41\x00\x00\x01\x65") == -1
+    assert annexb_last_sps(b"\x00\x00\x01") == -1
 
 
 def test_decoder_skips_a_backlog_to_the_newest_key_frame() -> None:
