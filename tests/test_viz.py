@@ -328,7 +328,7 @@ def test_detections_labels_and_errors():
     image = _grey()
     with_scores = draw_detections(image, _detections(with_masks=False), mask_alpha=0.0)
     without = draw_detections(image, _detections(with_masks=False), mask_alpha=0.0, show_scores=False)
-    assert not np.array_equal(with_scores[:18], without[:18])  # the label sits above the box
+    assert not np.array_equal(with_scores, without)  # one label block beside each box
     assert np.array_equal(draw_detections(image, Detections.empty()), image)
     wrong = Detections(np.array([[1, 1, 5, 5]], np.float32), np.array([1.0], np.float32), np.zeros((1, 10, 10), bool))
     with pytest.raises(ShapeError, match="masks"):

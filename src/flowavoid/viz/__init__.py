@@ -9,6 +9,10 @@ float32 x-then-y in pixels per frame (or a :class:`~flowavoid.types.FlowField`).
 * Overlays: :func:`draw_flow_arrows`, :func:`draw_sparse`, :func:`draw_detections`,
   :func:`draw_tracks`, :func:`draw_threats`, :func:`draw_foe`, :func:`draw_residual`,
   :func:`draw_mask_overlay`, :func:`draw_roi_steering`, :func:`draw_command`, :func:`put_text`.
+* Labels: one block per box, never overlapping (:func:`layout_labels`); one number format
+  for video, HUD and ground station (:func:`format_ttc`, :func:`format_bearing`).  The
+  ``*_inplace`` drawing functions of :mod:`flowavoid.viz.draw` and :mod:`flowavoid.viz.hud` are
+  public, for callers that copy once and draw several layers.
 * Layout: :func:`tile_grid`.  Plots (matplotlib, imported on use): :mod:`flowavoid.viz.plots`.
 * :class:`Annotator`: layers chosen once, then ``annotate(image, result)`` per frame.
 """
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 from flowavoid.viz._common import put_text
 from flowavoid.viz.annotate import DEFAULT_LAYERS, LAYERS, Annotator
+from flowavoid.viz.labels import Label, PlacedLabel, format_bearing, label_font_scale, layout_labels
 from flowavoid.viz.draw import (
     KIND_COLORS,
     MOVING_COLOR,
@@ -72,6 +77,11 @@ __all__ = [
     "pareto_front",
     "color_for_id",
     "format_ttc",
+    "format_bearing",
+    "label_font_scale",
+    "layout_labels",
+    "Label",
+    "PlacedLabel",
     "MOVING_COLOR",
     "STATIC_COLOR",
     "KIND_COLORS",

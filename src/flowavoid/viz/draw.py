@@ -1,8 +1,11 @@
 """Drawing the pipeline's typed values onto images.
 
-Every public ``draw_*`` function returns a **new** image and leaves its inputs untouched.  Each
-has a private ``_*_inplace`` twin that draws into a canvas the caller owns; the
-:class:`~flowavoid.viz.annotate.Annotator` copies the frame once and uses those.
+Every ``draw_*`` function returns a **new** image and leaves its inputs untouched.  Each has a
+public ``*_inplace`` twin that draws into a canvas the caller owns (its name says so) and takes
+already validated values; the :class:`~flowavoid.viz.annotate.Annotator` copies the frame once
+and uses those.  Text beside boxes goes through :mod:`flowavoid.viz.labels` (one block per box,
+never overlapping); the ``*_labels`` functions give the blocks, so a caller drawing several
+layers can lay them out together.
 
 Coordinates are image pixels (x right, y down), the same as the typed values carry; nothing
 here loops over pixels in Python (loops run over points, boxes and tracks only).
@@ -26,12 +29,20 @@ from flowavoid.viz._common import (
     as_color,
     as_flow,
     as_image,
-    auto_font_scale,
     positive_number,
     put_text_inplace,
     text_size,
 )
 from flowavoid.viz.flowcolor import flow_to_color
+from flowavoid.viz.labels import (
+    Label,
+    Rect,
+    draw_labels_inplace,
+    format_bearing,
+    format_ttc,
+    label_font_scale,
+    layout_labels,
+)
 
 __all__ = [
     "MOVING_COLOR",
@@ -47,6 +58,20 @@ __all__ = [
     "draw_foe",
     "draw_residual",
     "draw_mask_overlay",
+    "INVALID_COLOR",
+    "check_tracks",
+    "foe_of",
+    "foe_rect",
+    "flow_arrows_inplace",
+    "sparse_inplace",
+    "mask_overlay_inplace",
+    "detections_inplace",
+    "detection_labels",
+    "tracks_inplace",
+    "track_labels",
+    "threats_inplace",
+    "threat_labels",
+    "foe_inplace",
 ]
 
 #: The study's colours for tracked corners (BGR): moving corners red, static ones yellow.
@@ -56,7 +81,9 @@ STATIC_COLOR: Color = (0, 255, 255)
 KIND_COLORS: dict[str, Color] = {"moving": (0, 140, 255), "looming": (255, 0, 255)}
 _OTHER_KIND_COLOR: Color = (200, 200, 200)
 _FOE_COLOR: Color = (255, 255, 0)
-_INVALID_COLOR: Color = (160, 160, 160)
+#: Colour of estimates that cannot be trusted (an invalid FOE, a threat outside the corridor).
+INVALID_COLOR: Color = (160, 160, 160)
+_THREAT_COLOR: Color = (0, 0, 255)
 #: Sub-pixel bits for cv2 line drawing (coordinates are multiplied by 2**4).
 _SHIFT_BITS = 4
 _SHIFT_SCALE = float(1 << _SHIFT_BITS)
@@ -73,20 +100,6 @@ def _int_point(x: float, y: float) -> tuple[int, int]:
     return (int(round(x)), int(round(y)))
 
 
-def _label_above_box(canvas: np.ndarray, text: str, x0: float, y0: float, color: Color, scale: float) -> None:
-    """Put ``text`` just above a box, or just inside its top edge when the box touches the top."""
-    th = text_size(text, scale)[1]
-    y = y0 - 4 if y0 - 4 - th >= 0 else y0 + th + 4
-    put_text_inplace(canvas, text, (max(0.0, x0), y), color=color, scale=scale)
-
-
-def _label_below_box(canvas: np.ndarray, text: str, x0: float, y1: float, color: Color, scale: float) -> None:
-    """Put ``text`` just below a box, or just inside its bottom edge when the box touches the bottom."""
-    th, base = text_size(text, scale)[1:]
-    y = y1 + th + 4 if y1 + th + base + 4 < canvas.shape[0] else y1 - base - 4
-    put_text_inplace(canvas, text, (max(0.0, x0), y), color=color, scale=scale)
-
-
 # --------------------------------------------------------------------------------------------
 # Colours
 # --------------------------------------------------------------------------------------------
@@ -101,13 +114,6 @@ def color_for_id(track_id: int) -> Color:
     hue = (int(track_id) * _GOLDEN_RATIO_CONJUGATE) % 1.0
     r, g, b = colorsys.hsv_to_rgb(hue, 0.85, 1.0)
     return (int(round(b * 255)), int(round(g * 255)), int(round(r * 255)))
-
-
-def format_ttc(ttc_s: float) -> str:
-    """``"TTC 1.8 s"``, or ``"TTC -"`` when not approaching (inf, NaN or not positive)."""
-    if ttc_s is None or not math.isfinite(ttc_s) or ttc_s <= 0:
-        return "TTC -"
-    return f"TTC {ttc_s:.1f} s"
 
 
 # --------------------------------------------------------------------------------------------
@@ -130,7 +136,7 @@ def _arrow_segments(start: np.ndarray, end: np.ndarray, tip_fraction: float) -> 
     return np.concatenate([shafts, heads_l, heads_r], axis=0)
 
 
-def _flow_arrows_inplace(canvas: np.ndarray, flow: np.ndarray, *, step_px: int, scale: float, color: Color,
+def flow_arrows_inplace(canvas: np.ndarray, flow: np.ndarray, *, step_px: int, scale: float, color: Color,
                          min_magnitude: float, thickness: int, tip_fraction: float) -> np.ndarray:
     h, w = canvas.shape[:2]
     fh, fw = flow.shape[:2]
@@ -188,14 +194,14 @@ def draw_flow_arrows(image: Any, flow: Any, *, step_px: int = 16, scale: float =
     arr = as_flow(flow)
     if isinstance(step_px, bool) or not isinstance(step_px, (int, np.integer)) or step_px < 2:
         raise ConfigError(f"step_px: expected an integer >= 2, got {step_px!r}", key="step_px")
-    return _flow_arrows_inplace(
+    return flow_arrows_inplace(
         canvas, arr, step_px=int(step_px), scale=positive_number(scale, "scale"), color=as_color(color),
         min_magnitude=positive_number(min_magnitude, "min_magnitude", allow_zero=True),
         thickness=max(1, int(thickness)), tip_fraction=positive_number(tip_fraction, "tip_fraction"),
     )
 
 
-def _sparse_inplace(canvas: np.ndarray, sparse: SparseFlow, *, moving_threshold_px: float, moving_color: Color,
+def sparse_inplace(canvas: np.ndarray, sparse: SparseFlow, *, moving_threshold_px: float, moving_color: Color,
                     static_color: Color, radius_px: int, thickness: int, only_valid: bool) -> np.ndarray:
     pts = sparse.points
     nxt = sparse.next_points
@@ -251,7 +257,7 @@ def draw_sparse(image: Any, sparse: SparseFlow, *, moving_threshold_px: float = 
     canvas = as_canvas(image)
     if not isinstance(sparse, SparseFlow):
         raise ShapeError(f"sparse: expected a SparseFlow, got {type(sparse).__name__}")
-    return _sparse_inplace(
+    return sparse_inplace(
         canvas, sparse, moving_threshold_px=positive_number(moving_threshold_px, "moving_threshold_px", allow_zero=True),
         moving_color=as_color(moving_color, "moving_color"), static_color=as_color(static_color, "static_color"),
         radius_px=max(0, int(radius_px)), thickness=max(1, int(thickness)), only_valid=bool(only_valid),
@@ -292,7 +298,7 @@ def _tint_inplace(canvas: np.ndarray, covered_u8: np.ndarray, layer: np.ndarray,
     return canvas
 
 
-def _mask_overlay_inplace(canvas: np.ndarray, mask: np.ndarray, color: Color, alpha: float,
+def mask_overlay_inplace(canvas: np.ndarray, mask: np.ndarray, color: Color, alpha: float,
                           contour_thickness: int) -> np.ndarray:
     layer = np.empty_like(canvas)
     layer[:] = color
@@ -330,7 +336,7 @@ def draw_mask_overlay(image: Any, mask: np.ndarray, color: Sequence[int] = (0, 0
     """
     canvas = as_canvas(image)
     m = _as_mask(mask, canvas.shape[:2])
-    return _mask_overlay_inplace(canvas, m, as_color(color), _alpha(alpha), max(0, int(contour_thickness)))
+    return mask_overlay_inplace(canvas, m, as_color(color), _alpha(alpha), max(0, int(contour_thickness)))
 
 
 def draw_residual(residual: Any, *, max_magnitude: float | None = None, image: Any = None, alpha: float = 0.6,
@@ -376,8 +382,18 @@ def _kind_color(kind: str, palette: Mapping[str, Color]) -> Color:
     return palette.get(kind, _OTHER_KIND_COLOR)
 
 
-def _detections_inplace(canvas: np.ndarray, detections: Detections, *, show_scores: bool, mask_alpha: float,
-                        thickness: int, palette: Mapping[str, Color]) -> np.ndarray:
+def detection_labels(detections: Detections, palette: Mapping[str, Color] = KIND_COLORS, *,
+                     skip: Iterable[int] = ()) -> list[Label]:
+    """One ``"<kind> <score>"`` block per detection (except the indices in ``skip``)."""
+    skipped = set(skip)
+    return [Label((f"{kind} {float(score):.2f}",), _kind_color(kind, palette), tuple(float(v) for v in box))
+            for i, (box, score, kind) in enumerate(zip(detections.xyxy, detections.scores, detections.kinds))
+            if i not in skipped]
+
+
+def detections_inplace(canvas: np.ndarray, detections: Detections, *, show_scores: bool, mask_alpha: float,
+                       thickness: int, palette: Mapping[str, Color], draw_labels: bool = True) -> np.ndarray:
+    """Masks and boxes into ``canvas`` (modified); labels too unless ``draw_labels`` is False."""
     n = len(detections)
     if n == 0:
         return canvas
@@ -400,11 +416,10 @@ def _detections_inplace(canvas: np.ndarray, detections: Detections, *, show_scor
             cv2.copyTo(solid, mask_u8, layer)
             cv2.bitwise_or(covered, mask_u8, covered)
         _tint_inplace(canvas, covered, layer, mask_alpha)
-    scale = auto_font_scale(h)
-    for (x0, y0, x1, y1), score, kind, color in zip(detections.xyxy, detections.scores, detections.kinds, colors):
+    for (x0, y0, x1, y1), color in zip(detections.xyxy, colors):
         cv2.rectangle(canvas, _int_point(x0, y0), _int_point(x1, y1), color, thickness, cv2.LINE_8)
-        if show_scores:
-            _label_above_box(canvas, f"{kind} {float(score):.2f}", float(x0), float(y0), color, scale)
+    if show_scores and draw_labels:
+        draw_labels_inplace(canvas, layout_labels(detection_labels(detections, palette), (w, h)))
     return canvas
 
 
@@ -446,11 +461,11 @@ def draw_detections(image: Any, detections: Detections, *, show_scores: bool = T
     canvas = as_canvas(image)
     if not isinstance(detections, Detections):
         raise ShapeError(f"detections: expected Detections, got {type(detections).__name__}")
-    return _detections_inplace(canvas, detections, show_scores=bool(show_scores), mask_alpha=_alpha(mask_alpha, "mask_alpha"),
+    return detections_inplace(canvas, detections, show_scores=bool(show_scores), mask_alpha=_alpha(mask_alpha, "mask_alpha"),
                                thickness=max(1, int(thickness)), palette=_palette(kind_colors))
 
 
-def _check_tracks(tracks: Any) -> list[Track]:
+def check_tracks(tracks: Any) -> list[Track]:
     if tracks is None:
         return []
     if isinstance(tracks, Track):
@@ -462,9 +477,39 @@ def _check_tracks(tracks: Any) -> list[Track]:
     return items
 
 
-def _tracks_inplace(canvas: np.ndarray, tracks: Iterable[Track], *, show_trails: bool, show_ttc: bool,
-                    thickness: int) -> np.ndarray:
-    scale = auto_font_scale(canvas.shape[0])
+def _finite_box(box: Any) -> tuple[float, float, float, float] | None:
+    arr = np.asarray(box, np.float64).reshape(-1)
+    if arr.size != 4 or not np.isfinite(arr).all():
+        return None
+    return (float(arr[0]), float(arr[1]), float(arr[2]), float(arr[3]))
+
+
+def track_labels(tracks: Iterable[Track], threats: Iterable[Threat] = (), *, show_ttc: bool = True) -> list[Label]:
+    """One block per track: ``"#3 moving"`` then ``"+14 deg TTC 1.8 s"``.
+
+    The bearing comes from the track's :class:`Threat` (matched by ``track_id``) when there is
+    one; the TTC is the threat's when there is one, else the track's own.
+    """
+    by_id = {t.track_id: t for t in threats if t.track_id >= 0}
+    out = []
+    for track in tracks:
+        box = _finite_box(track.box)
+        if box is None:
+            continue
+        threat = by_id.get(track.track_id)
+        lines = [f"#{track.track_id} {track.kind}" if track.kind else f"#{track.track_id}"]
+        if threat is not None:
+            lines.append(f"{format_bearing(threat.bearing_deg)} {format_ttc(threat.ttc_s)}")
+        elif show_ttc:
+            lines.append(format_ttc(track.ttc_s))
+        out.append(Label(tuple(lines), color_for_id(track.track_id), box))
+    return out
+
+
+def tracks_inplace(canvas: np.ndarray, tracks: Iterable[Track], *, show_trails: bool, show_ttc: bool,
+                   thickness: int, draw_labels: bool = True) -> np.ndarray:
+    """Trails and boxes into ``canvas`` (modified); labels too unless ``draw_labels`` is False."""
+    tracks = list(tracks)
     for track in tracks:
         color = color_for_id(track.track_id)
         if show_trails and len(track.trail) >= 2:
@@ -472,17 +517,16 @@ def _tracks_inplace(canvas: np.ndarray, tracks: Iterable[Track], *, show_trails:
             trail = trail[np.isfinite(trail).all(axis=1)]
             if len(trail) >= 2:
                 cv2.polylines(canvas, [_fixed(trail)], False, color, max(1, thickness - 1), cv2.LINE_AA, _SHIFT_BITS)
-        box = np.asarray(track.box, np.float64).reshape(-1)
-        if box.size != 4 or not np.isfinite(box).all():
+        box = _finite_box(track.box)
+        if box is None:
             continue
-        x0, y0, x1, y1 = (float(v) for v in box)
+        x0, y0, x1, y1 = box
         # tentative tracks are drawn thin, confirmed ones at full thickness
         cv2.rectangle(canvas, _int_point(x0, y0), _int_point(x1, y1), color,
                       thickness if track.confirmed else 1, cv2.LINE_8)
-        label = f"#{track.track_id}"
-        if show_ttc:
-            label += f" {format_ttc(track.ttc_s)}"
-        _label_below_box(canvas, label, x0, y1, color, scale)
+    if draw_labels:
+        h, w = canvas.shape[:2]
+        draw_labels_inplace(canvas, layout_labels(track_labels(tracks, show_ttc=show_ttc), (w, h)))
     return canvas
 
 
@@ -491,9 +535,10 @@ def draw_tracks(image: Any, tracks: Sequence[Track] | Track, *, show_trails: boo
     """A copy of ``image`` with tracks: box, ``#id``, time to contact and trail.
 
     Each track keeps one colour for its whole life (:func:`color_for_id`).  Confirmed tracks
-    are drawn at ``thickness``, tentative ones thin.  The label, below the box (detection labels
-    go above, so both stay readable when drawn together), reads ``"#3 TTC 1.8 s"``, or
-    ``"#3 TTC -"`` when the track is not approaching.
+    are drawn at ``thickness``, tentative ones thin.  Each box gets one label block (placed by
+    :func:`~flowavoid.viz.labels.layout_labels`: beside the box, inside the frame, never over
+    another block): ``"#3 moving"`` over ``"TTC 1.8 s"``, or ``"TTC -"`` when the track is
+    not approaching.
 
     Parameters
     ----------
@@ -513,26 +558,51 @@ def draw_tracks(image: Any, tracks: Sequence[Track] | Track, *, show_trails: boo
     ``(H, W, 3)`` uint8 BGR.
     """
     canvas = as_canvas(image)
-    return _tracks_inplace(canvas, _check_tracks(tracks), show_trails=bool(show_trails), show_ttc=bool(show_ttc),
+    return tracks_inplace(canvas, check_tracks(tracks), show_trails=bool(show_trails), show_ttc=bool(show_ttc),
                            thickness=max(1, int(thickness)))
 
 
-def _threats_inplace(canvas: np.ndarray, threats: Iterable[Threat], *, thickness: int) -> np.ndarray:
-    scale = auto_font_scale(canvas.shape[0])
+def _threat_box(threat: Threat) -> tuple[float, float, float, float] | None:
+    box = threat.box
+    if not all(math.isfinite(v) for v in box) or (box[2] <= box[0] and box[3] <= box[1]):
+        return None  # the baseline's raw-flow threat has no box
+    return (float(box[0]), float(box[1]), float(box[2]), float(box[3]))
+
+
+def _threat_color(threat: Threat) -> Color:
+    return _THREAT_COLOR if threat.in_corridor else INVALID_COLOR
+
+
+def threat_labels(threats: Iterable[Threat], *, skip_track_ids: Iterable[int] = ()) -> list[Label]:
+    """One ``"+14 deg TTC 1.8 s"`` block per boxed threat (except those of ``skip_track_ids``)."""
+    skipped = set(skip_track_ids)
+    out = []
     for threat in threats:
-        box = threat.box
-        if not all(math.isfinite(v) for v in box) or (box[2] <= box[0] and box[3] <= box[1]):
+        box = _threat_box(threat)
+        if box is None or (threat.track_id >= 0 and threat.track_id in skipped):
             continue
-        color = (0, 0, 255) if threat.in_corridor else _INVALID_COLOR
-        cv2.rectangle(canvas, _int_point(box[0], box[1]), _int_point(box[2], box[3]), color, thickness, cv2.LINE_8)
-        text = f"{threat.bearing_deg:+.0f}deg {format_ttc(threat.ttc_s)}"
-        th = text_size(text, scale)[1]
-        put_text_inplace(canvas, text, (box[0], min(box[3] + th + 4, canvas.shape[0] - 2)), color=color, scale=scale)
+        out.append(Label((f"{format_bearing(threat.bearing_deg)} {format_ttc(threat.ttc_s)}",),
+                         _threat_color(threat), box))
+    return out
+
+
+def threats_inplace(canvas: np.ndarray, threats: Iterable[Threat], *, thickness: int,
+                    draw_labels: bool = True) -> np.ndarray:
+    """Threat boxes into ``canvas`` (modified); labels too unless ``draw_labels`` is False."""
+    threats = list(threats)
+    for threat in threats:
+        box = _threat_box(threat)
+        if box is not None:
+            cv2.rectangle(canvas, _int_point(box[0], box[1]), _int_point(box[2], box[3]), _threat_color(threat),
+                          thickness, cv2.LINE_8)
+    if draw_labels:
+        h, w = canvas.shape[:2]
+        draw_labels_inplace(canvas, layout_labels(threat_labels(threats), (w, h)))
     return canvas
 
 
 def draw_threats(image: Any, threats: Sequence[Threat], *, thickness: int = 1) -> np.ndarray:
-    """A copy of ``image`` with each threat's box and ``"<bearing>deg TTC <t> s"`` below it.
+    """A copy of ``image`` with each threat's box and one ``"+14 deg TTC 1.8 s"`` label block.
 
     Threats in the flight corridor are red, the others grey.  Threats without a box (all
     zeros, e.g. the baseline's raw-flow threat) are skipped.
@@ -555,7 +625,7 @@ def draw_threats(image: Any, threats: Sequence[Threat], *, thickness: int = 1) -
     for t in items:
         if not isinstance(t, Threat):
             raise ShapeError(f"threats: expected a sequence of Threat, got an element of type {type(t).__name__}")
-    return _threats_inplace(canvas, items, thickness=max(1, int(thickness)))
+    return threats_inplace(canvas, items, thickness=max(1, int(thickness)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -563,7 +633,7 @@ def draw_threats(image: Any, threats: Sequence[Threat], *, thickness: int = 1) -
 # --------------------------------------------------------------------------------------------
 
 
-def _foe_of(ego: Any) -> tuple[tuple[float, float] | None, bool]:
+def foe_of(ego: Any) -> tuple[tuple[float, float] | None, bool]:
     """``(foe or None, valid)`` from an EgoMotion, an ``(x, y)`` pair or None."""
     if ego is None:
         return None, False
@@ -582,19 +652,15 @@ def _foe_of(ego: Any) -> tuple[tuple[float, float] | None, bool]:
     return (x, y), valid
 
 
-def _foe_inplace(canvas: np.ndarray, foe: tuple[float, float], *, color: Color, radius_px: int,
-                 thickness: int) -> np.ndarray:
-    h, w = canvas.shape[:2]
+def _foe_layout(foe: tuple[float, float], w: int, h: int, r: int) -> dict[str, Any]:
+    """Where the FOE marker goes: inside (a circled cross) or an arrow at the border, and its text."""
     x, y = foe
-    r = radius_px
-    scale = auto_font_scale(h)
+    scale = label_font_scale(w, h)
+    tw, th, base = text_size("FOE", scale)
     if -r <= x <= w - 1 + r and -r <= y <= h - 1 + r:
-        c = _int_point(x, y)
-        cv2.circle(canvas, c, r, color, thickness, cv2.LINE_AA)
-        cv2.line(canvas, (c[0] - r, c[1]), (c[0] + r, c[1]), color, thickness, cv2.LINE_AA)
-        cv2.line(canvas, (c[0], c[1] - r), (c[0], c[1] + r), color, thickness, cv2.LINE_AA)
-        put_text_inplace(canvas, "FOE", (x + r + 3, y - r), color=color, scale=scale)
-        return canvas
+        text_org = (x + r + 3, y - r)
+        return {"inside": True, "centre": _int_point(x, y), "text_org": text_org, "scale": scale,
+                "rect": (int(x - r), int(min(y - r, text_org[1] - th)), int(x + r + 3 + tw), int(y + r + 1))}
     # outside: an arrow at the border, on the line from the image centre towards the FOE
     cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
     dx, dy = x - cx, y - cy
@@ -605,11 +671,34 @@ def _foe_inplace(canvas: np.ndarray, foe: tuple[float, float], *, color: Color, 
     norm = math.hypot(dx, dy)
     length = min(2.5 * r, t * norm, 0.3 * min(w, h))
     tail = (tip[0] - dx / norm * length, tip[1] - dy / norm * length)
-    cv2.arrowedLine(canvas, _int_point(*tail), _int_point(*tip), color, thickness + 1, cv2.LINE_AA, 0, 0.4)
-    tw, th, _ = text_size("FOE", scale)
     lx = min(max(tail[0] - tw / 2.0, 0.0), w - tw - 1.0)
     ly = min(max(tail[1] - dy / norm * (th + 4) + th / 2.0, th + 1.0), h - 2.0)
-    put_text_inplace(canvas, "FOE", (lx, ly), color=color, scale=scale)
+    xs, ys = (tail[0], tip[0], lx, lx + tw), (tail[1], tip[1], ly - th, ly + base)
+    return {"inside": False, "tail": _int_point(*tail), "tip": _int_point(*tip), "text_org": (lx, ly),
+            "scale": scale, "rect": (int(min(xs)) - 2, int(min(ys)) - 2, int(max(xs)) + 3, int(max(ys)) + 3)}
+
+
+def foe_rect(foe: tuple[float, float], frame_size: tuple[int, int], *, radius_px: int = 12) -> Rect:
+    """The rectangle the FOE marker and its text cover (labels keep clear of it), clipped to the frame."""
+    w, h = int(frame_size[0]), int(frame_size[1])
+    x0, y0, x1, y1 = _foe_layout(foe, w, h, radius_px)["rect"]
+    return (max(0, x0), max(0, y0), min(w, x1), min(h, y1))
+
+
+def foe_inplace(canvas: np.ndarray, foe: tuple[float, float], *, color: Color, radius_px: int,
+                thickness: int) -> np.ndarray:
+    """The FOE marker into ``canvas`` (modified); see :func:`draw_foe`."""
+    h, w = canvas.shape[:2]
+    r = radius_px
+    g = _foe_layout(foe, w, h, r)
+    if g["inside"]:
+        c = g["centre"]
+        cv2.circle(canvas, c, r, color, thickness, cv2.LINE_AA)
+        cv2.line(canvas, (c[0] - r, c[1]), (c[0] + r, c[1]), color, thickness, cv2.LINE_AA)
+        cv2.line(canvas, (c[0], c[1] - r), (c[0], c[1] + r), color, thickness, cv2.LINE_AA)
+    else:
+        cv2.arrowedLine(canvas, g["tail"], g["tip"], color, thickness + 1, cv2.LINE_AA, 0, 0.4)
+    put_text_inplace(canvas, "FOE", g["text_org"], color=color, scale=g["scale"])
     return canvas
 
 
@@ -640,9 +729,9 @@ def draw_foe(image: Any, ego: EgoMotion | tuple[float, float] | None, *, color: 
     ``(H, W, 3)`` uint8 BGR.
     """
     canvas = as_canvas(image)
-    foe, valid = _foe_of(ego)
+    foe, valid = foe_of(ego)
     if foe is None:
         return canvas
-    return _foe_inplace(canvas, foe, color=as_color(color) if valid else _INVALID_COLOR,
+    return foe_inplace(canvas, foe, color=as_color(color) if valid else INVALID_COLOR,
                         radius_px=max(2, int(radius_px)), thickness=max(1, int(thickness)))
 

@@ -267,11 +267,14 @@ def flow_to_color(flow: Any, *, max_magnitude: float | None = None, valid: np.nd
 
 
 def color_wheel_legend(size_px: int = 96, *, background: Any = (40, 40, 40),
-                       ring_color: Any = (255, 255, 255), axes_color: Any = (128, 128, 128)) -> np.ndarray:
-    """A legend for :func:`flow_to_color`: a disc coloured by the wheel, with a ring and axes.
+                       ring_color: Any = (255, 255, 255), axes_color: Any = (128, 128, 128),
+                       coding: str = "middlebury") -> np.ndarray:
+    """A legend for a flow colouring: a disc coloured by it, with a ring and axes.
 
-    The centre is zero flow (white); the rim is flow of the normalising magnitude pointing from
-    the centre towards that pixel (image coordinates: right, down, left, up).
+    The centre is zero flow (white for ``"middlebury"``, black for ``"hsv"``); the rim is flow
+    of the normalising magnitude pointing from the centre towards that pixel (image
+    coordinates: right, down, left, up).  ``coding`` is ``"middlebury"`` (:func:`flow_to_color`)
+    or ``"hsv"`` (:func:`flow_to_hsv`, the study's colouring).
 
     Parameters
     ----------
@@ -294,7 +297,12 @@ def color_wheel_legend(size_px: int = 96, *, background: Any = (40, 40, 40),
     flow = np.empty((size, size, 2), np.float32)
     flow[..., 0] = coords[None, :]
     flow[..., 1] = coords[:, None]
-    legend = flow_to_color(flow, max_magnitude=radius)
+    if coding == "middlebury":
+        legend = flow_to_color(flow, max_magnitude=radius)
+    elif coding == "hsv":
+        legend = flow_to_hsv(flow, max_magnitude=radius)
+    else:
+        raise ConfigError(f"coding: expected 'middlebury' or 'hsv', got {coding!r}", key="coding")
     outside = np.hypot(flow[..., 0], flow[..., 1]) > radius
     legend[outside] = bg
     c = int(round(centre))

@@ -1,7 +1,8 @@
 """Heads-up display: the study's ROI steering overlay and a compact command panel.
 
-Both functions return a new image; the private ``_*_inplace`` twins draw into a canvas the
-caller owns (used by :class:`~flowavoid.viz.annotate.Annotator`).
+Both functions return a new image; the public ``*_inplace`` twins draw into a canvas the
+caller owns (used by :class:`~flowavoid.viz.annotate.Annotator`), and :func:`command_panel_rect`
+says where the command panel goes, so labels can keep clear of it.
 """
 
 from __future__ import annotations
@@ -15,9 +16,11 @@ import numpy as np
 
 from flowavoid.errors import ConfigError, ShapeError
 from flowavoid.types import Command, CommandLabel
-from flowavoid.viz._common import Color, as_box, as_canvas, as_color, auto_font_scale, put_text_inplace, text_size
+from flowavoid.viz._common import Color, as_box, as_canvas, as_color, put_text_inplace, text_size
+from flowavoid.viz.labels import label_font_scale
 
-__all__ = ["draw_roi_steering", "draw_command", "LABEL_COLORS"]
+__all__ = ["draw_roi_steering", "draw_command", "LABEL_COLORS", "label_text", "roi_steering_inplace",
+           "command_inplace", "command_panel_rect"]
 
 #: Colour of each command label in the HUD (BGR): go green, turn / climb yellow, stop red.
 LABEL_COLORS: dict[str, Color] = {
@@ -32,7 +35,8 @@ _PANEL_ALPHA = 0.55
 _CORNERS = ("tl", "tr", "bl", "br")
 
 
-def _label_text(label: Any) -> str:
+def label_text(label: Any) -> str:
+    """A command label (a :class:`CommandLabel`, a string or None) as display text."""
     if label is None:
         return ""
     if isinstance(label, CommandLabel):
@@ -54,7 +58,7 @@ def _fmt(v: float | None) -> str:
     return f"{v:.0f}" if abs(v) >= 100 else f"{v:.1f}"
 
 
-def _roi_steering_inplace(canvas: np.ndarray, roi: tuple[float, float, float, float], left: float | None,
+def roi_steering_inplace(canvas: np.ndarray, roi: tuple[float, float, float, float], left: float | None,
                           right: float | None, label: str, *, color: Color, thickness: int) -> np.ndarray:
     h, w = canvas.shape[:2]
     x0, y0, x1, y1 = roi
@@ -64,7 +68,7 @@ def _roi_steering_inplace(canvas: np.ndarray, roi: tuple[float, float, float, fl
     xm = int(round((x0 + x1) / 2.0))
     cv2.rectangle(canvas, p0, p1, color, thickness, cv2.LINE_8)
     cv2.line(canvas, (xm, p0[1]), (xm, p1[1]), color, thickness, cv2.LINE_8)
-    scale = auto_font_scale(h)
+    scale = label_font_scale(w, h)
     roi_h = max(1.0, y1 - y0)
     half_w = max(1.0, (x1 - x0) / 2.0)
     if left is not None or right is not None:
@@ -141,8 +145,8 @@ def draw_roi_steering(image: Any, roi_xyxy: Any, left_value: float | None = None
     """
     canvas = as_canvas(image)
     roi = as_box(roi_xyxy, "roi_xyxy")
-    return _roi_steering_inplace(canvas, roi, _value(left_value, "left_value"), _value(right_value, "right_value"),
-                                 _label_text(label), color=as_color(color), thickness=max(1, int(thickness)))
+    return roi_steering_inplace(canvas, roi, _value(left_value, "left_value"), _value(right_value, "right_value"),
+                                 label_text(label), color=as_color(color), thickness=max(1, int(thickness)))
 
 
 def _truncate(text: str, max_chars: int) -> str:
@@ -152,32 +156,59 @@ def _truncate(text: str, max_chars: int) -> str:
     return text[: max(0, max_chars - 3)].rstrip() + "..."
 
 
-def _command_lines(command: Command, max_reason_chars: int) -> list[tuple[str, Color, float]]:
+#: Frames shorter than this get the compact HUD (label and the non-zero motions; no reason line).
+COMPACT_HUD_BELOW_PX = 300
+
+
+def _command_lines(command: Command, max_reason_chars: int, compact: bool = False) -> list[tuple[str, Color, float]]:
     label = command.label.value
-    lines: list[tuple[str, Color, float]] = [(label, LABEL_COLORS.get(label, (255, 255, 255)), 1.5)]
+    white = (255, 255, 255)
+    lines: list[tuple[str, Color, float]] = [(label, LABEL_COLORS.get(label, white), 1.3 if compact else 1.5)]
+    if compact:
+        lines.append((f"fwd {command.forward_mps:+.2f} lat {command.lateral_mps:+.2f} m/s", white, 1.0))
+        extra = [f"vert {command.vertical_mps:+.2f}" if command.vertical_mps else "",
+                 f"yaw {command.yaw_rate_dps:+.1f} dps" if command.yaw_rate_dps else ""]
+        if any(extra):
+            lines.append((" ".join(e for e in extra if e), white, 1.0))
+        return lines
     lines.append((f"fwd {command.forward_mps:+.2f} lat {command.lateral_mps:+.2f} "
-                  f"vert {command.vertical_mps:+.2f} m/s", (255, 255, 255), 1.0))
-    lines.append((f"yaw {command.yaw_rate_dps:+.1f} dps", (255, 255, 255), 1.0))
+                  f"vert {command.vertical_mps:+.2f} m/s", white, 1.0))
+    lines.append((f"yaw {command.yaw_rate_dps:+.1f} dps", white, 1.0))
     if command.reason:
         lines.append((_truncate(command.reason, max_reason_chars), (200, 200, 200), 0.9))
     return lines
 
 
-def _command_inplace(canvas: np.ndarray, command: Command, *, corner: str, max_reason_chars: int,
-                     font_scale: float | None) -> np.ndarray:
-    h, w = canvas.shape[:2]
-    base = auto_font_scale(h) if font_scale is None else font_scale
-    lines = _command_lines(command, max_reason_chars)
-    pad = max(4, int(round(8 * base / 0.5)))
+def _panel(w: int, h: int, command: Command, corner: str, max_reason_chars: int,
+           font_scale: float | None) -> tuple[tuple[int, int, int, int], list[tuple[str, Color, float]], list, float, int]:
+    base = label_font_scale(w, h) if font_scale is None else font_scale
+    lines = _command_lines(command, max_reason_chars, compact=h < COMPACT_HUD_BELOW_PX)
+    pad = max(3, int(round(6 * base / 0.5)))
     sizes = [text_size(text, base * rel, 2 if rel > 1 else 1) for text, _, rel in lines]
     panel_w = max(s[0] for s in sizes) + 2 * pad
     panel_h = sum(s[1] + s[2] + pad // 2 for s in sizes) + pad + pad // 2
-    margin = 6
+    margin = max(2, int(round(6 * base / 0.5)))
     px0 = margin if corner[1] == "l" else w - panel_w - margin
     py0 = margin if corner[0] == "t" else h - panel_h - margin
+    return (px0, py0, px0 + panel_w, py0 + panel_h), lines, sizes, base, pad
+
+
+def command_panel_rect(frame_size: tuple[int, int], command: Command, *, corner: str = "tl",
+                       max_reason_chars: int = 48, font_scale: float | None = None) -> tuple[int, int, int, int]:
+    """``(x0, y0, x1, y1)`` the command panel of :func:`draw_command` covers, clipped to the frame."""
+    w, h = int(frame_size[0]), int(frame_size[1])
+    (x0, y0, x1, y1), *_ = _panel(w, h, command, corner, max_reason_chars, font_scale)
+    return (max(0, x0), max(0, y0), min(w, x1), min(h, y1))
+
+
+def command_inplace(canvas: np.ndarray, command: Command, *, corner: str, max_reason_chars: int,
+                    font_scale: float | None) -> np.ndarray:
+    """The command panel into ``canvas`` (modified); see :func:`draw_command`."""
+    h, w = canvas.shape[:2]
+    (px0, py0, px1, py1), lines, sizes, base, pad = _panel(w, h, command, corner, max_reason_chars, font_scale)
     # darken the panel area (clipped to the image) so the text reads on any background
     cx0, cy0 = max(0, px0), max(0, py0)
-    cx1, cy1 = min(w, px0 + panel_w), min(h, py0 + panel_h)
+    cx1, cy1 = min(w, px1), min(h, py1)
     if cx1 > cx0 and cy1 > cy0:
         region = canvas[cy0:cy1, cx0:cx1]
         np.multiply(region, 1.0 - _PANEL_ALPHA, out=region, casting="unsafe")
@@ -195,7 +226,9 @@ def draw_command(image: Any, command: Command | None, *, corner: str = "tl", max
 
     The panel reads, top to bottom: the label (coloured by :data:`LABEL_COLORS`), forward /
     lateral / vertical velocities in m/s, the yaw rate in degrees per second, and the reason
-    (whitespace collapsed, truncated with ``...``).  ``command=None`` returns a plain copy.
+    (whitespace collapsed, truncated with ``...``).  On frames under
+    :data:`COMPACT_HUD_BELOW_PX` rows the panel is compact: the label, forward / lateral speed,
+    and vertical speed and yaw rate only when non-zero.  ``command=None`` returns a plain copy.
 
     Parameters
     ----------
@@ -225,5 +258,5 @@ def draw_command(image: Any, command: Command | None, *, corner: str = "tl", max
         raise ConfigError(f"max_reason_chars: expected an integer >= 4, got {max_reason_chars!r}", key="max_reason_chars")
     if font_scale is not None and (not isinstance(font_scale, (int, float)) or not 0 < font_scale < 10):
         raise ConfigError(f"font_scale: expected a number in (0, 10) or None, got {font_scale!r}", key="font_scale")
-    return _command_inplace(canvas, command, corner=corner, max_reason_chars=int(max_reason_chars),
+    return command_inplace(canvas, command, corner=corner, max_reason_chars=int(max_reason_chars),
                             font_scale=None if font_scale is None else float(font_scale))
