@@ -71,7 +71,7 @@ def test_changing_a_stage_name_drops_the_old_params():
 
 
 def test_cli_set_maps_onto_fields():
-    from flowavoid.cli.app import build_overrides
+    from flowavoid.cli.common import build_overrides
 
     o = build_overrides(flow="farneback", max_width=0, sets=["flow.params.levels=4", "name=mine"])
     assert o == {"flow": {"name": "farneback", "params": {"levels": 4}}, "preprocess": {"max_width": None}, "name": "mine"}

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from flowavoid.config import PreprocessConfig
 from flowavoid.errors import ConfigError
@@ -42,7 +43,11 @@ def compare_backends(source: str, names: list[str], out: str | Path, *, max_fram
             raise ConfigError(f"--flows: {name!r} is a {backend.kind} backend; compare renders dense flow only")
         backends.append(backend)
     colorize = flow_to_hsv if colors == "hsv" else flow_to_color
-    prep = Preprocessor(PreprocessConfig(max_width=max_width))
+    try:
+        prep = Preprocessor(PreprocessConfig(max_width=max_width))
+    except ValidationError as exc:
+        raise ConfigError(f"--max-width: {exc.errors()[0]['msg']} (got {max_width!r}); 0 = native width",
+                          key="max_width") from None
     times: dict[str, list[float]] = {n: [] for n in names}
     n_frames = 0
     with open_source(source) as src, VideoWriter(out, fps=src.fps or 30.0) as writer:

@@ -26,6 +26,7 @@ and bad values raise :class:`~flowavoid.errors.ConfigError` naming the dotted ke
 from __future__ import annotations
 
 import copy
+import stat
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -152,18 +153,56 @@ def merge_config(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[s
     return out
 
 
+#: Largest config file read: a pipeline config is a few hundred bytes.
+MAX_CONFIG_BYTES = 1_000_000
+
+
 def _read_toml(path: str | Path) -> dict[str, Any]:
-    p = Path(path)
+    """The TOML document at ``path``; one :class:`ConfigError` line for anything else.
+
+    Only regular files are opened (a FIFO or a device would block the read for good), at most
+    :data:`MAX_CONFIG_BYTES`; the text must be UTF-8 and nest at most a few levels.
+    """
+    p = Path(path).expanduser()
     try:
-        text = p.read_text(encoding="utf-8")
+        st = p.stat()
     except FileNotFoundError:
         raise ConfigError(f"{p}: config file not found") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read config file ({exc.strerror or exc})") from None
+    if not stat.S_ISREG(st.st_mode):
+        what = "a folder" if stat.S_ISDIR(st.st_mode) else "a special file (FIFO, device or socket)"
+        raise ConfigError(f"{p}: is {what}; expected a TOML config file")
+    if st.st_size > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{p}: config file of {st.st_size} bytes; expected at most {MAX_CONFIG_BYTES}")
     try:
-        return tomllib.loads(text)
+        with p.open("rb") as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+        text = data.decode("utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read config file ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {exc.start}); expected a TOML config file") from None
+    try:
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{p}: nested too deeply; expected a pipeline config") from None
+    if _depth(doc) > MAX_CONFIG_DEPTH:
+        raise ConfigError(f"{p}: nested {_depth(doc)} levels deep; a pipeline config needs at most {MAX_CONFIG_DEPTH}")
+    return doc
+
+
+#: Deepest nesting of tables and arrays accepted in a config (``flow.params.x = [..]`` is 4).
+MAX_CONFIG_DEPTH = 8
+
+
+def _depth(value: Any, limit: int = 64) -> int:
+    if limit <= 0 or not isinstance(value, (dict, list)):
+        return 0
+    children = value.values() if isinstance(value, dict) else value
+    return 1 + max((_depth(c, limit - 1) for c in children), default=0)
 
 
 def load_config(path: str | Path | None = None, *, preset: str | None = None,

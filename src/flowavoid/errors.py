@@ -16,6 +16,7 @@ __all__ = [
     "SourceError",
     "CorruptFrameError",
     "FormatError",
+    "OutputPathError",
     "MissingDependencyError",
     "VehicleError",
     "VehicleTimeoutError",
@@ -71,6 +72,11 @@ class CorruptFrameError(SourceError):
 
 class FormatError(FlowavoidError, ValueError):
     """A data file is malformed: bad magic number, truncated data, size mismatch."""
+
+
+class OutputPathError(FlowavoidError, ValueError):
+    """An output path would destroy data: it is an input, another output, an existing file
+    (without ``--overwrite``), a symlink or a special file (see :mod:`flowavoid.io.paths`)."""
 
 
 class MissingDependencyError(FlowavoidError, ImportError):

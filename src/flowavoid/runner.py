@@ -144,8 +144,8 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
                         snapshot_written = True
                 if on_result is not None:
                     on_result(result)
-        except Exception as exc:  # noqa: BLE001 - recorded in the summary, then re-raised
-            error = f"{type(exc).__name__}: {exc}"
+        except BaseException as exc:  # Ctrl-C and SIGTERM too: recorded in the summary, then re-raised
+            error = _describe_stop(exc)
             _write_summary(outputs, _summary(source, pipeline, n_read, n_results, n_detections, labels, timings,
                                              started, outputs, error))
             raise
@@ -186,13 +186,21 @@ def _summary(source: FrameSource, pipeline: Pipeline, n_read: int, n_results: in
     }
 
 
+def _describe_stop(exc: BaseException) -> str:
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (Ctrl-C)"
+    if isinstance(exc, SystemExit):
+        return f"stopped (exit status {exc.code})"
+    return f"{type(exc).__name__}: {exc}"
+
+
 def _write_summary(outputs: RunOutputs, summary: dict[str, Any]) -> None:
     if outputs.summary is None:
         return
-    outputs.summary.parent.mkdir(parents=True, exist_ok=True)
-    tmp = outputs.summary.with_suffix(outputs.summary.suffix + ".tmp")
-    tmp.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
-    tmp.replace(outputs.summary)
+    from flowavoid.io.paths import atomic_write_text
+
+    # Through a temporary file in the same folder, never renamed over a symlink or a device.
+    atomic_write_text(outputs.summary, json.dumps(summary, indent=2, default=_json_default) + "\n")
 
 
 def _json_default(value: Any) -> Any:

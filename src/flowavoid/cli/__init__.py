@@ -44,6 +44,7 @@ def _setup_logging(debug: bool) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI with ``argv`` (default ``sys.argv[1:]``); return the exit code."""
     import typer
+    from pydantic import ValidationError
 
     from flowavoid.errors import FlowavoidError
 
@@ -61,12 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("aborted", file=sys.stderr)
         return 130
     except typer.TyperException as exc:  # usage errors: unknown option, bad parameter type
-        show = getattr(exc, "show", None)
-        if callable(show):
-            show()
-        else:
-            print(f"error: {exc}", file=sys.stderr)
-        return int(getattr(exc, "exit_code", 2) or 2)
+        return _usage_error(exc)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
@@ -75,7 +71,33 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"error: {_one_line(exc)}", file=sys.stderr)
         return 2
+    except ValidationError as exc:  # a settings model built from user input outside the config loader
+        if debug:
+            raise
+        from flowavoid.registry import format_validation_error
+
+        print(f"error: {_one_line(format_validation_error('', exc))}", file=sys.stderr)
+        return 2
     return int(result) if isinstance(result, int) else 0
+
+
+def _usage_error(exc: Exception) -> int:
+    """One line for a usage error (``error: ... (see 'flowavoid run --help')``); help for no arguments."""
+    # typer vendors its own click: recognise its usage errors by what they offer, not by class.
+    code = int(getattr(exc, "exit_code", 2) or 2)
+    usage = callable(getattr(exc, "format_message", None)) and hasattr(exc, "ctx")
+    if type(exc).__name__ == "NoArgsIsHelpError" or not usage:
+        show = getattr(exc, "show", None)
+        if callable(show):
+            show()
+        else:
+            print(f"error: {_one_line(exc)}", file=sys.stderr)
+        return code
+    ctx = exc.ctx  # type: ignore[attr-defined]
+    hint = f" (see '{ctx.command_path} --help')" if ctx is not None else ""
+    message = exc.format_message()  # type: ignore[attr-defined]
+    print(f"error: {_one_line(Exception(message))}{hint}", file=sys.stderr)
+    return code
 
 
 def _one_line(exc: BaseException) -> str:

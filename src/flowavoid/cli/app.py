@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Any, Optional
 
@@ -10,6 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from flowavoid.cli.common import build_overrides, check_finite, make_pipeline, terminate_as_exit
 from flowavoid.errors import ConfigError
 
 app = typer.Typer(
@@ -24,54 +24,6 @@ app = typer.Typer(
 console = Console()
 
 
-def _parse_sets(sets: list[str] | None) -> dict[str, Any]:
-    """``--set flow.params.finest_scale=1`` -> nested dict; values are TOML literals (or bare strings)."""
-    out: dict[str, Any] = {}
-    for item in sets or []:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. flow.params.finest_scale=1")
-        key, raw = item.split("=", 1)
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
-        node = out
-        parts = key.strip().split(".")
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-        node[parts[-1]] = value
-    return out
-
-
-def build_overrides(*, flow: str | None = None, detector: str | None = None, egomotion: str | None = None,
-                    tracker: str | None = None, planner: str | None = None, max_width: int | None = None,
-                    sets: list[str] | None = None) -> dict[str, Any]:
-    """Map CLI options onto config fields (one option, one field)."""
-    from flowavoid.config import merge_config
-
-    o: dict[str, Any] = {}
-    if flow:
-        o["flow"] = {"name": flow}
-    if detector:
-        o["detection"] = {"name": detector}
-    if egomotion:
-        o["egomotion"] = {"name": egomotion}
-    if tracker:
-        o["tracking"] = {"name": tracker}
-    if planner:
-        o["planner"] = {"name": planner}
-    if max_width is not None:
-        o["preprocess"] = {"max_width": max_width if max_width > 0 else None}
-    return merge_config(o, _parse_sets(sets))
-
-
-def make_pipeline(config: Path | None, pipeline: str | None, overrides: dict[str, Any]):  # type: ignore[no-untyped-def]
-    from flowavoid.config import load_config
-    from flowavoid.pipeline import Pipeline
-
-    return Pipeline(load_config(config, preset=pipeline, overrides=overrides))
-
-
 _FLOW = typer.Option(None, "--flow", help="flow backend (see `flowavoid backends`)")
 _DETECTOR = typer.Option(None, "--detector", help="detector name")
 _EGO = typer.Option(None, "--egomotion", help="ego-motion estimator name")
@@ -82,6 +34,9 @@ _PIPELINE = typer.Option(None, "--pipeline", help="built-in preset to start from
 _MAXW = typer.Option(None, "--max-width", help="process frames at most this wide (0 = native)")
 _SET = typer.Option(None, "--set", help="any config field, e.g. --set flow.params.finest_scale=1 (repeatable)")
 _VIEW = typer.Option("frame", "--view", help="background of the annotated video: frame, hsv or color")
+_OVERWRITE = typer.Option(False, "--overwrite", help="replace output files that already exist (never symlinks or devices)")
+
+__all__ = ["app", "build_overrides", "make_pipeline"]
 
 
 @app.command()
@@ -103,17 +58,21 @@ def run(
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="stop after N frames"),
     view: str = _VIEW,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+    overwrite: bool = _OVERWRITE,
 ) -> None:
     """Run the pipeline on any source and write an annotated video, events and a summary."""
     from flowavoid.frames.base import open_source
+    from flowavoid.io.paths import check_outputs
     from flowavoid.runner import RunOutputs, run_pipeline
 
     _check_view(view)
+    check_outputs({"--out": out, "--events": events, "--summary": summary, "--plot": plot},
+                  inputs=[source, config], overwrite=overwrite)
     pipe = make_pipeline(config, pipeline, build_overrides(flow=flow, detector=detector, egomotion=egomotion,
                                                            tracker=tracker, planner=planner, max_width=max_width,
                                                            sets=sets))
     outputs = RunOutputs(video=out, events=events, summary=summary, plot=plot, view=view)
-    with open_source(source) as src:
+    with terminate_as_exit(), open_source(source) as src:
         result = run_pipeline(src, pipe, outputs, max_frames=max_frames, progress=not quiet)
     _print_run(result)
 
@@ -132,6 +91,7 @@ def demo(
     from flowavoid.demo import run_demo
 
     _check_view(view)
+    seconds = check_finite(seconds, "--seconds")
     result = run_demo(out, max_time_s=seconds, scenario=scenario, seed=seed, pipeline=pipeline, view=view,
                       progress=not quiet)
     info = result.get("vehicle_info", {})
@@ -156,10 +116,13 @@ def compare(
     max_width: int = typer.Option(320, "--max-width", help="process frames at most this wide (0 = native)"),
     colors: str = typer.Option("hsv", "--colors", help="flow colouring: hsv (the study's) or middlebury"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+    overwrite: bool = _OVERWRITE,
 ) -> None:
     """Render several dense backends side by side with titles in one video."""
     from flowavoid.compare import compare_backends
+    from flowavoid.io.paths import check_outputs
 
+    check_outputs({"--out": out}, inputs=[source], overwrite=overwrite)
     names = [n.strip() for n in flows.split(",") if n.strip()]
     result = compare_backends(source, names, out, max_frames=max_frames, max_width=max_width or None,
                               colors=colors, progress=not quiet)

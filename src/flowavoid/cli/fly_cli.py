@@ -122,7 +122,7 @@ def fly_command(
 ) -> None:
     """Fly a vehicle with the pipeline under the safety supervisor (a dry run unless --arm)."""
     from flowavoid.avoidance.supervisor import SafetySupervisor
-    from flowavoid.cli.app import build_overrides, make_pipeline
+    from flowavoid.cli.common import build_overrides, make_pipeline
     from flowavoid.fly import fly, goal_bearing_toward, watch_keyboard
 
     if goal is not None and goal_bearing is not None:

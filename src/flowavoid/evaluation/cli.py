@@ -103,7 +103,7 @@ def detect_command(
     json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
 ) -> None:
     """Moving-object detection quality of the configured pipeline on sequences with masks."""
-    from flowavoid.cli.app import build_overrides, make_pipeline
+    from flowavoid.cli.common import build_overrides, make_pipeline
     from flowavoid.evaluation.bench import write_json
     from flowavoid.evaluation.detect import evaluate_detection
     from flowavoid.evaluation.flow_eval import parse_names
@@ -145,7 +145,7 @@ def ttc_command(
     json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
 ) -> None:
     """Time-to-contact accuracy of the configured pipeline against a simulator export's exact truth."""
-    from flowavoid.cli.app import build_overrides, make_pipeline
+    from flowavoid.cli.common import build_overrides, make_pipeline
     from flowavoid.evaluation.bench import write_json
     from flowavoid.evaluation.flow_eval import parse_names
     from flowavoid.evaluation.ttc import evaluate_ttc

@@ -29,7 +29,8 @@ from flowavoid.types import Frame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FrameSource", "SOURCES", "open_source", "to_bgr", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES"]
+__all__ = ["FrameSource", "SOURCES", "open_source", "to_bgr", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES",
+           "MAX_CAMERA_INDEX"]
 
 SOURCES: Registry[FrameSource] = Registry(
     "frame source",
@@ -38,6 +39,8 @@ SOURCES: Registry[FrameSource] = Registry(
 )
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".h264", ".264", ".mjpg", ".mjpeg", ".ts", ".mpg", ".mpeg", ".wmv", ".flv"}
+#: Largest camera index accepted (OpenCV's own limit on V4L2 is far lower).
+MAX_CAMERA_INDEX = 9999
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
 
 
@@ -165,7 +168,12 @@ def open_source(spec: str | int | Path, **options: Any) -> FrameSource:
     * ``"sim:SCENARIO"`` -> a simulated flight (needs the simulator).
     """
     if isinstance(spec, int) or (isinstance(spec, str) and spec.isdigit()):
-        return SOURCES.create("camera", index=int(spec), **options)
+        if isinstance(spec, str) and len(spec) > len(str(MAX_CAMERA_INDEX)):
+            raise SourceError(f"camera index {spec[:20]}...: expected 0 to {MAX_CAMERA_INDEX}")
+        index = int(spec)
+        if not 0 <= index <= MAX_CAMERA_INDEX:
+            raise SourceError(f"camera index {index}: expected 0 to {MAX_CAMERA_INDEX}")
+        return SOURCES.create("camera", index=index, **options)
     text = str(spec)
     if text == "demo" or text.startswith("demo:"):
         return SOURCES.create("demo", **options)
@@ -179,6 +187,10 @@ def open_source(spec: str | int | Path, **options: Any) -> FrameSource:
         raise SourceError(f"{text}: no such file or directory")
     if path.is_dir():
         return SOURCES.create("folder", path=str(path), **options)
+    if not path.is_file():
+        # A FIFO or a device would block the open in FFmpeg, where Ctrl-C cannot reach it.
+        raise SourceError(f"{text}: is a special file (FIFO, device or socket); expected a video file, "
+                          "an image folder, a camera index or a stream URL")
     if path.suffix.lower() in IMAGE_SUFFIXES:
         raise SourceError(f"{text}: is a single image; give the folder that holds the image sequence")
     return SOURCES.create("video", path=str(path), **options)

@@ -11,7 +11,7 @@ import numpy as np
 from pydantic import Field
 
 from flowavoid.errors import SourceError
-from flowavoid.frames.base import SOURCES, FrameSource
+from flowavoid.frames.base import MAX_CAMERA_INDEX, SOURCES, FrameSource
 from flowavoid.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -42,7 +42,7 @@ class CameraSource(FrameSource):
     """
 
     class Settings(Settings):
-        index: int = Field(0, ge=0, description="Camera index (0 is the first camera).")
+        index: int = Field(0, ge=0, le=MAX_CAMERA_INDEX, description="Camera index (0 is the first camera).")
         width: int | None = Field(None, ge=2, description="Requested frame width in pixels; None: the camera's default.")
         height: int | None = Field(None, ge=2, description="Requested frame height in pixels; None: the camera's default.")
         fps: float | None = Field(None, gt=0, description="Requested frame rate; None: the camera's default.")

@@ -58,11 +58,12 @@ class VideoSource(FrameSource):
         path: str = Field(description="Video file to decode (any container/codec FFmpeg reads), or a stream URL (udp://, rtsp://, http://).")
         start_frame: int = Field(0, ge=0, description="Frames to decode and drop before the first delivered one.")
         max_frames: int | None = Field(None, ge=1, description="Stop after this many frame positions (decoded or skipped); None: the whole file.")
-        threads: int = Field(1, ge=0, description="Decoder threads; 1 keeps latency and CPU use low, 0 lets FFmpeg choose.")
+        threads: int = Field(1, ge=0, le=64, description="Decoder threads; 1 keeps latency and CPU use low, 0 lets FFmpeg choose.")
         fps: float | None = Field(None, gt=0, description="Override the stream's frame rate; timestamps then are index / fps instead of the container's. None: the stream's rate and timestamps.")
         keep_corrupt: bool = Field(False, description="Deliver frames FFmpeg decoded with concealed errors (marked corrupt) instead of skipping them.")
         options: dict[str, str] = Field(default_factory=dict, description="FFmpeg demuxer options passed to av.open, e.g. {'rtsp_transport': 'tcp'} or {'fflags': 'nobuffer'}.")
         max_consecutive_errors: int = Field(100, ge=1, description="Give up with SourceError after this many undecodable packets in a row.")
+        timeout_s: float = Field(10.0, gt=0, le=3600, description="Give up with SourceError when opening or reading waits this long for data (a stream nobody sends to).")
 
     def __init__(self, settings: Any = None, **overrides: Any) -> None:
         super().__init__(settings, **overrides)
@@ -82,8 +83,13 @@ class VideoSource(FrameSource):
 
         if isinstance(self.path, Path) and self.path.is_file() and self.path.stat().st_size == 0:
             raise SourceError(f"cannot open {self.path}: the file is empty")
+        timeout = float(self.settings.timeout_s)
         try:
-            container = av.open(str(self.path), mode="r", options=dict(self.settings.options))
+            container = av.open(str(self.path), mode="r", options=dict(self.settings.options),
+                                timeout=(timeout, timeout))
+        except av.error.ExitError:
+            raise SourceError(f"cannot open {self.path}: no data within {timeout:g} s (timeout_s); "
+                              "is anything sending to it?") from None
         except (av.FFmpegError, OSError) as exc:
             hint = "; is it a video file?" if isinstance(exc, av.error.InvalidDataError) else ""
             raise SourceError(f"cannot open {self.path}: {_reason(exc)}{hint}") from None
@@ -93,6 +99,10 @@ class VideoSource(FrameSource):
             raise SourceError(f"cannot open {self.path}: no video stream (streams: {', '.join(kinds)})")
         stream = container.streams.video[0]
         ctx = stream.codec_context
+        if ctx is None or getattr(ctx, "codec", None) is None:
+            container.close()
+            raise SourceError(f"cannot open {self.path}: the video stream has no decoder in this FFmpeg "
+                              f"(codec {getattr(getattr(stream, 'codec', None), 'name', 'unknown')})")
         ctx.thread_count = self.settings.threads
         if self.settings.threads != 1:
             ctx.thread_type = "AUTO"
@@ -156,6 +166,9 @@ class VideoSource(FrameSource):
                     packet = next(packets)
                 except StopIteration:
                     break
+                except av.error.ExitError:
+                    raise SourceError(f"{self.name}: no data for {self.settings.timeout_s:g} s after frame "
+                                      f"{position} (timeout_s); the stream stopped") from None
                 except av.FFmpegError as exc:
                     # The demuxer lost its place (damaged container data). Report it and ask
                     # for the next packet; it resynchronises or ends the stream.
