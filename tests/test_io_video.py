@@ -60,15 +60,96 @@ def test_h264_round_trip(tmp_path):
         assert psnr_db(frame.image, img) > 30.0
 
 
-def test_faststart_puts_moov_before_mdat(tmp_path):
+def test_default_mp4_is_fragmented_with_the_index_first(tmp_path):
     path = tmp_path / "web.mp4"
-    with VideoWriter(path, fps=30) as writer:
+    with VideoWriter(path, fps=30, keyframe_interval_s=0.1) as writer:
+        for img in smooth_frames(9):
+            writer.write(img)
+    boxes = top_level_boxes(path.read_bytes())
+    assert boxes[0] == "ftyp" and boxes[1] == "moov", boxes
+    assert boxes.count("moof") >= 3 and boxes.count("mdat") == boxes.count("moof"), boxes
+    assert len(list(VideoSource(path=str(path)))) == 9
+
+
+def test_unfragmented_mp4_puts_moov_before_mdat(tmp_path):
+    path = tmp_path / "web.mp4"
+    with VideoWriter(path, fps=30, fragmented=False) as writer:
         for img in smooth_frames(5):
             writer.write(img)
     boxes = top_level_boxes(path.read_bytes())
-    assert "moov" in boxes and "mdat" in boxes
+    assert "moov" in boxes and "mdat" in boxes and "moof" not in boxes
     assert boxes.index("moov") < boxes.index("mdat"), boxes
     assert boxes[0] == "ftyp"
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".mkv"])
+def test_real_timestamps_give_the_replay_the_source_time_base(tmp_path, suffix):
+    """A 15 fps flight recorded by a writer told 30 fps replays at 15 fps, irregular gaps kept."""
+    path = tmp_path / f"raw{suffix}"
+    times = [100.0 + i / 15 for i in range(12)] + [100.0 + 12 / 15 + 0.5]  # then a half-second gap
+    with VideoWriter(path, fps=30) as writer:
+        for img, t in zip(smooth_frames(len(times)), times):
+            writer.write(img, timestamp_s=t)
+    frames = list(VideoSource(path=str(path)))
+    got = [f.timestamp_s for f in frames]
+    assert got == pytest.approx([t - times[0] for t in times], abs=2e-3)
+
+
+def test_frames_carry_their_own_timestamps_and_repeats_fall_back_to_fps(tmp_path):
+    path = tmp_path / "frames.mp4"
+    with VideoWriter(path, fps=10) as writer:
+        for i, img in enumerate(smooth_frames(4)):
+            writer.write(Frame(img, timestamp_s=5.0 + 0.25 * i, index=i))
+        writer.write(Frame(smooth_frames(1)[0], timestamp_s=5.75, index=4))  # repeated time
+    got = [f.timestamp_s for f in VideoSource(path=str(path))]
+    assert got == pytest.approx([0.0, 0.25, 0.5, 0.75, 0.85], abs=2e-3)
+
+
+_KILLED_WRITER = """
+import sys, time
+import numpy as np
+from flowavoid.io.video import VideoWriter
+path, fragmented = sys.argv[1], sys.argv[2] == "1"
+writer = VideoWriter(path, fps=30, fragmented=fragmented)
+for i in range(95):
+    writer.write(np.random.default_rng(i).integers(0, 255, (48, 64, 3)).astype(np.uint8), timestamp_s=i / 30)
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def _decodable_frames(path) -> int:
+    import av
+
+    try:
+        with av.open(str(path)) as container:
+            return sum(1 for _ in container.decode(video=0))
+    except av.FFmpegError:
+        return 0
+
+
+@pytest.mark.parametrize(("name", "fragmented", "at_least"), [("raw.mp4", True, 60), ("raw.mkv", True, 60),
+                                                              ("classic.mp4", False, 0)])
+def test_a_writer_killed_mid_stream_leaves_a_playable_file(tmp_path, name, fragmented, at_least):
+    """SIGKILL after 95 frames (3.2 s): fragmented MP4 and MKV keep every whole second."""
+    import signal
+    import subprocess
+    import sys
+
+    path = tmp_path / name
+    proc = subprocess.Popen([sys.executable, "-c", _KILLED_WRITER, str(path), "1" if fragmented else "0"],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    n = _decodable_frames(path)
+    if fragmented:
+        assert at_least <= n <= 95
+        assert len(list(VideoSource(path=str(path)))) == n
+    else:  # the classic MP4's index is written at close: nothing to play
+        assert n == 0
 
 
 def test_file_valid_after_exception_mid_write(tmp_path):
