@@ -617,7 +617,7 @@ def test_missing_or_unrecognised_folders(tmp_path):
         detect_format(tmp_path)
     with pytest.raises(FormatError, match="no flow pairs with ground truth found; expected <seq>/frame10.png"):
         open_flow_dataset(tmp_path, "middlebury")
-    with pytest.raises(UnknownNameError, match="expected one of: middlebury, sintel, kitti, folder"):
+    with pytest.raises(UnknownNameError, match="expected one of: folder, kitti, middlebury, sintel"):
         open_flow_dataset(tmp_path, "davis")
     with pytest.raises(UnknownNameError, match="expected one of: cdnet, davis, folder"):
         open_mask_dataset(tmp_path, "sintel")

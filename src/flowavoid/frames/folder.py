@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from flowavoid.errors import SourceError
+from flowavoid.errors import FormatError, SourceError
 from flowavoid.frames.base import IMAGE_SUFFIXES, SOURCES, FrameSource
 from flowavoid.settings import Settings
 
@@ -44,13 +44,21 @@ def list_images(folder: str | Path) -> list[Path]:
 
 
 def _read_image(path: Path) -> np.ndarray | None:
-    """The image at ``path`` as stored (gray, BGR, BGRA, 16-bit), or None if it cannot be decoded."""
+    """The image at ``path`` as stored (gray, BGR, BGRA, 16-bit), or None if it cannot be decoded.
+
+    The size declared in the header is checked before decoding (a small file declaring
+    20000 x 20000 pixels is refused, not decoded), and only regular files are read.
+    """
     import cv2
 
+    from flowavoid.io.util import check_image_header, read_bytes
+
     try:
-        data = np.fromfile(path, dtype=np.uint8)  # read bytes ourselves: cv2.imread mangles non-ASCII paths on Windows
-    except OSError as exc:
-        log.debug("cannot read %s: %s", path, exc)
+        # read bytes ourselves: cv2.imread mangles non-ASCII paths on Windows
+        data = read_bytes(path)
+        check_image_header(path, data)
+    except FormatError as exc:
+        log.warning("%s", exc)
         return None
     if data.size == 0:
         return None

@@ -22,20 +22,13 @@ import re
 from collections.abc import Sequence
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from flowavoid.errors import FormatError
-from flowavoid.io.datasets import (
-    DEFAULT_FPS_HZ,
-    MaskDataset,
-    MaskSequence,
-    _subdirs,
-    check_shape,
-    list_files,
-    read_label_image,
-    require_dir,
-)
+from flowavoid.io.base import DATASET_FORMATS, DEFAULT_FPS_HZ, DatasetFormat, MaskDataset, MaskSequence
+from flowavoid.io.util import check_shape, list_files, read_label_image, require_dir, subdirs
 
 __all__ = [
     "CDnetSequence",
@@ -211,11 +204,11 @@ def open_cdnet(path: str | Path, *, sequences: Sequence[str] | None = None,
     if _is_cdnet(root):
         found[root.name] = root
     else:
-        for child in _subdirs(root):
+        for child in subdirs(root):
             if _is_cdnet(child):
                 found[child.name] = child
             else:
-                for grandchild in _subdirs(child):
+                for grandchild in subdirs(child):
                     if _is_cdnet(grandchild):
                         found[f"{child.name}/{grandchild.name}"] = grandchild
     if not found:
@@ -225,3 +218,21 @@ def open_cdnet(path: str | Path, *, sequences: Sequence[str] | None = None,
     if missing:
         raise FormatError(f"{root}: no CDnet sequence {missing[0]!r}; found: {', '.join(found)}")
     return MaskDataset(root, "cdnet", [CDnetSequence(found[n], n, fps_hz=fps_hz) for n in names])
+
+
+@DATASET_FORMATS.register("cdnet")
+class CDnetFormat(DatasetFormat):
+    """CDnet 2012/2014: ``<seq>/input/`` + ``<seq>/groundtruth/`` (masks)."""
+
+    kind = "mask"
+    sequence_level = True
+    signature = "input/ + groundtruth/"
+    priority = 20
+
+    @staticmethod
+    def matches(path: Path) -> bool:
+        return _is_cdnet(path)
+
+    @classmethod
+    def open_masks(cls, path: str | Path, **options: Any) -> MaskDataset:
+        return open_cdnet(path, **options)

@@ -16,11 +16,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from flowavoid.errors import FormatError
-from flowavoid.io.datasets import MaskDataset, MaskSequence, _png_is_palette, _subdirs, list_files, require_dir
+from flowavoid.io.base import DATASET_FORMATS, DatasetFormat, MaskDataset, MaskSequence
+from flowavoid.io.util import list_files, png_is_palette, require_dir, subdirs
 
 __all__ = ["DavisSequence", "open_davis", "DAVIS_FPS_HZ", "DAVIS_VOID_LABEL"]
 
@@ -60,7 +62,7 @@ class DavisSequence(MaskSequence):
             return False
         with open(first, "rb") as fh:
             head = np.frombuffer(fh.read(32), np.uint8)
-        return _png_is_palette(head)
+        return png_is_palette(head)
 
     def valid_for(self, index: int) -> np.ndarray | None:
         labels = self._evaluated_labels(index)
@@ -107,10 +109,10 @@ def open_davis(path: str | Path, *, resolution: str = "480p", sequences: Sequenc
             raise FormatError(f"{d}: missing; expected a DAVIS root with JPEGImages/ and Annotations/")
     image_root = images / resolution
     if not image_root.is_dir():
-        found = [d.name for d in _subdirs(images)]
+        found = [d.name for d in subdirs(images)]
         raise FormatError(f"{image_root}: missing; expected resolution folder {resolution!r}, found: "
                           f"{', '.join(found) or '(none)'}")
-    available = [d.name for d in _subdirs(image_root)]
+    available = [d.name for d in subdirs(image_root)]
     names = available if sequences is None else list(sequences)
     seqs = []
     for name in names:
@@ -122,3 +124,20 @@ def open_davis(path: str | Path, *, resolution: str = "480p", sequences: Sequenc
             raise FormatError(f"{annotation_dir}: missing; expected the annotations of DAVIS sequence {name!r}")
         seqs.append(DavisSequence(name, frame_dir, annotation_dir, fps_hz=fps_hz))
     return MaskDataset(root, "davis", seqs)
+
+
+@DATASET_FORMATS.register("davis")
+class DavisFormat(DatasetFormat):
+    """DAVIS 2016/2017: ``JPEGImages/<res>/<seq>/`` + ``Annotations/<res>/<seq>/`` (masks)."""
+
+    kind = "mask"
+    signature = "JPEGImages/ + Annotations/"
+    priority = 10
+
+    @staticmethod
+    def matches(path: Path) -> bool:
+        return (path / "JPEGImages").is_dir() and (path / "Annotations").is_dir()
+
+    @classmethod
+    def open_masks(cls, path: str | Path, **options: Any) -> MaskDataset:
+        return open_davis(path, **options)

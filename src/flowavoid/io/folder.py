@@ -18,20 +18,21 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from flowavoid.errors import FormatError, ShapeError
-from flowavoid.io.datasets import (
+from flowavoid.io.base import (
+    DATASET_FORMATS,
     DEFAULT_FPS_HZ,
+    DatasetFormat,
     FlowDataset,
     FlowPairRef,
     MaskDataset,
     MaskSequence,
-    _subdirs,
-    list_files,
-    require_dir,
 )
+from flowavoid.io.util import list_files, require_dir, subdirs
 from flowavoid.io.flo import read_flo, write_flo
 
 __all__ = ["FolderSequence", "FolderFlowDataset", "open_folder_masks", "write_folder_frame",
@@ -46,7 +47,7 @@ def _find_sequences(root: Path, sequences: Sequence[str] | None) -> list[tuple[s
     if (root / "frames").is_dir():
         found = {root.name: root}
     else:
-        found = {d.name: d for d in _subdirs(root) if (d / "frames").is_dir()}
+        found = {d.name: d for d in subdirs(root) if (d / "frames").is_dir()}
     if not found:
         raise FormatError(f"{root}: no sequence; expected <seq>/frames/*.png (or frames/ directly in {root})")
     names = list(found) if sequences is None else list(sequences)
@@ -232,3 +233,25 @@ def write_folder_frame(sequence_dir: str | Path, stem: str, image: np.ndarray, *
         write_flo(seq / "flow" / f"{stem}.flo", flow, valid)
     if occluded is not None:
         _write_png(seq / "occlusions" / f"{stem}.png", np.where(occluded.astype(bool), np.uint8(255), np.uint8(0)))
+
+
+@DATASET_FORMATS.register("folder")
+class FolderFormat(DatasetFormat):
+    """The plain folder layout: ``<seq>/frames/`` with ``flow/`` and/or ``masks/`` (both kinds)."""
+
+    kind = "both"
+    sequence_level = True
+    signature = "<seq>/frames/"
+    priority = 60
+
+    @staticmethod
+    def matches(path: Path) -> bool:
+        return (path / "frames").is_dir()
+
+    @classmethod
+    def open_flow(cls, path: str | Path, **options: Any) -> FlowDataset:
+        return FolderFlowDataset(path, **options)
+
+    @classmethod
+    def open_masks(cls, path: str | Path, **options: Any) -> MaskDataset:
+        return open_folder_masks(path, **options)

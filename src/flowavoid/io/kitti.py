@@ -16,11 +16,13 @@ Layout (KITTI 2015; KITTI 2012 names the image folder ``colored_0``)::
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from flowavoid.errors import FormatError, ShapeError
-from flowavoid.io.datasets import FlowDataset, FlowPairRef, _read_bytes, list_files
+from flowavoid.io.base import DATASET_FORMATS, DatasetFormat, FlowDataset, FlowPairRef
+from flowavoid.io.util import list_files, read_bytes
 
 __all__ = ["read_kitti_flow", "write_kitti_flow", "KittiFlowDataset", "KITTI_FLOW_SCALE", "KITTI_MAX_FLOW_PX"]
 
@@ -49,7 +51,7 @@ def read_kitti_flow(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     import cv2
 
     p = Path(path)
-    data = _read_bytes(p)
+    data = read_bytes(p)
     raw = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if raw is None:
         raise FormatError(f"{p}: cannot decode as a PNG ({data.size} bytes); expected a KITTI flow PNG")
@@ -171,3 +173,21 @@ class KittiFlowDataset(FlowDataset):
                 occlusion_reader=_occluded_from_noc if use_noc else None,
             ))
         return refs
+
+
+@DATASET_FORMATS.register("kitti")
+class KittiFormat(DatasetFormat):
+    """KITTI 2012/2015 flow: ``image_2/`` (or ``colored_0/``) + ``flow_occ/`` or ``flow_noc/``."""
+
+    kind = "flow"
+    signature = "image_2/ + flow_occ/"
+    priority = 40
+
+    @staticmethod
+    def matches(path: Path) -> bool:
+        return (((path / "image_2").is_dir() or (path / "colored_0").is_dir())
+                and ((path / "flow_occ").is_dir() or (path / "flow_noc").is_dir()))
+
+    @classmethod
+    def open_flow(cls, path: str | Path, **options: Any) -> FlowDataset:
+        return KittiFlowDataset(path, **options)

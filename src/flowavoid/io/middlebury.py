@@ -15,9 +15,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from flowavoid.errors import FormatError
-from flowavoid.io.datasets import FlowDataset, FlowPairRef, _subdirs
+from flowavoid.io.base import DATASET_FORMATS, DatasetFormat, FlowDataset, FlowPairRef
+from flowavoid.io.util import subdirs
 from flowavoid.io.flo import read_flo
 
 __all__ = ["MiddleburyFlowDataset"]
@@ -58,13 +60,13 @@ class MiddleburyFlowDataset(FlowDataset):
         root = self.root
         found: dict[str, tuple[Path, Path]] = {}  # name -> (image folder, flow file)
         if (root / "other-data").is_dir() and (root / "other-gt-flow").is_dir():
-            for gt_dir in _subdirs(root / "other-gt-flow"):
+            for gt_dir in subdirs(root / "other-gt-flow"):
                 if (gt_dir / FLOW_NAME).is_file():
                     found[gt_dir.name] = (root / "other-data" / gt_dir.name, gt_dir / FLOW_NAME)
         elif (root / FRAME1_NAME).is_file():
             found[root.name] = (root, root / FLOW_NAME)
         else:
-            for d in _subdirs(root):
+            for d in subdirs(root):
                 if (d / FRAME1_NAME).is_file():
                     found[d.name] = (d, d / FLOW_NAME)
         names = sorted(found) if self._wanted is None else self._wanted
@@ -80,3 +82,22 @@ class MiddleburyFlowDataset(FlowDataset):
                     raise FormatError(f"{path}: missing ({what} of Middlebury sequence {name!r})")
             refs.append(FlowPairRef(name, name, 0, frame1, frame2, flow_path, read_flo))
         return refs
+
+
+@DATASET_FORMATS.register("middlebury")
+class MiddleburyFormat(DatasetFormat):
+    """Middlebury flow: ``<seq>/frame10.png`` (or ``other-data/`` + ``other-gt-flow/``)."""
+
+    kind = "flow"
+    sequence_level = True
+    signature = "<seq>/frame10.png"
+    priority = 50
+
+    @staticmethod
+    def matches(path: Path) -> bool:
+        return (path / "frame10.png").is_file() or ((path / "other-data").is_dir()
+                                                    and (path / "other-gt-flow").is_dir())
+
+    @classmethod
+    def open_flow(cls, path: str | Path, **options: Any) -> FlowDataset:
+        return MiddleburyFlowDataset(path, **options)

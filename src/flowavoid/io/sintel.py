@@ -17,9 +17,11 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from flowavoid.errors import FormatError
-from flowavoid.io.datasets import FlowDataset, FlowPairRef, _subdirs, list_files, natural_key
+from flowavoid.io.base import DATASET_FORMATS, DatasetFormat, FlowDataset, FlowPairRef
+from flowavoid.io.util import list_files, natural_key, subdirs
 from flowavoid.io.flo import read_flo
 
 __all__ = ["SintelFlowDataset"]
@@ -66,10 +68,10 @@ class SintelFlowDataset(FlowDataset):
             raise FormatError(f"{base}: no flow/ folder; expected the Sintel training layout "
                               f"(the test set has no ground truth)")
         if not pass_root.is_dir():
-            passes = [d.name for d in _subdirs(base) if d.name not in ("flow", "invalid", "occlusions")]
+            passes = [d.name for d in subdirs(base) if d.name not in ("flow", "invalid", "occlusions")]
             raise FormatError(f"{base}: no {self.pass_name}/ folder for pass {self.pass_name!r}; "
                               f"found: {', '.join(passes) or '(none)'}")
-        available = [d.name for d in _subdirs(flow_root)]
+        available = [d.name for d in subdirs(flow_root)]
         names = available if self._wanted is None else self._wanted
         refs: list[FlowPairRef] = []
         for seq in names:
@@ -100,3 +102,20 @@ class SintelFlowDataset(FlowDataset):
                     occlusion_path=occl if occl.is_file() else None,
                 ))
         return refs
+
+
+@DATASET_FORMATS.register("sintel")
+class SintelFormat(DatasetFormat):
+    """MPI-Sintel: ``clean/`` or ``final/`` + ``flow/`` (also inside ``training/``)."""
+
+    kind = "flow"
+    signature = "clean/ or final/ + flow/"
+    priority = 30
+
+    @staticmethod
+    def matches(path: Path) -> bool:
+        return ((path / "clean").is_dir() or (path / "final").is_dir()) and (path / "flow").is_dir()
+
+    @classmethod
+    def open_flow(cls, path: str | Path, **options: Any) -> FlowDataset:
+        return SintelFlowDataset(path, **options)
