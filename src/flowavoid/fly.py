@@ -46,14 +46,19 @@ from typing import IO, Any
 
 import numpy as np
 
-from flowavoid.avoidance.supervisor import EmergencyStop, SafetySupervisor, SupervisedCommand, estop_signal_handlers
+from flowavoid.avoidance.supervisor import (
+    EmergencyStop,
+    SafetySupervisor,
+    SupervisedCommand,
+    estop_signal_handlers,
+)
 from flowavoid.errors import ConfigError, VehicleError, VehicleTimeoutError
 from flowavoid.types import Command, CommandLabel, Frame, Telemetry
 from flowavoid.vehicles.base import Observation, StepResult, Vehicle
 
 log = logging.getLogger(__name__)
 
-__all__ = ["fly", "FlightSummary", "FlightStep", "watch_keyboard", "goal_bearing_toward", "GS_LAYERS"]
+__all__ = ["GS_LAYERS", "FlightLoop", "FlightOptions", "FlightStep", "FlightSummary", "fly", "goal_bearing_toward", "watch_keyboard"]
 
 #: What the ground station's annotated view draws.
 GS_LAYERS = ("sparse", "detections", "tracks", "threats", "foe", "command")
@@ -203,6 +208,340 @@ def _is_new(frame: Frame | None, last: Frame | None) -> bool:
     return frame.index != last.index or frame.timestamp_s != last.timestamp_s
 
 
+@dataclass(frozen=True)
+class FlightOptions:
+    """How :class:`FlightLoop` flies (the keyword parameters of :func:`fly`, documented there)."""
+
+    record_dir: str | Path | None = None
+    groundstation: Any = None
+    max_time_s: float | None = None
+    goal_bearing_deg: float | Callable[[Telemetry], float | None] | None = None
+    control_rate_hz: float | None = DEFAULT_CONTROL_RATE_HZ
+    land_on_truncated: bool = True
+    land_timeout_s: float = DEFAULT_LAND_TIMEOUT_S
+    seed: int | None = None
+    record_fps: float = 30.0
+    handle_signals: bool = True
+    clock: Callable[[], float] = time.monotonic
+    on_step: Callable[[FlightStep], None] | None = None
+
+    def check(self) -> FlightOptions:
+        if self.max_time_s is not None and not (self.max_time_s > 0 and math.isfinite(self.max_time_s)):
+            raise ConfigError(f"fly: expected a finite max_time_s > 0 or None, got {self.max_time_s!r}", key="max_time_s")
+        if self.control_rate_hz is not None and not (self.control_rate_hz > 0 and math.isfinite(self.control_rate_hz)):
+            raise ConfigError(f"fly: expected control_rate_hz > 0 or None, got {self.control_rate_hz!r}",
+                              key="control_rate_hz")
+        if not (self.land_timeout_s > 0 and math.isfinite(self.land_timeout_s)):
+            raise ConfigError(f"fly: expected land_timeout_s > 0, got {self.land_timeout_s!r}", key="land_timeout_s")
+        return self
+
+
+@dataclass
+class _Perception:
+    """What one iteration took from the newest observation."""
+
+    frame: Frame | None
+    new: bool
+    result: Any = None
+    command: Command | None = None
+    ego: Any = None
+    detector_state: str | None = None
+
+
+class FlightLoop:
+    """The flight loop as small named steps (module docstring); :func:`fly` builds and runs one.
+
+    One iteration: :meth:`perceive` (a new frame through the pipeline), :meth:`supervise` (the
+    supervisor's decision on the planner's command), :meth:`send` (``vehicle.step`` and the
+    keep-alive), :meth:`account` (summary counters), :meth:`record` (the flight folder),
+    :meth:`publish` (the ground station), then :meth:`end_reason` decides whether the flight is
+    over and :meth:`pace` waits out the control period.  :attr:`summary` is complete after
+    :meth:`run`, whichever way it ended.
+    """
+
+    def __init__(self, vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor,
+                 options: FlightOptions | None = None, *, estop: EmergencyStop | None = None) -> None:
+        if not isinstance(vehicle, Vehicle):
+            raise TypeError(f"fly: expected a Vehicle, got {type(vehicle).__name__}")
+        if not isinstance(supervisor, SafetySupervisor):
+            raise TypeError(f"fly: expected a SafetySupervisor, got {type(supervisor).__name__}")
+        if not callable(getattr(pipeline, "process", None)):
+            raise TypeError(f"fly: expected a Pipeline (with process()), got {type(pipeline).__name__}")
+        self.options = (options or FlightOptions()).check()
+        self.vehicle, self.pipeline, self.supervisor = vehicle, pipeline, supervisor
+        if estop is not None:
+            supervisor.estop = estop
+        self.estop = supervisor.estop
+        self.gs = self.options.groundstation
+        if self.gs is not None:
+            self.gs.bind_estop(self.estop)
+        self.armed = bool(getattr(vehicle, "armed", False) or getattr(getattr(vehicle, "settings", None), "arm", False))
+        self.name = getattr(vehicle, "registry_name", "") or type(vehicle).__name__
+        self.summary = FlightSummary(vehicle=self.name, armed=self.armed)
+        self.commands: Counter[str] = Counter()
+        self.interventions: Counter[str] = Counter()
+        self.clock = self.options.clock
+        self.status = "starting"
+        self.recorder: _Recorder | None = None
+        self.annotator: Any = None
+        self._last_gs_state: dict[str, Any] = {}
+        self._last_frame: Frame | None = None
+        self._last_result: Any = None
+        self._landing_since: float | None = None
+        self._land_request: str | None = None
+        self._flight_start = math.nan
+
+    # ------------------------------------------------------------------ the whole flight
+    def run(self) -> FlightSummary:
+        """Reset, iterate until the flight ends, close the vehicle and write the summary."""
+        pending: VehicleTimeoutError | None = None
+        started = self.clock()
+        with ExitStack() as stack:
+            self._open_outputs(stack)
+            if self.options.handle_signals:
+                stack.enter_context(estop_signal_handlers(self.estop))
+            failed = True
+            try:
+                self._iterate(self._start())
+                failed = False
+            except VehicleTimeoutError as exc:
+                pending = exc
+                failed = False
+                self._on_timeout(exc)
+            except BaseException as exc:
+                self.summary.error = f"{type(exc).__name__}: {exc}"
+                self.summary.end_reason = self.summary.end_reason or f"error: {type(exc).__name__}"
+                raise
+            finally:
+                self._finish(started, raise_close_error=not failed and pending is None)
+        if pending is not None:
+            raise self._timeout_error(pending) from pending
+        log.info("fly: ended (%s) after %d steps", self.summary.end_reason, self.summary.steps)
+        return self.summary
+
+    def _open_outputs(self, stack: ExitStack) -> None:
+        if self.gs is not None:
+            from flowavoid.viz import Annotator
+
+            self.annotator = Annotator(layers=GS_LAYERS)
+        if self.options.record_dir is None:
+            return
+        self.recorder = _Recorder(Path(self.options.record_dir).expanduser(), stack, self.options.record_fps)
+        self.summary.outputs = self.recorder.outputs
+        self.recorder.write_json("flight.json", {
+            "vehicle": self.name, "vehicle_class": type(self.vehicle).__name__, "armed": self.armed,
+            "vehicle_settings": _describe(self.vehicle), "supervisor": _describe(self.supervisor),
+            "pipeline": _describe_config(self.pipeline), "started_unix_s": time.time(),
+            "max_time_s": self.options.max_time_s, "control_rate_hz": self.options.control_rate_hz,
+        })
+
+    def _start(self) -> tuple[Observation, float]:
+        self.pipeline.reset()
+        self.supervisor.reset(armed=self.armed)
+        log.info("fly: resetting %s (%s)", self.name, "ARMED" if self.armed else "dry run: motors off")
+        obs = self.vehicle.reset(seed=self.options.seed)
+        self._flight_start = self.clock()  # flight time counts from the end of the take-off
+        self.status = "flying"
+        return obs, self._flight_start
+
+    def _iterate(self, first: tuple[Observation, float]) -> None:
+        obs, obs_at = first
+        period_s = None if self.options.control_rate_hz is None else 1.0 / self.options.control_rate_hz
+        i = 0
+        while True:
+            iter_start = self.clock()
+            t_s = iter_start - self._flight_start
+            max_time = self.options.max_time_s
+            if max_time is not None and t_s >= max_time and self._land_request is None:
+                self._land_request = f"flight time limit {max_time:g} s reached"
+            seen = self.perceive(obs)
+            supervised, sent_age = self.supervise(seen, obs, obs_at)
+            step, keepalive = self.send(supervised.command)
+            obs, obs_at = step.observation, self.clock()
+            self.account(supervised, sent_age)
+            self.record(i, t_s, seen, sent_age, supervised, step, keepalive)
+            self.publish(i, t_s, seen, sent_age, supervised, step)
+            if self.options.on_step is not None:
+                self.options.on_step(FlightStep(i, t_s, seen.new, seen.frame, sent_age, seen.result, supervised,
+                                                step, keepalive))
+            i += 1
+            reason = self.end_reason(step, supervised.command)
+            if reason is not None:
+                self.summary.end_reason = reason
+                return
+            self.pace(iter_start, period_s)
+
+    # ------------------------------------------------------------------ one iteration
+    def perceive(self, obs: Observation) -> _Perception:
+        """Run the pipeline on the observation's frame when it is new."""
+        frame = obs.frame
+        seen = _Perception(frame, _is_new(frame, self._last_frame))
+        if seen.new and frame is not None:
+            self._last_frame = frame
+            if self.recorder is not None:
+                self.recorder.frame(frame)
+            goal_fn = self.options.goal_bearing_deg
+            goal = goal_fn(obs.telemetry) if callable(goal_fn) else goal_fn
+            # A gyro's rotation since the previous frame, where the vehicle reports one (the
+            # simulator does; it lets ego-motion derotate before fitting translation).
+            rotation = obs.info.get("rotation_since_previous") if isinstance(obs.info, dict) else None
+            result = self.pipeline.process(frame, obs.telemetry, goal_bearing_deg=goal, rotation=rotation)
+            if result is not None:
+                self.summary.frames_processed += 1
+                self._last_result = result
+                seen.result, seen.command, seen.ego = result, result.command, result.ego
+                seen.detector_state = (getattr(result, "debug", None) or {}).get("state")
+        if self._land_request is not None:
+            seen.command = Command.land(self._land_request)
+        return seen
+
+    def supervise(self, seen: _Perception, obs: Observation, obs_at: float) -> tuple[SupervisedCommand, float]:
+        """The supervisor's decision, and the frame's age at the moment of sending."""
+        now = self.clock()
+        frame_age = obs.frame_age_s + max(0.0, now - obs_at)
+        link_warning = obs.info.get("link_warning") if isinstance(obs.info, dict) else None
+        supervised = self.supervisor.update(seen.command, now_s=now, frame_age_s=frame_age, telemetry=obs.telemetry,
+                                            ego=seen.ego, detector_state=seen.detector_state,
+                                            link_warning=link_warning)
+        return supervised, obs.frame_age_s + max(0.0, self.clock() - obs_at)
+
+    def send(self, command: Command) -> tuple[StepResult, bool]:
+        """``vehicle.step(command)`` and the keep-alive when one is due."""
+        step = self.vehicle.step(command)
+        self.summary.vehicle_info = _scalars(step.info)
+        if self.vehicle.needs_keepalive():
+            self.vehicle.keepalive()
+            self.summary.keepalives += 1
+            return step, True
+        return step, False
+
+    def account(self, supervised: SupervisedCommand, sent_age: float) -> None:
+        """Count the command, the interventions and any motion on stale video."""
+        command = supervised.command
+        self.summary.steps += 1
+        self.commands[command.label.value] += 1
+        for iv in supervised.interventions:
+            self.interventions[iv.rule] += 1
+        if command.is_motion:
+            self.summary.max_frame_age_at_motion_s = max(self.summary.max_frame_age_at_motion_s, sent_age)
+            max_age = self.supervisor.settings.max_frame_age_s
+            if sent_age > max_age:
+                self.summary.motion_commands_on_stale_video += 1
+                log.error("fly: motion command sent on a %.3f s old frame (limit %.3f s)", sent_age, max_age)
+        if command.label in (CommandLabel.LAND, CommandLabel.STOP):
+            if self._landing_since is None:
+                self._landing_since = self.clock()
+                log.warning("fly: landing (%s)", command.reason)
+            self.status = "landing"
+
+    def record(self, i: int, t_s: float, seen: _Perception, sent_age: float, supervised: SupervisedCommand,
+               step: StepResult, keepalive: bool) -> None:
+        """One line in events.jsonl and one in commands.jsonl."""
+        if self.recorder is None:
+            return
+        frame, command, obs = seen.frame, supervised.command, step.observation
+        event = seen.result.to_event() if seen.result is not None else {
+            "frame": None if frame is None else frame.index,
+            "timestamp_s": None if frame is None else round(frame.timestamp_s, 6)}
+        event.update({"step": i, "t_s": round(t_s, 4), "new_frame": seen.new, "frame_age_s": sent_age,
+                      "supervisor": supervised.to_json(), "telemetry": obs.telemetry.to_json(),
+                      "sent": command.to_json(), "keepalive": keepalive})
+        self.recorder.events.write(event)
+        self.recorder.commands.write({
+            "step": i, "t_s": round(t_s, 4), "frame": None if frame is None else frame.index,
+            "new_frame": seen.new, "frame_age_s": sent_age, "sent": command.to_json(),
+            "planner": None if supervised.original is None else supervised.original.to_json(),
+            "state": supervised.state.value, "rules": list(supervised.rules), "vehicle": self.summary.vehicle_info,
+            "terminated": step.terminated, "truncated": step.truncated})
+
+    def publish(self, i: int, t_s: float, seen: _Perception, sent_age: float, supervised: SupervisedCommand,
+                step: StepResult) -> None:
+        """Hand the annotated picture (new frames only) and the state to the ground station."""
+        if self.gs is None:
+            return
+        image = None
+        if seen.new and seen.frame is not None:
+            if seen.result is not None and self.annotator is not None:
+                image = self.annotator.annotate(seen.result.frame.image, CommandedView(seen.result, supervised.command))
+            else:
+                image = seen.frame.image
+        self._last_gs_state = _gs_state(self.summary, self.status, i, t_s, seen.frame, sent_age, supervised,
+                                        self._last_result, step.observation.telemetry, self.estop, self.name,
+                                        self.armed)
+        self.gs.publish(image=image, state=self._last_gs_state)
+
+    def end_reason(self, step: StepResult, command: Command) -> str | None:
+        """Why the flight is over after this step, or None to go on."""
+        if step.terminated:
+            return f"vehicle terminated after {command.label.value}" + (f" ({command.reason})" if command.reason else "")
+        if step.truncated and self._landing_since is not None:
+            # The episode is over (a simulator past its time limit, a dry run whose video ran
+            # out) and the landing was sent: nothing more will happen.
+            return f"episode truncated while landing ({command.reason}); vehicle closed"
+        if step.truncated and self._land_request is None:
+            if self.options.land_on_truncated:
+                self._land_request = "episode truncated by the vehicle"
+            else:
+                log.info("fly: the vehicle reported truncated; continuing under the supervisor")
+        timeout = self.options.land_timeout_s
+        if self._landing_since is not None and self.clock() - self._landing_since > timeout:
+            return f"landing not confirmed within {timeout:g} s; closing the vehicle"
+        return None
+
+    def pace(self, iter_start: float, period_s: float | None) -> None:
+        """Wait out the rest of the control period (at once on an e-stop)."""
+        if period_s is None:
+            return
+        remaining = period_s - (self.clock() - iter_start)
+        if remaining > 0 and not self.estop.triggered:
+            self.estop.wait(remaining)
+
+    # ------------------------------------------------------------------ how it ends
+    def _on_timeout(self, exc: VehicleTimeoutError) -> None:
+        self.summary.error = f"{type(exc).__name__}: {exc}"
+        if not self.vehicle.is_ready:
+            self.summary.end_reason = "the vehicle did not answer while connecting"
+            log.error("fly: %s", exc)
+            return
+        self.summary.end_reason = "vehicle link timed out"
+        log.error("fly: %s; sending LAND and closing", exc)
+        try:
+            self.vehicle.step(Command.land("vehicle link timed out"))
+        except VehicleError as land_exc:
+            log.error("fly: the LAND after the timeout failed too: %s", land_exc)
+
+    def _timeout_error(self, exc: VehicleTimeoutError) -> VehicleTimeoutError:
+        if self.status == "starting":
+            return VehicleTimeoutError(f"no flight: {exc}")
+        return VehicleTimeoutError(
+            f"flight aborted: {exc}. LAND was sent (if the link still worked) and the vehicle was closed; "
+            f"a Tello lands by itself after 15 s without commands, a MAVLink autopilot follows its own failsafe")
+
+    def _finish(self, started: float, *, raise_close_error: bool) -> None:
+        close_error: VehicleError | None = None
+        try:
+            self.vehicle.close()
+        except VehicleError as exc:
+            close_error = exc
+            log.error("fly: closing the vehicle failed: %s", exc)
+        self.status = "ended"
+        s = self.summary
+        s.duration_s = self.clock() - started
+        s.commands = dict(self.commands)
+        s.interventions = dict(self.interventions)
+        s.estop = self.estop.to_json() if self.estop.triggered else None
+        if self.recorder is not None:
+            s.outputs = self.recorder.outputs
+            self.recorder.write_json("summary.json", s.to_json())
+        if self.gs is not None:
+            final = dict(self._last_gs_state)
+            final["flight"] = {**final.get("flight", {}), "status": self.status, "end_reason": s.end_reason,
+                               "error": s.error, "vehicle": self.name, "armed": self.armed}
+            self.gs.publish(state=final)
+        if close_error is not None and raise_close_error:
+            raise close_error
+
+
 def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record_dir: str | Path | None = None,
         groundstation: Any = None, max_time_s: float | None = None, estop: EmergencyStop | None = None,
         goal_bearing_deg: float | Callable[[Telemetry], float | None] | None = None,
@@ -211,6 +550,8 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
         handle_signals: bool = True, clock: Callable[[], float] = time.monotonic,
         on_step: Callable[[FlightStep], None] | None = None) -> FlightSummary:
     """Fly ``vehicle`` with ``pipeline`` under ``supervisor`` until it lands (module docstring).
+
+    A thin front for :class:`FlightLoop`, which does the work in named steps.
 
     Parameters
     ----------
@@ -260,229 +601,14 @@ def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record
     Raises
     ------
     VehicleTimeoutError
-        The vehicle's link timed out; a LAND was attempted and the vehicle closed first.
+        The vehicle's link timed out; a LAND was attempted and the vehicle closed first.  When
+        the vehicle never answered while connecting, the message says so (nothing was flown).
     """
-    if not isinstance(vehicle, Vehicle):
-        raise TypeError(f"fly: expected a Vehicle, got {type(vehicle).__name__}")
-    if not isinstance(supervisor, SafetySupervisor):
-        raise TypeError(f"fly: expected a SafetySupervisor, got {type(supervisor).__name__}")
-    if not callable(getattr(pipeline, "process", None)):
-        raise TypeError(f"fly: expected a Pipeline (with process()), got {type(pipeline).__name__}")
-    if max_time_s is not None and not max_time_s > 0:
-        raise ConfigError(f"fly: expected max_time_s > 0 or None, got {max_time_s!r}", key="max_time_s")
-    if control_rate_hz is not None and not control_rate_hz > 0:
-        raise ConfigError(f"fly: expected control_rate_hz > 0 or None, got {control_rate_hz!r}", key="control_rate_hz")
-    if not land_timeout_s > 0:
-        raise ConfigError(f"fly: expected land_timeout_s > 0, got {land_timeout_s!r}", key="land_timeout_s")
-    if estop is not None:
-        supervisor.estop = estop
-    estop = supervisor.estop
-    if groundstation is not None:
-        groundstation.bind_estop(estop)
-    armed = bool(getattr(vehicle, "armed", False) or getattr(getattr(vehicle, "settings", None), "arm", False))
-    name = getattr(vehicle, "registry_name", "") or type(vehicle).__name__
-    summary = FlightSummary(vehicle=name, armed=armed)
-    commands: Counter[str] = Counter()
-    interventions: Counter[str] = Counter()
-    max_age = supervisor.settings.max_frame_age_s
-    period_s = None if control_rate_hz is None else 1.0 / control_rate_hz
-    annotator = None
-    if groundstation is not None:
-        from flowavoid.viz import Annotator
-
-        annotator = Annotator(layers=GS_LAYERS)
-
-    started = clock()
-    status = "starting"
-    last_gs_state: dict[str, Any] = {}
-    pending_error: BaseException | None = None
-    failed = False
-
-    def publish(state: dict[str, Any], image: np.ndarray | None) -> None:
-        nonlocal last_gs_state
-        if groundstation is not None:
-            last_gs_state = state
-            groundstation.publish(image=image, state=state)
-
-    with ExitStack() as stack:
-        recorder = None
-        if record_dir is not None:
-            recorder = _Recorder(Path(record_dir).expanduser(), stack, record_fps)
-            summary.outputs = recorder.outputs
-            recorder.write_json("flight.json", {
-                "vehicle": name, "vehicle_class": type(vehicle).__name__, "armed": armed,
-                "vehicle_settings": _describe(vehicle), "supervisor": _describe(supervisor),
-                "pipeline": _describe_config(pipeline),
-                "started_unix_s": time.time(), "max_time_s": max_time_s, "control_rate_hz": control_rate_hz,
-            })
-        if handle_signals:
-            stack.enter_context(estop_signal_handlers(estop))
-        try:
-            pipeline.reset()
-            supervisor.reset(armed=armed)
-            log.info("fly: resetting %s (%s)", name, "ARMED" if armed else "dry run: motors off")
-            obs: Observation = vehicle.reset(seed=seed)
-            obs_at = flight_start = clock()  # flight time counts from the end of the take-off
-            status = "flying"
-            last_frame: Frame | None = None
-            landing_since: float | None = None
-            land_request: str | None = None
-            last_result: Any = None
-            i = 0
-            while True:
-                iter_start = clock()
-                t_s = iter_start - flight_start
-                if max_time_s is not None and t_s >= max_time_s and land_request is None:
-                    land_request = f"flight time limit {max_time_s:g} s reached"
-                frame = obs.frame
-                new = _is_new(frame, last_frame)
-                result = None
-                planner_command: Command | None = None
-                ego = None
-                detector_state = None
-                if new:
-                    assert frame is not None
-                    last_frame = frame
-                    if recorder is not None:
-                        recorder.frame(frame)
-                    goal = goal_bearing_deg(obs.telemetry) if callable(goal_bearing_deg) else goal_bearing_deg
-                    # A gyro's rotation since the previous frame, where the vehicle reports one
-                    # (the simulator does; it lets ego-motion derotate before fitting translation).
-                    rotation = obs.info.get("rotation_since_previous") if isinstance(obs.info, dict) else None
-                    result = pipeline.process(frame, obs.telemetry, goal_bearing_deg=goal, rotation=rotation)
-                    if result is not None:
-                        summary.frames_processed += 1
-                        last_result = result
-                        planner_command = result.command
-                        ego = result.ego
-                        detector_state = (getattr(result, "debug", None) or {}).get("state")
-                    else:
-                        planner_command = None
-                if land_request is not None:
-                    planner_command = Command.land(land_request)
-                now = clock()
-                frame_age = obs.frame_age_s + max(0.0, now - obs_at)
-                supervised = supervisor.update(planner_command, now_s=now, frame_age_s=frame_age,
-                                               telemetry=obs.telemetry, ego=ego, detector_state=detector_state)
-                command = supervised.command
-                sent_age = obs.frame_age_s + max(0.0, clock() - obs_at)
-                step = vehicle.step(command)
-                obs, obs_at = step.observation, clock()
-                summary.vehicle_info = _scalars(step.info)
-                keepalive = False
-                if vehicle.needs_keepalive():
-                    vehicle.keepalive()
-                    keepalive = True
-                    summary.keepalives += 1
-
-                # ---- bookkeeping ---------------------------------------------------------
-                summary.steps += 1
-                commands[command.label.value] += 1
-                for iv in supervised.interventions:
-                    interventions[iv.rule] += 1
-                if command.is_motion:
-                    summary.max_frame_age_at_motion_s = max(summary.max_frame_age_at_motion_s, sent_age)
-                    if sent_age > max_age:
-                        summary.motion_commands_on_stale_video += 1
-                        log.error("fly: motion command sent on a %.3f s old frame (limit %.3f s)", sent_age, max_age)
-                if command.label in (CommandLabel.LAND, CommandLabel.STOP):
-                    if landing_since is None:
-                        landing_since = now
-                        log.warning("fly: landing (%s)", command.reason)
-                    status = "landing"
-                if recorder is not None:
-                    event = result.to_event() if result is not None else {
-                        "frame": None if frame is None else frame.index,
-                        "timestamp_s": None if frame is None else round(frame.timestamp_s, 6)}
-                    event.update({"step": i, "t_s": round(t_s, 4), "new_frame": new, "frame_age_s": sent_age,
-                                  "supervisor": supervised.to_json(), "telemetry": obs.telemetry.to_json(),
-                                  "sent": command.to_json(), "keepalive": keepalive})
-                    recorder.events.write(event)
-                    recorder.commands.write({
-                        "step": i, "t_s": round(t_s, 4), "frame": None if frame is None else frame.index,
-                        "new_frame": new, "frame_age_s": sent_age, "sent": command.to_json(),
-                        "planner": None if supervised.original is None else supervised.original.to_json(),
-                        "state": supervised.state.value, "rules": list(supervised.rules),
-                        "vehicle": summary.vehicle_info,
-                        "terminated": step.terminated, "truncated": step.truncated})
-                if groundstation is not None:
-                    image = None
-                    if new and frame is not None:
-                        if result is not None and annotator is not None:
-                            image = annotator.annotate(result.frame.image, CommandedView(result, command))
-                        else:
-                            image = frame.image
-                    publish(_gs_state(summary, status, i, t_s, frame, sent_age, supervised, last_result,
-                                      obs.telemetry, estop, name, armed), image)
-                if on_step is not None:
-                    on_step(FlightStep(i, t_s, new, frame, sent_age, result, supervised, step, keepalive))
-                i += 1
-
-                # ---- how the flight ends -------------------------------------------------
-                if step.terminated:
-                    summary.end_reason = (f"vehicle terminated after {command.label.value}"
-                                          + (f" ({command.reason})" if command.reason else ""))
-                    break
-                if step.truncated and landing_since is not None:
-                    # The episode is over (a simulator past its time limit, a dry run whose video
-                    # ran out) and the landing was sent: nothing more will happen.
-                    summary.end_reason = f"episode truncated while landing ({command.reason}); vehicle closed"
-                    break
-                if step.truncated and land_request is None:
-                    if land_on_truncated:
-                        land_request = "episode truncated by the vehicle"
-                    elif not summary.end_reason:
-                        log.info("fly: the vehicle reported truncated; continuing under the supervisor")
-                if landing_since is not None and clock() - landing_since > land_timeout_s:
-                    summary.end_reason = f"landing not confirmed within {land_timeout_s:g} s; closing the vehicle"
-                    break
-                if period_s is not None:
-                    remaining = period_s - (clock() - iter_start)
-                    if remaining > 0 and not estop.triggered:
-                        estop.wait(remaining)
-        except VehicleTimeoutError as exc:
-            pending_error = exc
-            summary.error = f"{type(exc).__name__}: {exc}"
-            summary.end_reason = "vehicle link timed out"
-            log.error("fly: %s; sending LAND and closing", exc)
-            try:
-                vehicle.step(Command.land("vehicle link timed out"))
-            except VehicleError as land_exc:
-                log.error("fly: the LAND after the timeout failed too: %s", land_exc)
-        except BaseException as exc:
-            failed = True
-            summary.error = f"{type(exc).__name__}: {exc}"
-            summary.end_reason = summary.end_reason or f"error: {type(exc).__name__}"
-            raise
-        finally:
-            close_error: BaseException | None = None
-            try:
-                vehicle.close()
-            except VehicleError as exc:
-                close_error = exc
-                log.error("fly: closing the vehicle failed: %s", exc)
-            status = "ended"
-            summary.duration_s = clock() - started
-            summary.commands = dict(commands)
-            summary.interventions = dict(interventions)
-            summary.estop = estop.to_json() if estop.triggered else None
-            if recorder is not None:
-                summary.outputs = recorder.outputs
-                recorder.write_json("summary.json", summary.to_json())
-            if groundstation is not None:
-                final = dict(last_gs_state)
-                final["flight"] = {**final.get("flight", {}), "status": status, "end_reason": summary.end_reason,
-                                   "error": summary.error}
-                groundstation.publish(state=final)
-            if close_error is not None and pending_error is None and not failed:
-                raise close_error
-    if pending_error is not None:
-        raise VehicleTimeoutError(
-            f"flight aborted: {pending_error}. LAND was sent (if the link still worked) and the vehicle was closed; "
-            f"a Tello lands by itself after 15 s without commands, a MAVLink autopilot follows its own failsafe"
-        ) from pending_error
-    log.info("fly: ended (%s) after %d steps", summary.end_reason, summary.steps)
-    return summary
+    options = FlightOptions(record_dir=record_dir, groundstation=groundstation, max_time_s=max_time_s,
+                            goal_bearing_deg=goal_bearing_deg, control_rate_hz=control_rate_hz,
+                            land_on_truncated=land_on_truncated, land_timeout_s=land_timeout_s, seed=seed,
+                            record_fps=record_fps, handle_signals=handle_signals, clock=clock, on_step=on_step)
+    return FlightLoop(vehicle, pipeline, supervisor, options, estop=estop).run()
 
 
 def _gs_state(summary: FlightSummary, status: str, step: int, t_s: float, frame: Frame | None, frame_age_s: float,

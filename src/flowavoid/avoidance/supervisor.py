@@ -43,8 +43,8 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
-from typing import Any, Literal
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal
 
 from pydantic import Field, model_validator
 
@@ -55,17 +55,20 @@ from flowavoid.types import Command, CommandLabel, EgoMotion, Telemetry
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "RULES",
+    "RULE_TABLE",
+    "Decision",
+    "EmergencyStop",
+    "Intervention",
+    "Rule",
     "SafetySupervisor",
     "SupervisedCommand",
-    "Intervention",
     "SupervisorState",
-    "EmergencyStop",
     "estop_signal_handlers",
-    "RULES",
 ]
 
 #: Every rule name, in order of priority.
-RULES = ("estop", "landing", "battery", "stale_video", "waiting", "untrusted", "geofence", "altitude_floor",
+RULES = ("estop", "landing", "battery", "stale_video", "link", "waiting", "untrusted", "geofence", "altitude_floor",
          "altitude_ceiling", "max_speed")
 _EPS = 1e-9
 #: Longest time :meth:`EmergencyStop.wait` takes to notice a trigger from a signal handler.
@@ -304,7 +307,7 @@ class SafetySupervisor(Configurable):
     # ------------------------------------------------------------------------------------
     def update(self, command: Command | None, *, now_s: float, frame_age_s: float,
                telemetry: Telemetry | None = None, ego: EgoMotion | None = None,
-               detector_state: str | None = None) -> SupervisedCommand:
+               detector_state: str | None = None, link_warning: str | None = None) -> SupervisedCommand:
         """The command to send now.
 
         Parameters
@@ -324,6 +327,10 @@ class SafetySupervisor(Configurable):
         detector_state:
             The detector's own report (``FrameResult.debug["state"]``), e.g. a frame-wide change;
             any non-empty text means perception is not to be trusted.
+        link_warning:
+            The vehicle's report that its link is not to be trusted (``Observation.info
+            ["link_warning"]``: datagrams from a host that is not the vehicle, for example):
+            HOVER while it lasts.
         """
         if command is not None and not isinstance(command, Command):
             raise TypeError(f"SafetySupervisor.update: expected a Command or None, got {type(command).__name__}")
@@ -340,7 +347,8 @@ class SafetySupervisor(Configurable):
         if self._home is None and telemetry.position_m is not None:
             self._home = (float(telemetry.position_m[0]), float(telemetry.position_m[1]))
         original = command if command is not None else self._last_planner
-        result = self._decide(command, original, now_s=now_s, frame_age_s=float(frame_age_s), telemetry=telemetry)
+        result = self._decide(Decision(command, original, now_s=now_s, frame_age_s=float(frame_age_s),
+                                       telemetry=telemetry, link_warning=link_warning or None))
         self.last = result
         return result
 
@@ -363,111 +371,19 @@ class SafetySupervisor(Configurable):
         self._landing = iv
         return SupervisedCommand(Command.land(reason), (iv,), SupervisorState.LANDING, original)
 
-    def _decide(self, command: Command | None, original: Command | None, *, now_s: float, frame_age_s: float,
-                telemetry: Telemetry) -> SupervisedCommand:
-        s = self.settings
-        # --- emergency stop -------------------------------------------------------------
-        if self.estop.triggered:
-            stop = s.estop_action == "stop" and self.armed
-            reason = (self.estop.reason or "emergency stop") + (": motors stop" if stop else ": landing")
-            out = Command(label=CommandLabel.STOP, reason=reason) if stop else Command.land(reason)
-            iv = Intervention("estop", reason, original)
-            self._landing = self._landing or iv
-            return SupervisedCommand(out, (iv,), SupervisorState.ESTOP, original)
-        # --- latched landing ------------------------------------------------------------
-        if self._landing is not None:
-            cause = self._landing
-            detail = cause.reason if cause.rule == "landing" else f"{cause.rule}: {cause.reason}"
-            reason = f"keep landing ({detail})"
-            return SupervisedCommand(Command.land(reason), (Intervention("landing", reason, original),),
-                                     SupervisorState.LANDING, original)
-        if command is not None and command.label in (CommandLabel.LAND, CommandLabel.STOP):
-            # Asked for by the flight loop (time limit, end of episode): always allowed.
-            self._landing = Intervention("landing", command.reason or "landing requested", command)
-            return SupervisedCommand(command, (), SupervisorState.LANDING, command)
-        # --- battery --------------------------------------------------------------------
-        battery = telemetry.battery_pct
-        if _finite(battery) and battery <= s.battery_land_pct:
-            return self._latch_landing("battery", f"battery {battery:.0f}% <= {s.battery_land_pct:.0f}%: landing",
-                                       original)
-        # --- stale or missing video -----------------------------------------------------
-        if frame_age_s > s.max_frame_age_s:
-            if math.isfinite(frame_age_s):
-                stale_for = frame_age_s - s.max_frame_age_s
-                self._stale_since_s = now_s - stale_for
-            else:
-                if self._stale_since_s is None:
-                    self._stale_since_s = now_s
-                stale_for = now_s - self._stale_since_s
-            what = "no video" if not math.isfinite(frame_age_s) else f"video {frame_age_s:.2f} s old"
-            if stale_for >= s.land_after_stale_s:
-                return self._latch_landing(
-                    "stale_video", f"{what}, stale for {stale_for:.2f} s >= {s.land_after_stale_s:.2f} s: landing",
-                    original)
-            reason = f"{what} > {s.max_frame_age_s:.2f} s: hover (landing in {s.land_after_stale_s - stale_for:.1f} s)"
-            return SupervisedCommand(Command.hover(reason), (Intervention("stale_video", reason, original),),
-                                     SupervisorState.HOVER, original)
-        self._stale_since_s = None
-        # --- nothing to send yet --------------------------------------------------------
-        if original is None:
-            reason = "waiting for the first planner command"
-            return SupervisedCommand(Command.hover(reason), (Intervention("waiting", reason, None),),
-                                     SupervisorState.HOVER, None)
-        base = original
-        interventions: list[Intervention] = []
-        # --- untrusted perception -------------------------------------------------------
-        if self._untrusted_since_s is not None:
-            untrusted_for = now_s - self._untrusted_since_s
-            if untrusted_for >= s.max_untrusted_s:
-                reason = (f"perception untrusted for {untrusted_for:.2f} s >= {s.max_untrusted_s:.2f} s "
-                          f"({self._untrusted_reason}): hover")
-                return SupervisedCommand(Command.hover(reason), (Intervention("untrusted", reason, original),),
-                                         SupervisorState.HOVER, original)
-            capped = self._cap_horizontal(base, s.untrusted_max_speed_mps)
-            if capped is not base:
-                reason = f"perception untrusted ({self._untrusted_reason}): speed capped at {s.untrusted_max_speed_mps:.2f} m/s"
-                base = _with(capped, reason=f"{base.reason}; {reason}")
-                interventions.append(Intervention("untrusted", reason, original))
-        if not base.is_motion:  # a planner HOVER
-            return SupervisedCommand(base, tuple(interventions), SupervisorState.HOVER, original)
-        # --- geofence (braking is always allowed) ----------------------------------------
-        fenced = None if base.label is CommandLabel.BRAKE else self._geofence(base, telemetry)
-        if fenced is not None:
-            out, reason = fenced
-            interventions.append(Intervention("geofence", reason, original))
-            if out.label is CommandLabel.HOVER:
-                return SupervisedCommand(out, tuple(interventions), SupervisorState.HOVER, original)
-            base = out
-        # --- altitude band --------------------------------------------------------------
-        height = telemetry.height_m
-        if _finite(height) and telemetry.flying is not False:
-            if s.min_height_m is not None and height < s.min_height_m and base.vertical_mps < s.altitude_return_mps:
-                reason = f"height {height:.2f} m < floor {s.min_height_m:.2f} m: climbing at {s.altitude_return_mps:.2f} m/s"
-                base = _with(base, vertical_mps=s.altitude_return_mps, reason=f"{base.reason}; {reason}")
-                interventions.append(Intervention("altitude_floor", reason, original))
-            elif s.max_height_m is not None and height > s.max_height_m and base.vertical_mps > -s.altitude_return_mps:
-                reason = f"height {height:.2f} m > ceiling {s.max_height_m:.2f} m: descending at {s.altitude_return_mps:.2f} m/s"
-                base = _with(base, vertical_mps=-s.altitude_return_mps, reason=f"{base.reason}; {reason}")
-                interventions.append(Intervention("altitude_ceiling", reason, original))
-        # --- speed limits ---------------------------------------------------------------
-        limited = self._cap_horizontal(base, s.max_horizontal_speed_mps)
-        vertical = max(-s.max_vertical_speed_mps, min(s.max_vertical_speed_mps, limited.vertical_mps))
-        yaw = max(-s.max_yaw_rate_dps, min(s.max_yaw_rate_dps, limited.yaw_rate_dps))
-        if limited is not base or abs(vertical - base.vertical_mps) > _EPS or abs(yaw - base.yaw_rate_dps) > _EPS:
-            reason = (f"clamped to {s.max_horizontal_speed_mps:.2f} m/s horizontal, {s.max_vertical_speed_mps:.2f} m/s "
-                      f"vertical, {s.max_yaw_rate_dps:.0f} deg/s yaw")
-            base = _with(limited, vertical_mps=vertical, yaw_rate_dps=yaw)
-            interventions.append(Intervention("max_speed", reason, original))
-        return SupervisedCommand(base, tuple(interventions),
-                                 SupervisorState.LIMITED if interventions else SupervisorState.NOMINAL, original)
-
-    @staticmethod
-    def _cap_horizontal(command: Command, cap_mps: float) -> Command:
-        speed = math.hypot(command.forward_mps, command.lateral_mps)
-        if speed <= cap_mps + _EPS:
-            return command
-        k = cap_mps / speed
-        return _with(command, forward_mps=command.forward_mps * k, lateral_mps=command.lateral_mps * k)
+    def _decide(self, decision: Decision) -> SupervisedCommand:
+        """Apply :data:`RULE_TABLE` in order; the first rule that decides the whole command wins."""
+        for rule in RULE_TABLE:
+            rule.apply(self, decision)
+            if decision.final is not None:
+                return decision.final
+        base = decision.base
+        assert base is not None  # the waiting rule decides when there is no command at all
+        if not base.is_motion:
+            state = SupervisorState.HOVER
+        else:
+            state = SupervisorState.LIMITED if decision.interventions else SupervisorState.NOMINAL
+        return SupervisedCommand(base, tuple(decision.interventions), state, decision.original)
 
     def _geofence(self, command: Command, telemetry: Telemetry) -> tuple[Command, str] | None:
         """None when the fence allows ``command``; else the replacement and why."""
@@ -504,6 +420,15 @@ class SafetySupervisor(Configurable):
                        reason=reason), reason
 
 
+def _cap_horizontal(command: Command, cap_mps: float) -> Command:
+    """``command`` with its horizontal speed scaled down to ``cap_mps`` (itself when within)."""
+    speed = math.hypot(command.forward_mps, command.lateral_mps)
+    if speed <= cap_mps + _EPS:
+        return command
+    k = cap_mps / speed
+    return _with(command, forward_mps=command.forward_mps * k, lateral_mps=command.lateral_mps * k)
+
+
 def _with(command: Command, **changes: Any) -> Command:
     """A copy of ``command`` with ``changes`` (Command is frozen)."""
     data = {"forward_mps": command.forward_mps, "lateral_mps": command.lateral_mps,
@@ -511,3 +436,222 @@ def _with(command: Command, **changes: Any) -> Command:
             "label": command.label, "reason": command.reason}
     data.update(changes)
     return Command(**data)
+
+
+# ============================================================================================
+# The rules, one small object each, applied in the order of RULE_TABLE
+# ============================================================================================
+
+
+@dataclass
+class Decision:
+    """One :meth:`SafetySupervisor.update` being decided: its inputs and the command so far.
+
+    A rule either decides the whole outcome (sets ``final``) or reshapes ``base`` and appends
+    its :class:`Intervention`.
+    """
+
+    command: Command | None
+    original: Command | None
+    now_s: float
+    frame_age_s: float
+    telemetry: Telemetry
+    link_warning: str | None = None
+    base: Command | None = None
+    interventions: list[Intervention] = field(default_factory=list)
+    final: SupervisedCommand | None = None
+
+    def decide(self, command: Command, state: SupervisorState, rule: str | None = None,
+               reason: str = "") -> None:
+        ivs = tuple(self.interventions) + ((Intervention(rule, reason, self.original),) if rule else ())
+        self.final = SupervisedCommand(command, ivs, state, self.original)
+
+    def reshape(self, command: Command, rule: str, reason: str) -> None:
+        self.base = command
+        self.interventions.append(Intervention(rule, reason, self.original))
+
+    @property
+    def moving(self) -> bool:
+        """Whether there is a motion command to shape (a planner HOVER passes as it is)."""
+        return self.base is not None and self.base.is_motion
+
+
+class Rule:
+    """One supervisor rule: :meth:`apply` looks at the decision and the supervisor's timers."""
+
+    name: ClassVar[str] = ""
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+
+class EstopRule(Rule):
+    name = "estop"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        if not sup.estop.triggered:
+            return
+        stop = sup.settings.estop_action == "stop" and sup.armed
+        reason = (sup.estop.reason or "emergency stop") + (": motors stop" if stop else ": landing")
+        out = Command(label=CommandLabel.STOP, reason=reason) if stop else Command.land(reason)
+        sup._landing = sup._landing or Intervention("estop", reason, d.original)
+        d.decide(out, SupervisorState.ESTOP, self.name, reason)
+
+
+class LandingRule(Rule):
+    """A landing decided earlier is kept; a LAND / STOP asked for by the flight loop passes."""
+
+    name = "landing"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        if sup._landing is not None:
+            cause = sup._landing
+            detail = cause.reason if cause.rule == "landing" else f"{cause.rule}: {cause.reason}"
+            reason = f"keep landing ({detail})"
+            d.decide(Command.land(reason), SupervisorState.LANDING, self.name, reason)
+        elif d.command is not None and d.command.label in (CommandLabel.LAND, CommandLabel.STOP):
+            # Asked for by the flight loop (time limit, end of episode): always allowed.
+            sup._landing = Intervention("landing", d.command.reason or "landing requested", d.command)
+            d.final = SupervisedCommand(d.command, (), SupervisorState.LANDING, d.command)
+
+
+class BatteryRule(Rule):
+    name = "battery"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        battery, limit = d.telemetry.battery_pct, sup.settings.battery_land_pct
+        if _finite(battery) and battery <= limit:
+            d.final = sup._latch_landing(self.name, f"battery {battery:.0f}% <= {limit:.0f}%: landing", d.original)
+
+
+class StaleVideoRule(Rule):
+    """HOVER on old or missing video; LAND (latched) once it has been stale too long."""
+
+    name = "stale_video"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        s, age = sup.settings, d.frame_age_s
+        if age <= s.max_frame_age_s:
+            sup._stale_since_s = None
+            return
+        if math.isfinite(age):
+            stale_for = age - s.max_frame_age_s
+            sup._stale_since_s = d.now_s - stale_for
+        else:
+            if sup._stale_since_s is None:
+                sup._stale_since_s = d.now_s
+            stale_for = d.now_s - sup._stale_since_s
+        what = "no video" if not math.isfinite(age) else f"video {age:.2f} s old"
+        if stale_for >= s.land_after_stale_s:
+            d.final = sup._latch_landing(
+                self.name, f"{what}, stale for {stale_for:.2f} s >= {s.land_after_stale_s:.2f} s: landing", d.original)
+            return
+        reason = f"{what} > {s.max_frame_age_s:.2f} s: hover (landing in {s.land_after_stale_s - stale_for:.1f} s)"
+        d.decide(Command.hover(reason), SupervisorState.HOVER, self.name, reason)
+
+
+class LinkRule(Rule):
+    """HOVER while the vehicle reports its link untrustworthy (packets from another host)."""
+
+    name = "link"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        if d.link_warning:
+            reason = f"link not trusted ({d.link_warning}): hover"
+            d.decide(Command.hover(reason), SupervisorState.HOVER, self.name, reason)
+
+
+class WaitingRule(Rule):
+    name = "waiting"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        if d.original is None:
+            reason = "waiting for the first planner command"
+            d.final = SupervisedCommand(Command.hover(reason), (Intervention(self.name, reason, None),),
+                                        SupervisorState.HOVER, None)
+        else:
+            d.base = d.original
+
+
+class UntrustedRule(Rule):
+    """Speed capped while perception is untrusted; HOVER once it has been for too long."""
+
+    name = "untrusted"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        s = sup.settings
+        if sup._untrusted_since_s is None or d.base is None:
+            return
+        untrusted_for = d.now_s - sup._untrusted_since_s
+        if untrusted_for >= s.max_untrusted_s:
+            reason = (f"perception untrusted for {untrusted_for:.2f} s >= {s.max_untrusted_s:.2f} s "
+                      f"({sup._untrusted_reason}): hover")
+            d.decide(Command.hover(reason), SupervisorState.HOVER, self.name, reason)
+            return
+        capped = _cap_horizontal(d.base, s.untrusted_max_speed_mps)
+        if capped is not d.base:
+            reason = f"perception untrusted ({sup._untrusted_reason}): speed capped at {s.untrusted_max_speed_mps:.2f} m/s"
+            d.reshape(_with(capped, reason=f"{d.base.reason}; {reason}"), self.name, reason)
+
+
+class GeofenceRule(Rule):
+    """Outside the fence only commands heading back pass (braking always does)."""
+
+    name = "geofence"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        if not d.moving or d.base is None or d.base.label is CommandLabel.BRAKE:
+            return
+        fenced = sup._geofence(d.base, d.telemetry)
+        if fenced is not None:
+            d.reshape(fenced[0], self.name, fenced[1])
+
+
+class AltitudeFloorRule(Rule):
+    name = "altitude_floor"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        s, height = sup.settings, d.telemetry.height_m
+        if not d.moving or d.base is None or not _finite(height) or d.telemetry.flying is False:
+            return
+        if s.min_height_m is not None and height < s.min_height_m and d.base.vertical_mps < s.altitude_return_mps:
+            reason = f"height {height:.2f} m < floor {s.min_height_m:.2f} m: climbing at {s.altitude_return_mps:.2f} m/s"
+            d.reshape(_with(d.base, vertical_mps=s.altitude_return_mps, reason=f"{d.base.reason}; {reason}"),
+                      self.name, reason)
+
+
+class AltitudeCeilingRule(Rule):
+    name = "altitude_ceiling"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        s, height = sup.settings, d.telemetry.height_m
+        if not d.moving or d.base is None or not _finite(height) or d.telemetry.flying is False:
+            return
+        if d.interventions and d.interventions[-1].rule == "altitude_floor":
+            return  # below the floor already: climbing wins
+        if s.max_height_m is not None and height > s.max_height_m and d.base.vertical_mps > -s.altitude_return_mps:
+            reason = f"height {height:.2f} m > ceiling {s.max_height_m:.2f} m: descending at {s.altitude_return_mps:.2f} m/s"
+            d.reshape(_with(d.base, vertical_mps=-s.altitude_return_mps, reason=f"{d.base.reason}; {reason}"),
+                      self.name, reason)
+
+
+class MaxSpeedRule(Rule):
+    name = "max_speed"
+
+    def apply(self, sup: SafetySupervisor, d: Decision) -> None:
+        s, base = sup.settings, d.base
+        if not d.moving or base is None:
+            return
+        limited = _cap_horizontal(base, s.max_horizontal_speed_mps)
+        vertical = max(-s.max_vertical_speed_mps, min(s.max_vertical_speed_mps, limited.vertical_mps))
+        yaw = max(-s.max_yaw_rate_dps, min(s.max_yaw_rate_dps, limited.yaw_rate_dps))
+        if limited is not base or abs(vertical - base.vertical_mps) > _EPS or abs(yaw - base.yaw_rate_dps) > _EPS:
+            reason = (f"clamped to {s.max_horizontal_speed_mps:.2f} m/s horizontal, {s.max_vertical_speed_mps:.2f} m/s "
+                      f"vertical, {s.max_yaw_rate_dps:.0f} deg/s yaw")
+            d.reshape(_with(limited, vertical_mps=vertical, yaw_rate_dps=yaw), self.name, reason)
+
+
+#: The rules in order of priority (their names are :data:`RULES`).
+RULE_TABLE: tuple[Rule, ...] = (EstopRule(), LandingRule(), BatteryRule(), StaleVideoRule(), LinkRule(), WaitingRule(),
+                                UntrustedRule(), GeofenceRule(), AltitudeFloorRule(), AltitudeCeilingRule(),
+                                MaxSpeedRule())
