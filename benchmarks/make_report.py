@@ -84,13 +84,26 @@ def _machine_line(m: dict[str, Any] | None) -> str:
     return f"{m.get('cpu', '?')}, {cores}, OpenCV {m.get('opencv', '?')}, Python {m.get('python', '?')}"
 
 
+def _split_line(doc: dict[str, Any]) -> str:
+    split = doc.get("split") or "not recorded"
+    detail = doc.get("split_detail")
+    return f"**Split: {split}**" + (f" ({_cell(detail)})" if detail else "") + "."
+
+
+def _commit_text(doc: dict[str, Any]) -> str:
+    sha = doc.get("git_commit")
+    if not sha:
+        return ""
+    return f", commit `{str(sha)[:10]}`" + (" with uncommitted changes" if doc.get("git_dirty") else "")
+
+
 def _provenance(doc: dict[str, Any]) -> list[str]:
-    lines = ["Produced by (from the repository root):", "", "```"]
+    lines = [_split_line(doc), "", "Produced by (from the repository root):", "", "```"]
     lines += list(doc.get("commands") or []) or ["(command not recorded)"]
     lines += ["```", ""]
     suite = doc.get("suite_command")
     quick = " (quick run: fewer pairs / frames / repeats)" if doc.get("quick") else ""
-    lines.append(f"Run {doc.get('date', '?')} on {_machine_line(doc.get('machine'))}"
+    lines.append(f"Run {doc.get('date', '?')} on {_machine_line(doc.get('machine'))}{_commit_text(doc)}"
                  + (f", as part of `{suite}`" if suite else "") + f"{quick}.")
     lines.append("")
     return lines
@@ -176,6 +189,67 @@ def _generic_rows_section(doc: dict[str, Any]) -> list[str]:
                                           for c in columns]) + [""] + _failures(doc)
 
 
+def _spread_text(s: dict[str, Any]) -> str:
+    sp = s.get("J_spread") or {}
+    if not _finite(sp.get("std")):
+        return "-"
+    return f"{_num(sp.get('std'))} ({_num(sp.get('min'))}-{_num(sp.get('max'))}, {sp.get('count')} seq.)"
+
+
+def _detect_tables(runs: list[dict[str, Any]], metric: str) -> list[str]:
+    header = ["pipeline", "flow", "detector", f"{metric} (frames with an object)" if metric == "J" else metric]
+    header += ["J spread: std (min-max)", "J all frames (old protocol)"] if metric == "J" else []
+    header += ["box precision", "box recall", "detections on empty frames", "fps"]
+    body = []
+    for r in runs:
+        s = r["result"].get("summary", {})
+        flow = "(none: image only)" if r.get("flow") is None else r["flow"]
+        cells = [r["label"], flow, r.get("detector", "?"), _num(s.get(metric))]
+        cells += [_spread_text(s), _num(s.get("J_all_frames"))] if metric == "J" else []
+        cells += [_num(s.get("precision")), _num(s.get("recall")), _num(s.get("empty_frame_false_alarm")),
+                  _num(s.get("fps"), 1)]
+        body.append(cells)
+    lines = _table(header, body, ["l", "l", "l"] + ["r"] * (len(header) - 3)) + [""]
+    obj_header = ["pipeline", "fragmentation median", "fragmentation p90", "ID switches per object per 100 frames",
+                  "IDF1", "objects tracked", "median frames to first track"]
+    obj_body = []
+    for r in runs:
+        s = r["result"].get("summary", {})
+        tracked = (f"{s['objects_tracked']} / {s['objects']}" if isinstance(s.get("objects"), int) else "-")
+        obj_body.append([r["label"], _num(s.get("fragmentation_median"), 1), _num(s.get("fragmentation_p90"), 1),
+                         _num(s.get("id_switches_per_100"), 1), _num(s.get("idf1")), tracked,
+                         _num(s.get("first_track_frames_median"), 1)])
+    if any("fragmentation_median" in r["result"].get("summary", {}) for r in runs):
+        lines += ["Object level (see below for the definitions):", ""]
+        lines += _table(obj_header, obj_body) + [""]
+    return lines
+
+
+def _per_sequence_table(runs: list[dict[str, Any]], metric: str) -> list[str]:
+    sequences = list(dict.fromkeys(row["sequence"] for r in runs for row in r["result"].get("rows", [])))
+    if len(sequences) < 2:
+        return []
+    per = {(r["label"], row["sequence"]): row for r in runs for row in r["result"].get("rows", [])}
+    body = []
+    for q in sequences:
+        flagged = any(per.get((r["label"], q), {}).get("no_object") for r in runs)
+        body.append([q + (" (no object above the minimum area: left out)" if flagged else ""),
+                     *[_num(per.get((r["label"], q), {}).get(metric)) for r in runs]])
+    return _table([f"{metric} per sequence", *[r["label"] for r in runs]], body) + [""]
+
+
+DETECT_NOTES = ("J: region similarity (mask IoU) over the frames whose ground truth holds an object (a component "
+                "above the minimum area), mean over frames then over sequences; its spread is over sequences. "
+                "\"J all frames\" also averages the empty frames, where an empty prediction scores 1 (how J was "
+                "reported before). Box precision / recall: IoU >= 0.5, one to one, over all frames. Detections on "
+                "empty frames: the fraction of frames without an object that got one anyway. Fragmentation: "
+                "detections lying mostly (half their box) on one object, over the objects found at all. ID "
+                "switches: an object matched (IoU >= 0.5) to another track than the last time, per object per 100 "
+                "frames it is visible; IDF1: identities matched to objects once per sequence (Ristani et al. "
+                "2016); first track: frames from an object's first frame to its first confirmed track. Without a "
+                "tracker every detection is a new identity.")
+
+
 def _detect_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) -> list[str]:
     runs = (doc.get("result") or {}).get("runs") or []
     lines = [f"### {doc.get('title', doc.get('benchmark', 'detection'))}", ""] + _provenance(doc)
@@ -183,33 +257,21 @@ def _detect_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) 
         return lines + ["(no runs)", ""] + _failures(doc)
     is_cdnet = any(r["result"].get("format") == "cdnet" for r in runs)
     metric = "F" if is_cdnet else "J"
-    sequences = list(dict.fromkeys(row["sequence"] for r in runs for row in r["result"].get("rows", [])))
-    header = ["pipeline", "flow", "detector", metric, "box precision", "box recall", "fps",
-              *([f"{metric} {s}" for s in sequences] if len(sequences) > 1 else [])]
-    body = []
-    for r in runs:
-        s = r["result"].get("summary", {})
-        per = {row["sequence"]: row for row in r["result"].get("rows", [])}
-        extra = [_num(per.get(q, {}).get(metric)) for q in sequences] if len(sequences) > 1 else []
-        flow = "(none: image only)" if r.get("flow") is None else r["flow"]
-        body.append([r["label"], flow, r.get("detector", "?"), _num(s.get(metric)), _num(s.get("precision")),
-                     _num(s.get("recall")), _num(s.get("fps"), 1), *extra])
-    lines += _table(header, body, ["l", "l", "l"] + ["r"] * (len(header) - 3)) + [""]
+    lines += _detect_tables(runs, metric) + _per_sequence_table(runs, metric)
     if is_cdnet:
         lines += ["F: CDnet's F-measure from the pixel counts summed over the temporal ROI (ROI mask applied; "
                   "85 and 170 ignored, shadow 50 counted as background). Box precision / recall at IoU >= 0.5. "
-                  "knn and mog2 are static-camera background subtractors (OpenCV), kept as references.", ""]
+                  "knn and mog2 are static-camera background subtractors (OpenCV), kept as references. CDnet "
+                  "labels no identities (every car is one class), so there are no identity numbers.", ""]
     elif any(r["result"].get("format") == "folder" for r in runs) and (doc.get("settings") or {}).get("scenarios"):
         st = doc["settings"]
         lines += [f"Simulator export: {', '.join(st['scenarios'])}, seeds {_cell(st.get('seeds'))}, "
                   f"{st.get('frames')} frames per sequence at {_cell(st.get('size'))} px, {st.get('fps')} fps, "
                   f"pilot `{st.get('pilot')}`. The pipeline gets the drone's velocity and the gyro's rotation "
-                  "from the recorded truth. J: mask IoU with the exact masks of the independently moving "
-                  "objects, mean over frames then over sequences; box precision / recall at IoU >= 0.5 "
-                  "against their boxes.", ""]
+                  "from the recorded truth; the masks and identities are the simulator's exact ones. "
+                  + DETECT_NOTES, ""]
     else:
-        lines += ["J: region similarity (mask IoU), mean over frames then over sequences. "
-                  "Box precision / recall at IoU >= 0.5 against the ground-truth components.", ""]
+        lines += [DETECT_NOTES, ""]
     lines += _failures(doc)
     if plots:
         points = [{"label": r["label"], "x": float(r["result"]["summary"]["fps"]),
@@ -234,13 +296,26 @@ def _bench_section(doc: dict[str, Any]) -> list[str]:
     body = [[r["pipeline"], _num(r.get("fps"), 1), _ms(r.get("ms_p50")), _ms(r.get("ms_p99")),
              *[_ms(r.get("stages", {}).get(s, {}).get("ms_p50")) for s in stages]] for r in rows]
     lines += _table(header, body) + [""]
-    ratio = res.get("ratio_default_vs_baseline")
-    if _finite(ratio):
-        lines += [f"**default / baseline frame rate: {float(ratio):.2f}x** (measured in the same run, rounds "
-                  "alternating, so machine noise hits both alike).", ""]
+    lines += _ratio_lines(res)
     lines += ["Per frame: decode (H.264 decoding of the clip, plus any resize) + every pipeline stage; "
               "fps = 1000 / median total. Stage times in ms.", ""]
     return lines + _failures(doc)
+
+
+def _ratio_lines(res: dict[str, Any]) -> list[str]:
+    ratio = res.get("ratio_default_vs_baseline")
+    if not _finite(ratio):
+        return []
+    widths = res.get("processing_width_px") or {}
+    where = (f" (default processes at {widths['default']} px wide, baseline at {widths['baseline']} px, the "
+             "frame's full width)" if widths.get("default") and widths.get("baseline") else "")
+    text = f"**default / baseline frame rate: {float(ratio):.2f}x**{where}, measured in the same run, rounds " \
+           "alternating, so machine noise hits both alike."
+    same = res.get("same_width_baseline")
+    if _finite(res.get("ratio_same_width")) and same:
+        text += (f" **At the same processing width ({widths.get(same, '?')} px): {float(res['ratio_same_width']):.2f}x** "
+                 f"(`{same}`: the baseline with `preprocess.max_width = {widths.get(same, '?')}`).")
+    return [text, ""]
 
 
 def _ttc_section(doc: dict[str, Any]) -> list[str]:
@@ -303,14 +378,24 @@ def _sim_speed_section(doc: dict[str, Any]) -> list[str]:
     return lines + _failures(doc)
 
 
+def _rate_text(r: dict[str, Any] | None, fallback: Any = None, *, percent: bool = False) -> str:
+    """``0.778 [0.548-0.910]`` from a rate with its Wilson interval (``flowavoid.evaluation.stats.rate``)."""
+    if not isinstance(r, dict) or not _finite(r.get("rate")):
+        return _num(fallback)
+    if percent:
+        return f"{100 * r['rate']:.0f} % [{100 * r['wilson_low']:.0f}-{100 * r['wilson_high']:.0f} %]"
+    return f"{_num(r['rate'])} [{_num(r['wilson_low'])}-{_num(r['wilson_high'])}]"
+
+
 def _closed_loop_section(doc: dict[str, Any]) -> list[str]:
     res = doc.get("result") or {}
     lines = [f"### {doc.get('title', doc.get('benchmark', 'closed_loop'))}", ""] + _provenance(doc)
     summary = res.get("summary") or {}
     if summary:
-        lines += _table(["planner", "episodes", "success rate", "collision rate", "mean progress",
+        lines += _table(["planner", "episodes", "success rate [95 % CI]", "collision rate [95 % CI]", "mean progress",
                          "mean min clearance (m)", "mean time (s)"],
-                        [[p, _cell(s.get("episodes", "-")), _num(s.get("success_rate")), _num(s.get("collision_rate")),
+                        [[p, _cell(s.get("episodes", "-")), _rate_text(s.get("success"), s.get("success_rate")),
+                          _rate_text(s.get("collision"), s.get("collision_rate")),
                           _num(s.get("mean_progress")), _num(s.get("mean_min_clearance_m"), 2),
                           _num(s.get("mean_time_s"), 1)] for p, s in sorted(summary.items())]) + [""]
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
@@ -333,7 +418,7 @@ def _closed_loop_section(doc: dict[str, Any]) -> list[str]:
               "covered; min clearance: the closest the drone's collision sphere came to any obstacle surface "
               f"over the episode. Seeds {st.get('seed', 0)} to {int(st.get('seed', 0)) + int(st.get('episodes', 1)) - 1} "
               f"per scenario, {_num(st.get('max_time_s'), 0)} s at most per episode; both planners fly the same "
-              "worlds.", ""]
+              "worlds. Brackets: 95 % Wilson score intervals over the episodes.", ""]
     return lines + _failures(doc)
 
 
@@ -415,6 +500,146 @@ def _sim_section(docs: list[tuple[str, dict[str, Any]]], closed_loop: list[dict[
             lines += _table(["scenario", "planner", "episodes", "collisions", "median min clearance (m)",
                              "mean progress"], body, ["l", "l", "r", "r", "r", "r"]) + [""]
     return lines
+
+
+# --------------------------------------------------------------------------------------------
+# README headlines (validation numbers only)
+# --------------------------------------------------------------------------------------------
+
+README_START = "<!-- measured:start (generated by benchmarks/make_report.py from benchmarks/results; do not edit) -->"
+README_END = "<!-- measured:end -->"
+
+
+def _validation(docs: list[tuple[str, dict[str, Any]]], name: str) -> dict[str, Any] | None:
+    """The results file ``name`` if it is on the validation split (README headlines use nothing else)."""
+    doc = dict(docs).get(name)
+    return doc if isinstance(doc, dict) and doc.get("split") == "validation" and not doc.get("quick") else None
+
+
+def _runs(doc: dict[str, Any] | None) -> dict[str, dict[str, Any]]:
+    return {r["label"]: r["result"].get("summary", {}) for r in ((doc or {}).get("result") or {}).get("runs", [])}
+
+
+def _j_cell(s: dict[str, Any] | None) -> str:
+    if not s or not _finite(s.get("J")):
+        return "-"
+    std = (s.get("J_spread") or {}).get("std")
+    return (f"{_num(s['J'])}" + (f" ± {_num(std)}" if _finite(std) else "")
+            + f" ({_num(s.get('precision'), 2)} / {_num(s.get('recall'), 2)})")
+
+
+def _headline_rows(docs: list[tuple[str, dict[str, Any]]]) -> list[list[str]]:
+    rows = []
+    davis = _validation(docs, "detect_davis")
+    if davis:
+        runs = _runs(davis)
+        n = len({row["sequence"] for r in davis["result"]["runs"] for row in r["result"].get("rows", [])})
+        rows.append([f"DAVIS-2016, {n} validation sequences, moving camera: J over frames with an object "
+                     "± std over sequences (box precision / recall)", _j_cell(runs.get("baseline")),
+                     _j_cell(runs.get("default"))])
+    cdnet = _validation(docs, "detect_cdnet_highway")
+    if cdnet:
+        runs = _runs(cdnet)
+        knn = runs.get("knn", {}).get("F")
+        rows.append(["CDnet highway, static camera: F" + (f" (OpenCV KNN: {_num(knn)})" if _finite(knn) else ""),
+                     _num(runs.get("baseline", {}).get("F")), _num(runs.get("default", {}).get("F"))])
+    sim = _validation(docs, "sim_detect")
+    if sim:
+        runs = _runs(sim)
+        rows.append([f"simulator, validation seeds {_cell(sim['settings'].get('seeds'))}: J over frames with an "
+                     "object (box precision / recall)", _j_cell(runs.get("baseline")), _j_cell(runs.get("default"))])
+    rows += _speed_rows(_validation(docs, "bench_640x480"))
+    loop = _validation(docs, "closed_loop")
+    if loop:
+        summary = (loop.get("result") or {}).get("summary") or {}
+        st = loop.get("settings") or {}
+        n_scen = len({r.get("scenario") for r in loop["result"].get("rows", [])})
+
+        def cell(p: str) -> str:
+            s = summary.get(p) or {}
+            return (f"{_rate_text(s.get('success'), s.get('success_rate'), percent=True)} / "
+                    f"{_rate_text(s.get('collision'), s.get('collision_rate'), percent=True)}")
+
+        rows.append([f"simulator closed loop, {n_scen} scenarios x {st.get('episodes')} validation seeds "
+                     f"({st.get('first_seed')}-{int(st.get('first_seed', 0)) + int(st.get('episodes', 1)) - 1}): "
+                     "success / collisions [95 % CI]", cell("baseline"), cell("default")])
+    ttc = _validation(docs, "sim_ttc")
+    if ttc:
+        s = (ttc.get("result") or {}).get("summary") or {}
+        cov = s.get("coverage")
+        rows.append([f"simulator time to contact under {_num((ttc.get('settings') or {}).get('horizon_s'), 0)} s, "
+                     "validation seeds: median relative error (coverage)", "-",
+                     f"{_num(s.get('median_rel_error'), 2)} ({_num(100 * cov, 0) if _finite(cov) else '-'} %)"])
+    return rows
+
+
+def _speed_rows(bench: dict[str, Any] | None) -> list[list[str]]:
+    if not bench:
+        return []
+    res = bench.get("result") or {}
+    fps = {r["pipeline"]: r.get("fps") for r in res.get("rows", [])}
+    widths = res.get("processing_width_px") or {}
+    size = "x".join(str(v) for v in (bench.get("settings") or {}).get("size", []))
+    rows = [[f"end-to-end fps at {size}, same run (`flowavoid bench`; processing width)",
+             f"{_num(fps.get('baseline'), 1)} ({widths.get('baseline', '?')} px)",
+             f"{_num(fps.get('default'), 1)} ({widths.get('default', '?')} px; "
+             f"{_num(res.get('ratio_default_vs_baseline'), 2)}x)"]]
+    same = res.get("same_width_baseline")
+    if same and _finite(fps.get(same)):
+        rows.append([f"... with the baseline also at {widths.get(same, '?')} px (same run)",
+                     f"{_num(fps.get(same), 1)} ({widths.get(same, '?')} px)",
+                     f"{_num(fps.get('default'), 1)} ({_num(res.get('ratio_same_width'), 2)}x)"])
+    return rows
+
+
+def _flow_rows(docs: list[tuple[str, dict[str, Any]]]) -> list[list[str]]:
+    speed = _validation(docs, "flow_speed")
+    if not speed:
+        return []
+    mb = _validation(docs, "flow_middlebury") or {}
+    epe = ((mb.get("result") or {}).get("summary")) or {}
+    kinds = (mb.get("settings") or {}).get("kinds") or {}
+    ms: dict[str, dict[str, float]] = {}
+    reference: set[str] = set()
+    for r in (speed.get("result") or {}).get("rows", []):
+        ms.setdefault(r["backend"], {})[r["size"]] = r.get("ms_median", r.get("ms_p50"))
+        if r.get("reference_only"):
+            reference.add(r["backend"])
+    sizes = sorted({k for v in ms.values() for k in v}, key=lambda x: int(x.split("x")[0]))
+    order = sorted(ms, key=lambda b: (b in reference, ms[b].get(sizes[0], math.inf) if sizes else 0, b))
+    rows = []
+    for b in order:
+        e = epe.get(b, {}).get("epe")
+        label = f"`{b}`" + (" (reference)" if b in reference else "")
+        rows.append([label, *[_ms(ms[b].get(z)) for z in sizes],
+                     "(sparse)" if kinds.get(b) == "sparse" else _num(e, 2)])
+    return [["flow backend", *sizes, "Middlebury EPE (px)"], *rows]
+
+
+def readme_block(docs: list[tuple[str, dict[str, Any]]]) -> str:
+    """The README's "Measured" tables, between :data:`README_START` and :data:`README_END`."""
+    lines = [README_START, "",
+             "Validation numbers only (`flowavoid.splits`: no real sequence and no simulator seed from 1000 up "
+             "was used to choose any setting), `default` beside the study's `baseline`, on one thread of the "
+             "machine in [BENCHMARKS.md](BENCHMARKS.md):", ""]
+    lines += _table(["what", "baseline", "default"], _headline_rows(docs), ["l", "l", "l"]) + [""]
+    flow = _flow_rows(docs)
+    if flow:
+        lines += ["Flow backends, median ms per frame pair on one thread:", ""]
+        lines += _table(flow[0], flow[1:], ["l"] + ["r"] * (len(flow[0]) - 1)) + [""]
+    return "\n".join(lines + [README_END])
+
+
+def update_readme(path: Path, block: str) -> bool:
+    """Replace the text between the markers in ``path`` with ``block``; False if it has no markers."""
+    text = path.read_text(encoding="utf-8")
+    start, end = text.find(README_START.split(" (")[0]), text.find(README_END)
+    if start < 0 or end < start:
+        return False
+    new = text[:start] + block + text[end + len(README_END):]
+    if new != text:
+        path.write_text(new, encoding="utf-8")
+    return True
 
 
 # --------------------------------------------------------------------------------------------
@@ -510,12 +735,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "BENCHMARKS.md", help="Markdown file to write")
     parser.add_argument("--img", type=Path, default=REPO_ROOT / "docs" / "img", help="folder for the PNG plots")
     parser.add_argument("--no-plots", action="store_true", help="tables only")
+    parser.add_argument("--readme", type=Path, default=REPO_ROOT / "README.md",
+                        help="README whose 'Measured' tables (between the measured markers) are rewritten")
+    parser.add_argument("--no-readme", action="store_true", help="leave the README alone")
     args = parser.parse_args(argv)
     docs = load_results(args.results)
     text = render(docs, args.out, args.img, plots=not args.no_plots)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text, encoding="utf-8")
     print(f"wrote {args.out} ({len(docs)} result files)")
+    if not args.no_readme and args.readme.is_file():
+        if update_readme(args.readme, readme_block(docs)):
+            print(f"updated the measured tables in {args.readme}")
+        else:
+            print(f"{args.readme}: no '{README_END}' markers; README left alone")
     return 0
 
 

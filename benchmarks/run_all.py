@@ -31,9 +31,19 @@ Benchmarks (file in the results folder):
 * ``tradeoff_davis.json``: J and fps on DAVIS for flow backend x processing width
   (``flowavoid eval detect --set flow.name=... --set preprocess.max_width=...``).
 
-Each file holds ``{"benchmark", "kind", "title", "commands", "suite_command", "date", "machine",
-"quick", "settings", "result", "failures"}``: ``commands`` are the ``flowavoid`` command lines
-that reproduce the table (run from the repository root), ``result`` what they return.
+Each file holds ``{"benchmark", "kind", "title", "split", "split_detail", "git_commit", "git_dirty",
+"commands", "suite_command", "date", "machine", "quick", "settings", "result", "failures"}``:
+``split`` is ``"tuning"`` or ``"validation"`` (:mod:`flowavoid.splits`: every real sequence and
+the simulator seeds 1000-1999 are validation data), ``git_commit`` the commit the numbers ran
+on (``git_dirty``: with uncommitted changes to tracked files), ``commands`` the ``flowavoid``
+command lines that reproduce the table (run from the repository root), ``result`` what they
+return.
+
+**Adding a benchmark** (one entry + one section): write ``benchmarks/bench_<name>.py`` or a
+``run_<name>(suite)`` function here that ends in ``suite.write(name, kind, title, commands,
+settings, result, split=..., split_detail=...)``, add it to :data:`BENCHMARKS` and to ``steps``
+in :func:`main`, and give ``make_report.py`` a section function for its ``kind`` (registered in
+its ``SECTIONS``).
 A benchmark whose data is missing is skipped with a message; a backend that fails is recorded
 in ``failures`` and the rest goes on.
 """
@@ -60,6 +70,8 @@ if str(REPO_ROOT / "src") not in sys.path:  # run from a checkout without instal
 BENCHMARKS = ("flow", "detect", "bench", "speed", "sim_export", "sim_speed", "closed_loop", "tradeoff")
 SPEED_SIZES = ((320, 240), (640, 480))
 
+#: The baseline at the default preset's processing width (``flowavoid bench`` takes config files).
+SAME_WIDTH_BASELINE = "benchmarks/configs/baseline_320.toml"
 SIM_EXPORT_SCENARIOS = ("crossing", "thrown_ball", "park")
 #: Backends and processing widths of the trade-off study (full run; quick: the first two of each
 #: ``TRADEOFF_QUICK_*``).  ``dis_fast`` keeps the default preset's parameters.
@@ -106,6 +118,50 @@ class _Raw(str):
     """A command-line word written as is (a shell variable such as ``$SIM_DATA/detect``)."""
 
 
+def git_state() -> dict[str, Any]:
+    """``{"git_commit": sha or None, "git_dirty": whether tracked files differ from it}``."""
+    def git(*args: str) -> str | None:
+        try:
+            proc = subprocess.run(["git", *args], cwd=REPO_ROOT, capture_output=True, text=True, timeout=20, check=False)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return proc.stdout.strip() if proc.returncode == 0 else None
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"git_commit": git("rev-parse", "HEAD"), "git_dirty": None if status is None else bool(status)}
+
+
+def sequences_split(dataset: str, names: list[str]) -> tuple[str, str]:
+    """(split, detail) of real sequences; all of them must be in one split."""
+    from flowavoid.splits import split_of_sequence
+
+    splits = {split_of_sequence(dataset, n) for n in names}
+    if len(splits) != 1:
+        raise SystemExit(f"error: {dataset} sequences {names} span both splits; report them apart")
+    split = splits.pop()
+    return split, f"{dataset}: {len(names)} sequence(s) ({', '.join(names)}), none used for tuning" \
+        if split == "validation" else f"{dataset}: tuning sequences {', '.join(names)}"
+
+
+def seeds_split(seeds: list[int]) -> tuple[str, str]:
+    """(split, detail) of simulator seeds; all of them must be in one split."""
+    from flowavoid.splits import split_of_sim_seed
+
+    splits = {split_of_sim_seed(s) for s in seeds}
+    if len(splits) != 1:
+        raise SystemExit(f"error: simulator seeds {seeds} span both splits; report them apart")
+    split = splits.pop()
+    return split, f"simulator seeds {_seed_text(seeds)} ({split} range)"
+
+
+#: The split of speed-only benchmarks on synthetic input (nothing is tuned on their frames).
+SPEED_SPLIT = ("validation", "speed on a synthetic clip; nothing was tuned on it")
+
+
+def _split_kw(split: tuple[str, str]) -> dict[str, str]:
+    return {"split": split[0], "split_detail": split[1]}
+
+
 def _command(*parts: Any) -> str:
     return " ".join(p if isinstance(p, _Raw) else shlex.quote(str(p)) for p in parts if p is not None and p != "")
 
@@ -146,10 +202,16 @@ class Suite:
         return p if p.exists() else None
 
     def write(self, name: str, kind: str, title: str, commands: list[str], settings: dict[str, Any],
-              result: Any, failures: list[dict[str, str]] | None = None) -> Path:
+              result: Any, failures: list[dict[str, str]] | None = None, *, split: str | None = None,
+              split_detail: str = "") -> Path:
+        """Write one results file; ``split`` says which data it was measured on (None: not recorded,
+        which the report shows and the tests reject)."""
         from flowavoid.evaluation.bench import write_json
 
-        doc = {"benchmark": name, "kind": kind, "title": title, "commands": commands,
+        if split not in (None, "tuning", "validation"):
+            raise ValueError(f"split: expected 'tuning' or 'validation', got {split!r}")
+        doc = {"benchmark": name, "kind": kind, "title": title, "split": split or "not recorded",
+               "split_detail": split_detail, **git_state(), "commands": commands,
                "suite_command": self.suite_command, "date": self.date, "machine": self.machine,
                "quick": self.quick, "settings": settings, "result": result, "failures": failures or []}
         path = write_json(self.out / f"{name}.json", doc)
@@ -230,7 +292,9 @@ def run_flow(suite: Suite) -> None:
         suite.write(name, "flow", title, commands,
                     {"repeats": repeats, "reference_repeats": 1, "threads": 1, "max_pairs": max_pairs,
                      "kinds": kinds, "reference_only": reference, "wall_s": round(time.perf_counter() - t0, 1)},
-                    _merge_flow(results), failures)
+                    _merge_flow(results), failures,
+                    **_split_kw(sequences_split(sub.split("/")[0], sorted({r["sequence"] for res in results
+                                                                           for r in res["rows"]}) or [sub])))
 
 
 def run_detect(suite: Suite) -> None:
@@ -271,9 +335,11 @@ def run_detect(suite: Suite) -> None:
             image_only = getattr(DETECTORS.get(config.detection.name), "needs", "dense") == "image"
             runs.append({"label": label, "preset": preset, "detector": config.detection.name,
                          "flow": None if image_only else config.flow.name, "result": result})
+        names = sorted({row["sequence"] for r in runs for row in r["result"]["rows"]}) or [sub.split("/")[-1]]
         suite.write(name, "detect", title, commands,
                     {"max_frames": max_frames, "every": 1, "wall_s": round(time.perf_counter() - t0, 1)},
-                    {"runs": runs}, failures)
+                    {"runs": runs}, failures,
+                    **_split_kw(sequences_split(sub.split("/")[0], [sub.split("/")[1]] if "/" in sub else names)))
 
 
 def run_bench(suite: Suite) -> None:
@@ -281,19 +347,41 @@ def run_bench(suite: Suite) -> None:
     from flowavoid.evaluation.bench import bench
 
     size, frames, repeats = (640, 480), (30 if suite.quick else 120), (2 if suite.quick else 3)
-    pipelines = "default,baseline"
+    # The baseline also at the default's processing width, so the ratio can be read both ways.
+    pipelines = f"default,baseline,{SAME_WIDTH_BASELINE}"
     print(f"bench: {pipelines} at {size[0]}x{size[1]}, {frames} frames x {repeats} rounds", flush=True)
     command = _command("flowavoid", "bench", "--size", f"{size[0]}x{size[1]}", "--frames", frames,
                        "--pipelines", pipelines, "--repeats", repeats)
     t0 = time.perf_counter()
     try:
-        result = bench(None, size, frames, pipelines, repeats)
+        result = bench(None, size, frames, [REPO_ROOT / p if p.endswith(".toml") else p for p in pipelines.split(",")],
+                       repeats)
     except FlowavoidError as exc:
         print(f"bench: FAILED {type(exc).__name__}: {exc}", flush=True)
         return
+    result.update(processing_widths(result, size[0]))
     suite.write(f"bench_{size[0]}x{size[1]}", "bench", f"End-to-end speed at {size[0]}x{size[1]} (demo clip, H.264)",
                 [command], {"size": list(size), "frames": frames, "repeats": repeats, "threads": 1,
-                            "source": "demo (H.264)", "wall_s": round(time.perf_counter() - t0, 1)}, result)
+                            "source": "demo (H.264)", "wall_s": round(time.perf_counter() - t0, 1)}, result,
+                **_split_kw(SPEED_SPLIT))
+
+
+def processing_widths(result: dict[str, Any], frame_width: int) -> dict[str, Any]:
+    """Each benched pipeline's processing width, and default's frame rate over the baseline's at the
+    same width (``ratio_same_width``), beside the headline ratio (default at 320 px, baseline at
+    the frame's full width)."""
+    from flowavoid.config import load_config
+
+    widths = {}
+    for row in result.get("rows", []):
+        label = row["pipeline"]
+        path = REPO_ROOT / SAME_WIDTH_BASELINE if label == Path(SAME_WIDTH_BASELINE).stem else None
+        config = load_config(path) if path is not None else load_config(preset=label)
+        widths[label] = min(frame_width, config.preprocess.max_width or frame_width)
+    fps = {r["pipeline"]: r["fps"] for r in result.get("rows", [])}
+    same = Path(SAME_WIDTH_BASELINE).stem
+    ratio = round(fps["default"] / fps[same], 3) if fps.get("default") and fps.get(same) else None
+    return {"processing_width_px": widths, "ratio_same_width": ratio, "same_width_baseline": same}
 
 
 def measure_flow_speed(sizes: tuple[tuple[int, int], ...] = SPEED_SIZES, repeats: int = 10,
@@ -359,7 +447,7 @@ def run_speed(suite: Suite) -> None:
             suite.write("flow_speed", "flow_speed", title,
                         [_command("python", "benchmarks/bench_flow_speed.py", *(["--quick"] if suite.quick else []))],
                         {"source": "benchmarks/bench_flow_speed.py", "wall_s": round(time.perf_counter() - t0, 1)},
-                        result)
+                        result, **_split_kw(SPEED_SPLIT))
             return
         print(f"speed: bench_flow_speed.py exited {proc.returncode} without {target.name}; measuring here instead",
               flush=True)
@@ -371,7 +459,7 @@ def run_speed(suite: Suite) -> None:
     suite.write("flow_speed", "flow_speed", title, [command],
                 {"sizes": [f"{w}x{h}" for w, h in SPEED_SIZES], "repeats": repeats, "threads": 1,
                  "input": "textured image shifted by (2, 1) px", "wall_s": round(time.perf_counter() - t0, 1)},
-                result, failures)
+                result, failures, **_split_kw(SPEED_SPLIT))
 
 
 # --------------------------------------------------------------------------------------------
@@ -430,11 +518,12 @@ def run_sim_export(suite: Suite) -> None:
     from flowavoid.errors import FlowavoidError
     from flowavoid.evaluation.detect import evaluate_detection
     from flowavoid.evaluation.ttc import DEFAULT_HORIZON_S, evaluate_ttc
+    from flowavoid.splits import validation_seeds
 
     root, where, temporary = _sim_folder(suite)
     try:
         # Detection: the oracle pilot flies the course as a careful drone would.
-        seeds = [0] if suite.quick else [0, 1]
+        seeds = validation_seeds(1 if suite.quick else 2)
         frames = 60  # movers are far and a few pixels big early on: fewer frames would score little
         print(f"sim_export: detection data in {root / 'detect'}", flush=True)
         t0 = time.perf_counter()
@@ -459,10 +548,11 @@ def run_sim_export(suite: Suite) -> None:
                     f"Moving-object detection: simulator ({', '.join(SIM_EXPORT_SCENARIOS)}; exact masks)", commands,
                     {"scenarios": list(SIM_EXPORT_SCENARIOS), "seeds": seeds, "frames": frames, "pilot": "oracle",
                      "size": [320, 240], "fps": 15.0, "sequences": sequences,
-                     "wall_s": round(time.perf_counter() - t0, 1)}, {"runs": runs}, failures)
+                     "wall_s": round(time.perf_counter() - t0, 1)}, {"runs": runs}, failures,
+                    **_split_kw(seeds_split(seeds)))
 
         # Time to contact: flown straight at the goal, through whatever stands on the line.
-        seeds = [1] if suite.quick else [0, 1]
+        seeds = validation_seeds(1, offset=1) if suite.quick else validation_seeds(2)
         frames = 150
         print(f"sim_export: time-to-contact data in {root / 'ttc'}", flush=True)
         t0 = time.perf_counter()
@@ -482,7 +572,7 @@ def run_sim_export(suite: Suite) -> None:
                     commands, {"scenarios": list(SIM_EXPORT_SCENARIOS), "seeds": seeds, "frames": frames,
                                "pilot": "straight", "size": [320, 240], "fps": 15.0, "sequences": sequences,
                                "horizon_s": DEFAULT_HORIZON_S, "wall_s": round(time.perf_counter() - t0, 1)},
-                    result, failures)
+                    result, failures, **_split_kw(seeds_split(seeds)))
     finally:
         if temporary:
             shutil.rmtree(root, ignore_errors=True)
@@ -510,7 +600,8 @@ def run_sim_speed(suite: Suite) -> None:
     suite.write("sim_speed", "sim_speed", "Simulator speed: render + exact ground truth at 320x240 (one thread)",
                 [_command("python", "benchmarks/bench_sim_speed.py", *args)],
                 {"source": "benchmarks/bench_sim_speed.py", "frames": frames, "size": [320, 240],
-                 "wall_s": round(time.perf_counter() - t0, 1)}, result)
+                 "wall_s": round(time.perf_counter() - t0, 1)}, result,
+                split="validation", split_detail="simulator speed only; nothing was tuned on it")
 
 
 def run_closed_loop(suite: Suite) -> None:
@@ -518,7 +609,10 @@ def run_closed_loop(suite: Suite) -> None:
     from flowavoid.sim.cli import make_pipeline_factory
     from flowavoid.sim.closed_loop import run_batch
 
+    from flowavoid.splits import SIM_VALIDATION_SEEDS
+
     episodes = 1 if suite.quick else 3
+    first_seed = SIM_VALIDATION_SEEDS.start  # planners are tuned on tuning seeds only
     planners = ["default", "baseline"]
     max_time_s, fps = 40.0, 15.0  # the `flowavoid sim run` defaults
     print(f"closed_loop: every benchmark scenario x {episodes} episode(s) x {', '.join(planners)}", flush=True)
@@ -531,16 +625,32 @@ def run_closed_loop(suite: Suite) -> None:
     t0 = time.perf_counter()
     _fresh_rng()
     try:
-        result = run_batch("all", episodes, 0, make_pipeline_factory("default"), planners=planners,
+        result = run_batch("all", episodes, first_seed, make_pipeline_factory("default"), planners=planners,
                            max_time_s=max_time_s, env_settings={"fps": fps}, on_episode=show)
     except FlowavoidError as exc:
         print(f"closed_loop: FAILED {_error(exc)}", flush=True)
         return
     suite.write("closed_loop", "closed_loop", "Closed loop: default vs baseline pipeline on every benchmark scenario",
-                [_command("flowavoid", "sim", "run", "--scenario", "all", "--episodes", episodes, "--json",
-                          "closed_loop.json")],
-                {"episodes": episodes, "first_seed": 0, "planners": planners, "max_time_s": max_time_s, "fps": fps,
-                 "wall_s": round(time.perf_counter() - t0, 1)}, result)
+                [_command("flowavoid", "sim", "run", "--scenario", "all", "--episodes", episodes, "--seed", first_seed,
+                          "--json", "closed_loop.json")],
+                {"episodes": episodes, "first_seed": first_seed, "planners": planners, "max_time_s": max_time_s,
+                 "fps": fps, "wall_s": round(time.perf_counter() - t0, 1)}, with_intervals(result),
+                **_split_kw(seeds_split(list(range(first_seed, first_seed + episodes)))))
+
+
+def with_intervals(result: dict[str, Any]) -> dict[str, Any]:
+    """``result`` with, per planner, the success and collision rates as counts with 95 % Wilson
+    intervals (``summary[planner]["success"]`` / ``["collision"]``), from its episode rows."""
+    from flowavoid.evaluation.stats import rate
+
+    out = dict(result)
+    summary = {k: dict(v) for k, v in (result.get("summary") or {}).items()}
+    for planner, stats in summary.items():
+        rows = [r for r in result.get("rows", []) if r.get("planner") == planner]
+        stats["success"] = rate(sum(bool(r.get("success")) for r in rows), len(rows)).as_dict()
+        stats["collision"] = rate(sum(bool(r.get("collided")) for r in rows), len(rows)).as_dict()
+    out["summary"] = summary
+    return out
 
 
 def run_tradeoff(suite: Suite) -> None:
@@ -575,11 +685,13 @@ def run_tradeoff(suite: Suite) -> None:
             s = result["summary"]
             rows.append({"backend": backend, "max_width": width, "flow_params": dict(config.flow.params or {}),
                          "J": s.get("J"), "precision": s.get("precision"), "recall": s.get("recall"),
-                         "fps": s.get("fps"), "per_sequence": {r["sequence"]: r.get("J") for r in result["rows"]}})
+                         "fps": s.get("fps"), "J_all_frames": s.get("J_all_frames"),
+                         "per_sequence": {r["sequence"]: r.get("J") for r in result["rows"]}})
     suite.write("tradeoff_davis", "tradeoff", "Speed / accuracy trade-off: flow backend x processing width (DAVIS)",
                 commands, {"backends": list(backends), "widths": list(widths), "max_frames": max_frames,
                            "pipeline": "default", "fps_source": "flowavoid eval detect (pipeline only, decoding excluded)",
-                           "wall_s": round(time.perf_counter() - t0, 1)}, {"rows": rows}, failures)
+                           "wall_s": round(time.perf_counter() - t0, 1)}, {"rows": rows}, failures,
+                **_split_kw(sequences_split("davis", sorted({q for r in rows for q in r["per_sequence"]}) or ["davis"])))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -133,8 +133,33 @@ def test_sim_folder_detect_section_names_the_export(tmp_path):
         settings={"scenarios": ["crossing", "park"], "seeds": [0, 1], "frames": 60, "size": [320, 240], "fps": 15.0,
                   "pilot": "oracle"}))
     text = report.render(report.load_results(tmp_path / "r"), tmp_path / "B.md", tmp_path / "img", plots=False)
-    assert "| default | dis_fast | residual | 0.500 | 0.600 | 0.700 | 100.0 |" in text
+    assert "| default | dis_fast | residual | 0.500 | - | - | 0.600 | 0.700 | - | 100.0 |" in text
     assert "Simulator export: crossing, park, seeds [0, 1], 60 frames" in text and "pilot `oracle`" in text
+    assert "**Split: not recorded**" in text  # an entry without a split says so
+
+
+def test_detect_section_names_its_split_and_shows_object_level_numbers(tmp_path):
+    report = _load_script("make_report")
+
+    def summary(j, frag, sw):
+        return {"J": j, "J_spread": {"count": 2, "mean": j, "std": 0.1, "min": j - 0.1, "max": j + 0.1},
+                "J_all_frames": j + 0.2, "F": None, "precision": 0.6, "recall": 0.7, "empty_frame_false_alarm": 0.25,
+                "fragmentation_median": frag, "fragmentation_p90": frag + 1, "id_switches_per_100": sw, "idf1": 0.5,
+                "objects": 2, "objects_tracked": 1, "first_track_frames_median": 4.0, "fps": 100.0}
+
+    rows = [{"sequence": "dog", "J": 0.4, "no_object": False}, {"sequence": "quiet", "J": None, "no_object": True}]
+    doc = _meta("detect_davis", "detect", ["flowavoid eval detect ../shared/data/davis --format davis"], {
+        "runs": [{"label": lab, "preset": lab, "detector": "residual", "flow": "dis_fast",
+                  "result": {"rows": rows, "summary": summary(j, f, w), "format": "davis"}}
+                 for lab, j, f, w in (("baseline", 0.1, 3.0, 90.0), ("default", 0.5, 1.0, 2.5))]})
+    doc.update(split="validation", split_detail="davis: 2 sequence(s)", git_commit="0123456789abcdef", git_dirty=True)
+    write_json(tmp_path / "r" / "detect_davis.json", doc)
+    text = report.render(report.load_results(tmp_path / "r"), tmp_path / "B.md", tmp_path / "img", plots=False)
+    assert "**Split: validation** (davis: 2 sequence(s))." in text
+    assert "commit `0123456789` with uncommitted changes" in text
+    assert "| default | dis_fast | residual | 0.500 | 0.100 (0.400-0.600, 2 seq.) | 0.700 | 0.600 | 0.700 | 0.250 | 100.0 |" in text
+    assert "| baseline | 3.0 | 4.0 | 90.0 | 0.500 | 1 / 2 | 4.0 |" in text
+    assert "| quiet (no object above the minimum area: left out) | - | - |" in text
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,19 +220,22 @@ def test_sim_export_writes_both_files_with_reproducing_commands_and_removes_its_
     suite = run_all.Suite(None, tmp_path / "results", True, ["--quick", "--only", "sim_export"])
     run_all.run_sim_export(suite)
 
-    assert exported == [(s, [0], 60, "oracle", "detect") for s in ("crossing", "thrown_ball", "park")] + \
-        [(s, [1], 150, "straight", "ttc") for s in ("crossing", "thrown_ball", "park")]
+    # validation seeds only: the numbers are reported
+    assert exported == [(s, [1000], 60, "oracle", "detect") for s in ("crossing", "thrown_ball", "park")] + \
+        [(s, [1001], 150, "straight", "ttc") for s in ("crossing", "thrown_ball", "park")]
     assert evaluated == [("detect", "detect", "folder", "default"), ("detect", "detect", "folder", "baseline"),
                          ("ttc", "ttc", "default")]
     det = json.loads((tmp_path / "results" / "sim_detect.json").read_text())
     assert det["kind"] == "detect" and [r["label"] for r in det["result"]["runs"]] == ["default", "baseline"]
     assert det["commands"][0].startswith("SIM_DATA=$(mktemp -d)")
-    assert "flowavoid sim export thrown_ball --seeds 0 --frames 60 --out $SIM_DATA/detect" in det["commands"]
+    assert "flowavoid sim export thrown_ball --seeds 1000 --frames 60 --out $SIM_DATA/detect" in det["commands"]
+    assert det["split"] == "validation" and "1000" in det["split_detail"] and "git_commit" in det
     assert det["commands"][-1] == "flowavoid eval detect $SIM_DATA/detect --format folder --pipeline baseline"
-    assert [s["name"] for s in det["settings"]["sequences"]] == ["crossing_s0", "thrown_ball_s0", "park_s0"]
+    assert [s["name"] for s in det["settings"]["sequences"]] == ["crossing_s1000", "thrown_ball_s1000", "park_s1000"]
     ttc = json.loads((tmp_path / "results" / "sim_ttc.json").read_text())
     assert ttc["kind"] == "ttc" and ttc["settings"]["pilot"] == "straight"
-    assert "flowavoid sim export park --seeds 1 --frames 150 --pilot straight --out $SIM_DATA/ttc" in ttc["commands"]
+    assert "flowavoid sim export park --seeds 1001 --frames 150 --pilot straight --out $SIM_DATA/ttc" in ttc["commands"]
+    assert ttc["split"] == "validation"
     assert ttc["commands"][-1] == "flowavoid eval ttc $SIM_DATA/ttc --pipeline default"
     assert len(temps) == 1 and not Path(temps[0]).exists()  # the temporary exports are gone
 
