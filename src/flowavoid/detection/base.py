@@ -15,7 +15,7 @@ __all__ = ["Detector", "DetectorInput", "DETECTORS"]
 DETECTORS: Registry[Detector] = Registry(
     "detector",
     builtin_modules=("flowavoid.detection.baseline", "flowavoid.detection.residual", "flowavoid.detection.sparse",
-                     "flowavoid.detection.background"),
+                     "flowavoid.detection.background", "flowavoid.detection.learned"),
 )
 
 

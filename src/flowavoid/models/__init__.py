@@ -1,0 +1,1 @@
+"""Trained weights shipped with the package (``segmenter.onnx``: see ``segmenter.card.json``)."""
