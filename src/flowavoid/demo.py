@@ -19,12 +19,26 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "sim_clock"]
+
+
+def sim_clock(env: Any) -> Any:
+    """A clock reading the simulator's time (seconds), 0 before the first reset.
+
+    The flight loop's timers (flight time, the supervisor's frame age, landing timeout) then run
+    on simulated time: ``--seconds 12`` flies 12 simulated seconds on any machine, however loaded.
+    """
+    def now() -> float:
+        state = getattr(env, "state", None)
+        return float(getattr(state, "time_s", 0.0)) if state is not None else 0.0
+
+    return now
 
 
 def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park", seed: int = 0,
-             pipeline: str = "default", view: str = "frame", progress: bool = True) -> dict[str, Any]:
-    """Fly the demo and write its outputs; returns the summary."""
+             pipeline: str = "default", view: str = "frame", progress: bool = True,
+             out_width: int | None = None) -> dict[str, Any]:
+    """Fly the demo (``max_time_s`` simulated seconds) and write its outputs; returns the summary."""
     from contextlib import ExitStack
 
     from flowavoid.avoidance.supervisor import SafetySupervisor
@@ -35,6 +49,7 @@ def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park
     from flowavoid.runner import ProgressBar, summarise_timings
     from flowavoid.sim.env import SimEnv
     from flowavoid.viz import Annotator
+    from flowavoid.viz.output import output_image
 
     out = Path(out).expanduser()
     out.mkdir(parents=True, exist_ok=True)
@@ -55,14 +70,22 @@ def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park
         video = stack.enter_context(VideoWriter(out / "annotated.mp4", fps=fps))
         advance = stack.enter_context(ProgressBar(progress, int(max_time_s * fps), f"demo: {scenario} flight"))
 
+        sources: dict[int, Any] = {}  # source-resolution frames by index, until their result comes
+
         def on_step(step: Any) -> None:
             nonlocal snapshot_written
+            if step.new_frame and step.frame is not None:
+                sources[step.frame.index] = step.frame
             result = step.result
             if result is None:
                 return
             advance(1)
-            image = annotator.annotate(result.frame.image, CommandedView(result, step.supervised.command))
-            video.write(image)
+            source = sources.pop(result.frame.index, None)
+            for old in [i for i in sources if i < result.frame.index]:
+                del sources[old]
+            image = annotator.annotate(output_image(source, result, out_width),
+                                       CommandedView(result, step.supervised.command))
+            video.write(image, timestamp_s=result.frame.timestamp_s)
             for stage, ms in result.timings_ms.items():
                 timings.setdefault(stage, []).append(ms)
             series.append(result.to_event())
@@ -79,7 +102,7 @@ def run_demo(out: str | Path, *, max_time_s: float = 12.0, scenario: str = "park
         goal = telemetry_position(goal_world)
         summary = fly(env, pipe, supervisor, record_dir=out, max_time_s=max_time_s, seed=seed,
                       goal_bearing_deg=goal_bearing_toward(goal[:2]), control_rate_hz=1e6,
-                      handle_signals=True, on_step=on_step)
+                      handle_signals=True, on_step=on_step, clock=sim_clock(env), record_fps=fps)
     if not snapshot_written and series:
         import cv2
 

@@ -39,6 +39,8 @@ class RunOutputs:
     view: str = "frame"  # frame | hsv | color
     layers: tuple[str, ...] = ("sparse", "detections", "tracks", "foe", "roi", "command")
     snapshot_index: int | None = None
+    #: Width of the annotated video and snapshot (None: the source's own size).
+    out_width: int | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -102,6 +104,7 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
         total = _length(source, max_frames)
         bar = stack.enter_context(ProgressBar(progress, total, source.name))
         iterator = iter(source)
+        last_source = None  # the source-resolution frame the next result refers to
         try:
             while max_frames is None or n_read < max_frames:
                 t0 = time.perf_counter()
@@ -113,6 +116,7 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
                 n_read += 1
                 result = pipeline.process(frame)
                 t2 = time.perf_counter()
+                prev_source, last_source = last_source, frame
                 bar(1)
                 if result is None:
                     continue
@@ -128,13 +132,15 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
                 if events is not None:
                     events.write(event)
                 if annotator is not None:
-                    view = annotator.annotate(result.frame.image, result)
+                    from flowavoid.viz.output import output_image
+
+                    view = annotator.annotate(output_image(prev_source, result, outputs.out_width), result)
                     if outputs.video is not None:
                         if writer is None:
                             from flowavoid.io.video import VideoWriter
 
                             writer = stack.enter_context(VideoWriter(outputs.video, fps=fps))
-                        writer.write(view)
+                        writer.write(view, timestamp_s=result.frame.timestamp_s)
                     if outputs.snapshot is not None and not snapshot_written and (
                             outputs.snapshot_index is None or result.frame.index >= outputs.snapshot_index):
                         import cv2
@@ -234,12 +240,21 @@ class ProgressBar:
     def __enter__(self) -> Callable[[int], None]:
         if self.enabled:
             from rich.console import Console
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
 
             console = Console(stderr=True)
             if console.is_terminal:
-                self._progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                          TimeElapsedColumn(), console=console, transient=True)
+                columns = [TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+                if self.total:  # an ETA only where the total is known
+                    columns += [TextColumn("eta"), TimeRemainingColumn()]
+                self._progress = Progress(*columns, console=console, transient=True)
                 self._progress.__enter__()
                 self._task = self._progress.add_task(self.description, total=self.total)
         return self.advance

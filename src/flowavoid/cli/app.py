@@ -57,24 +57,48 @@ def run(
     plot: Optional[Path] = typer.Option(None, "--plot", help="PNG plot of per-frame quantities"),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="stop after N frames"),
     view: str = _VIEW,
+    out_width: Optional[int] = typer.Option(None, "--out-width", min=64, max=7680,
+                                            help="width of the annotated video (default: the source's own size)"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
     overwrite: bool = _OVERWRITE,
 ) -> None:
-    """Run the pipeline on any source and write an annotated video, events and a summary."""
+    """Run the pipeline on any source and write an annotated video, events and a summary.
+
+    Without --out / --events / --summary / --plot, all go to flowavoid-out/<source name>/.
+    """
     from flowavoid.frames.base import open_source
     from flowavoid.io.paths import check_outputs
     from flowavoid.runner import RunOutputs, run_pipeline
 
     _check_view(view)
+    if out is None and events is None and summary is None and plot is None:
+        folder = default_run_folder(source)
+        out, events, summary = folder / "annotated.mp4", folder / "events.jsonl", folder / "summary.json"
+        console.print(f"writing to [bold]{folder}[/bold]/ (choose with --out, --events, --summary)")
     check_outputs({"--out": out, "--events": events, "--summary": summary, "--plot": plot},
                   inputs=[source, config], overwrite=overwrite)
     pipe = make_pipeline(config, pipeline, build_overrides(flow=flow, detector=detector, egomotion=egomotion,
                                                            tracker=tracker, planner=planner, max_width=max_width,
                                                            sets=sets))
-    outputs = RunOutputs(video=out, events=events, summary=summary, plot=plot, view=view)
+    for path in (out, events, summary, plot):
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+    outputs = RunOutputs(video=out, events=events, summary=summary, plot=plot, view=view, out_width=out_width)
     with terminate_as_exit(), open_source(source) as src:
         result = run_pipeline(src, pipe, outputs, max_frames=max_frames, progress=not quiet)
     _print_run(result)
+
+
+def default_run_folder(source: str) -> Path:
+    """``flowavoid-out/<source name>``: the file or folder's name, ``camera0``, ``sim-park``..."""
+    import re
+
+    text = str(source).rstrip("/\\")
+    name = Path(text).stem if Path(text).suffix else Path(text).name
+    if text.isdigit():
+        name = f"camera{text}"
+    name = re.sub(r"[^A-Za-z0-9._-]+", "-", name).strip("-.") or "run"
+    return Path("flowavoid-out") / name[:80]
 
 
 @app.command()
@@ -138,21 +162,23 @@ def backends(
     role: str = typer.Argument("flow", help="flow, detection, egomotion, tracking, planner, vehicle, source or all"),
 ) -> None:
     """List every registered backend with its settings and defaults."""
-    from flowavoid.settings import describe_settings
+    from flowavoid.settings import describe_settings, search_space
 
-    registries = _registries()
-    roles = list(registries) if role == "all" else [role]
+    by_role = registries()
+    roles = list(by_role) if role == "all" else [role]
     for r in roles:
-        if r not in registries:
-            raise ConfigError(f"unknown role {r!r}; expected one of: {', '.join(registries)}, all")
-        registry = registries[r]
+        if r not in by_role:
+            raise ConfigError(f"unknown role {r!r}; expected one of: {', '.join(by_role)}, all")
+        registry = by_role[r]
         table = Table(title=f"{r} ({registry.role})", show_lines=True)
         table.add_column("name", style="bold")
         table.add_column("what")
         table.add_column("settings (default)")
         for name, cls in registry.items():
             rows = describe_settings(cls.Settings)  # type: ignore[attr-defined]
-            settings = "\n".join(f"{n} = {d!r}" for n, _, d, _ in rows) or "-"
+            space = search_space(cls.Settings)  # type: ignore[attr-defined]
+            settings = "\n".join(f"{n} = {d!r}" + (f" (tuned over {space[n].describe()})" if n in space else "")
+                                 for n, _, d, _ in rows) or "-"
             what = getattr(cls, "summary", "") or (cls.__doc__ or "").strip().split("\n")[0]
             kind = getattr(cls, "kind", None)
             if r == "flow":
@@ -175,7 +201,7 @@ def _mount() -> None:
     app.command("fly", help="Fly: dry-run (default), the simulator, a DJI Tello or a MAVLink autopilot.")(fly_command)
 
 
-def _registries() -> dict[str, Any]:
+def registries() -> dict[str, Any]:
     from flowavoid.avoidance.base import PLANNERS
     from flowavoid.detection.base import DETECTORS
     from flowavoid.egomotion.base import EGOMOTION

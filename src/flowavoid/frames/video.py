@@ -24,6 +24,7 @@ from pydantic import Field
 
 from flowavoid.errors import SourceError
 from flowavoid.frames.base import SOURCES, FrameSource
+from flowavoid.io.util import MAX_IMAGE_PIXELS
 from flowavoid.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -106,6 +107,11 @@ class VideoSource(FrameSource):
         ctx.thread_count = self.settings.threads
         if self.settings.threads != 1:
             ctx.thread_type = "AUTO"
+        pixels = int(ctx.width or 0) * int(ctx.height or 0)
+        if pixels > MAX_IMAGE_PIXELS:
+            container.close()
+            raise SourceError(f"cannot open {self.path}: the stream declares {ctx.width}x{ctx.height} pixels; "
+                              f"expected at most {MAX_IMAGE_PIXELS}")
         rate = stream.average_rate or stream.guessed_rate or stream.base_rate
         if self.settings.fps is not None:
             self.fps = float(self.settings.fps)
@@ -115,6 +121,19 @@ class VideoSource(FrameSource):
             self.fps = DEFAULT_FPS
         self._container = container
         self._stream = stream
+
+    def length(self) -> int | None:
+        """Frames the container says it holds (from its index, else duration x rate), capped by
+        ``max_frames``; None when it does not say (a stream).  For progress bars: an estimate."""
+        stream = self._stream
+        n = int(stream.frames or 0) if stream is not None else 0
+        if n <= 0 and stream is not None and stream.duration and stream.time_base:
+            n = int(round(float(stream.duration * stream.time_base) * float(self.fps or DEFAULT_FPS)))
+        if n <= 0:
+            return None
+        first = self.settings.start_frame
+        n = max(0, n - int(first))
+        return n if self.settings.max_frames is None else min(n, self.settings.max_frames)
 
     def _release(self) -> None:
         container, self._container, self._stream = self._container, None, None
