@@ -39,7 +39,7 @@ from pydantic import Field
 from flowavoid.detection.base import DETECTORS, Detector, DetectorInput
 from flowavoid.egomotion.models import homography_flow
 from flowavoid.errors import ShapeError
-from flowavoid.settings import Settings
+from flowavoid.settings import Settings, tunable
 from flowavoid.types import Detections, EgoMotion
 
 __all__ = ["ResidualDetector", "residual_score", "robust_threshold"]
@@ -234,13 +234,13 @@ class ResidualDetector(Detector):
 
     class Settings(Settings):
         work_scale: float = Field(0.75, gt=0.1, le=1.0, description="analyse the flow at this fraction of the processing resolution (DIS's own output is this coarse); masks and boxes come back at full size")
-        relative_flow_error: float = Field(0.15, ge=0, le=1, description="translation model: allow this fraction of the FOE-consistent flow as error before a pixel violates it")
+        relative_flow_error: float = tunable(0.15, low=0.05, high=0.4, ge=0, le=1, description="translation model: allow this fraction of the FOE-consistent flow as error before a pixel violates it")
         blur_sigma_frac: float = Field(0.004, ge=0, le=0.05, description="Gaussian blur of the score, sigma as a fraction of the width")
-        k_mad: float = Field(2.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
-        floor_px: float = Field(0.4, ge=0, description="threshold never below this many pixels per frame")
+        k_mad: float = tunable(2.0, low=1.0, high=6.0, ge=0, le=50, description="threshold = median + k * MAD of the score (at least)")
+        floor_px: float = tunable(0.4, low=0.2, high=1.2, ge=0, description="threshold never below this many pixels per frame")
         otsu: bool = Field(False, description="threshold at least Otsu's split of the score")
         photometric: bool = Field(True, description="keep only pixels whose own flow explains the next frame better than the background motion does (rejects flow bleeding into textureless surroundings)")
-        photometric_margin: float = Field(2.0, ge=0, description="gray levels by which the background hypothesis must be worse")
+        photometric_margin: float = tunable(2.0, low=0.5, high=5.0, ge=0, description="gray levels by which the background hypothesis must be worse")
         photometric_window_frac: float = Field(0.02, ge=0, le=0.2, description="window over which photometric errors are averaged, fraction of the width")
         background_model: Literal["off", "and", "both", "or"] = Field("both", description="a background image while the camera holds still: 'and' keeps flow evidence only where the frame differs from it (pixel-precise masks), 'both' adds differences with weak flow support (slow movers), 'or' adds every difference")
         background_weak_flow: float = Field(0.15, ge=0, le=1, description="'both': flow support needed, as a fraction of the flow threshold")
@@ -257,9 +257,9 @@ class ResidualDetector(Detector):
         quiet_statistics: bool = Field(True, description="estimate the residual noise only where the background motion explains the image")
         fill_holes: bool = Field(True, description="fill holes inside detected components (uniform object interiors)")
         max_foreground_frac: float = Field(0.5, gt=0, le=1, description="more of the frame above threshold: a frame-wide change, no detections")
-        morph_frac: float = Field(0.0125, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
-        min_area_frac: float = Field(0.002, ge=0, le=1, description="smallest detection, fraction of the frame area")
-        keep_frac: float = Field(0.1, ge=0, le=1, description="drop components smaller than this fraction of the largest")
+        morph_frac: float = tunable(0.0125, low=0.004, high=0.03, ge=0, le=0.1, description="opening kernel as a fraction of the width (closing is twice this)")
+        min_area_frac: float = tunable(0.002, low=0.0005, high=0.008, log=True, ge=0, le=1, description="smallest detection, fraction of the frame area")
+        keep_frac: float = tunable(0.1, low=0.02, high=0.3, ge=0, le=1, description="drop components smaller than this fraction of the largest")
         split_motions: bool = Field(True, description="split components whose residual flow is bimodal (k-means on position + flow)")
         split_min_separation_px: float = Field(3.0, ge=0, description="two motion clusters at least this far apart (px/frame) are two objects")
         color: bool = Field(False, description="complete masks from a colour model seeded by motion")
