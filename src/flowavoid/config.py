@@ -38,7 +38,7 @@ from flowavoid.errors import ConfigError, UnknownNameError
 from flowavoid.registry import Registry, format_validation_error
 
 __all__ = [
-    "StageConfig", "PreprocessConfig", "CameraConfig", "ThreatConfig", "SupervisorConfig",
+    "StageConfig", "PreprocessConfig", "CameraConfig", "ThreatConfig", "LoomingConfig", "SupervisorConfig",
     "PipelineConfig", "load_config", "preset_names", "merge_config",
 ]
 
@@ -76,6 +76,14 @@ class ThreatConfig(_Strict):
     min_confidence: float = Field(0.0, ge=0, le=1, description="drop threats below this confidence")
     max_ttc_s: float = Field(10.0, gt=0, description="ignore threats whose time to contact exceeds this")
     confirmed_only: bool = Field(True, description="only confirmed tracks are threats (the tracker's min_hits)")
+    close_size_deg: float = Field(25.0, gt=0, le=180, description="an obstacle in the corridor at least this wide with unknown time to contact is close, never clear")
+
+
+class LoomingConfig(_Strict):
+    """Frame-wide looming from the flow's expansion (see flowavoid.egomotion.looming)."""
+
+    enabled: bool = Field(True, description="time the flow's expansion every frame; a short, confident time to contact becomes a looming detection")
+    params: dict[str, Any] = Field(default_factory=dict)
 
 
 class SupervisorConfig(_Strict):
@@ -95,6 +103,7 @@ class PipelineConfig(_Strict):
     detection: StageConfig
     tracking: StageConfig = Field(default_factory=lambda: StageConfig(name="none"))
     threat: ThreatConfig = Field(default_factory=ThreatConfig)
+    looming: LoomingConfig = Field(default_factory=LoomingConfig)
     planner: StageConfig
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
 
@@ -126,6 +135,12 @@ class PipelineConfig(_Strict):
             SafetySupervisor.Settings.model_validate(self.supervisor.params)
         except ValidationError as exc:
             raise format_validation_error("supervisor.params", exc) from None
+        from flowavoid.egomotion.looming import LoomingEstimator
+
+        try:
+            LoomingEstimator.Settings.model_validate(self.looming.params)
+        except ValidationError as exc:
+            raise format_validation_error("looming.params", exc) from None
         return self
 
 

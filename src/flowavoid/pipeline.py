@@ -21,7 +21,7 @@ import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -32,12 +32,12 @@ from flowavoid.egomotion.base import EGOMOTION, EgoMotionEstimator, dense_corres
 from flowavoid.flow.base import FLOW_BACKENDS, FlowBackend
 from flowavoid.tracking.base import TRACKERS, Tracker
 from flowavoid.types import (
-    CameraModel, Command, Detections, EgoMotion, FlowField, Frame, SparseFlow, Telemetry, Threat, Track,
+    CameraModel, Command, Detections, EgoMotion, FlowField, Frame, Looming, SparseFlow, Telemetry, Threat, Track,
 )
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Pipeline", "FrameResult", "STAGES"]
+__all__ = ["Pipeline", "FrameResult", "STAGES", "FlightPipeline"]
 
 #: Stage names used in ``FrameResult.timings_ms`` (decode is measured by the caller).
 STAGES = ("preprocess", "flow", "egomotion", "detection", "tracking", "threat", "planning")
@@ -67,6 +67,11 @@ class FrameResult:
         The planner's own view (the baseline's ROI and left/right sums, for display).
     timings_ms:
         Milliseconds per stage (keys from :data:`STAGES`).
+    looming:
+        The frame-wide time to contact from the flow's expansion (None when looming is off or
+        there is no dense flow).
+    corridor_occupancy:
+        Fraction of the flight corridor that confirmed obstacles cover, ``[0, 1]``.
     """
 
     frame: Frame
@@ -83,6 +88,8 @@ class FrameResult:
     planner_debug: dict[str, Any] = field(default_factory=dict)
     timings_ms: dict[str, float] = field(default_factory=dict)
     debug: dict[str, Any] = field(default_factory=dict)
+    looming: Looming | None = None
+    corridor_occupancy: float = 0.0
 
     @property
     def source_index(self) -> int:
@@ -149,6 +156,8 @@ class FrameResult:
                     "foe": None if self.ego.foe is None else [round(v * self.scale, 1) for v in self.ego.foe],
                     "reason": self.ego.reason},
             "mean_displacement_px": None if mean_disp is None else round(mean_disp, 4),
+            "looming": None if self.looming is None else self.looming.to_json(),
+            "corridor_occupancy": round(self.corridor_occupancy, 4),
             "timing_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }
         if self.balance is not None:
@@ -170,6 +179,11 @@ class Pipeline:
         from flowavoid.tracking.threat import ThreatAssessor
 
         self.threat = ThreatAssessor(config.threat)
+        from flowavoid.egomotion.looming import LoomingEstimator
+
+        corridor = {"corridor_half_width_deg": config.threat.corridor_half_width_deg,
+                    "corridor_half_height_deg": config.threat.corridor_half_height_deg}
+        self.looming = LoomingEstimator({**corridor, **config.looming.params}) if config.looming.enabled else None
         from flowavoid.frames.preprocess import Preprocessor
 
         self.preprocessor = Preprocessor(config.preprocess)
@@ -260,21 +274,30 @@ class Pipeline:
         timings["egomotion"] = (t3 - t2) * 1e3
 
         detections = self.detector.update(DetectorInput(prev, proc, camera, flow, sparse, ego))
+        looming = self._looming(flow, camera, proc.timestamp_s - prev.timestamp_s, ego, rotation, telemetry)
+        if looming is not None:
+            from flowavoid.egomotion.looming import looming_detection, with_detection
+
+            s = self.looming.settings  # type: ignore[union-attr]
+            extra = looming_detection(looming, (proc.height, proc.width), ttc_s=s.looming_ttc_s,
+                                      min_confidence=s.min_confidence, existing=detections)
+            detections = with_detection(detections, extra)
         t4 = time.perf_counter()
         timings["detection"] = (t4 - t3) * 1e3
 
-        tracks = self.tracker.update(detections, prev.timestamp_s)
+        tracks = self.tracker.update(detections, prev.timestamp_s, image=prev.image, ego=ego)
         t5 = time.perf_counter()
         timings["tracking"] = (t5 - t4) * 1e3
 
         threats = self.threat.assess(tracks, camera, ego)
+        occupancy = self.threat.corridor_occupancy(tracks, camera)
         t6 = time.perf_counter()
         timings["threat"] = (t6 - t5) * 1e3
 
         command = self.planner.update(PlannerInput(
             threats=threats, frame_shape=(proc.height, proc.width), camera=camera,
             timestamp_s=proc.timestamp_s, flow=flow, sparse=sparse, ego=ego, telemetry=telemetry,
-            goal_bearing_deg=goal_bearing_deg,
+            goal_bearing_deg=goal_bearing_deg, looming=looming, corridor_occupancy=occupancy,
         ))
         t7 = time.perf_counter()
         timings["planning"] = (t7 - t6) * 1e3
@@ -282,8 +305,14 @@ class Pipeline:
             frame=prev, next_frame=proc, camera=camera, scale=self._scale, flow=flow, sparse=sparse, ego=ego,
             detections=detections, tracks=tracks, threats=threats, command=command,
             planner_debug=dict(getattr(self.planner, "debug", {}) or {}), timings_ms=timings,
-            debug=dict(getattr(self.detector, "debug", {}) or {}),
+            debug=dict(getattr(self.detector, "debug", {}) or {}), looming=looming, corridor_occupancy=occupancy,
         )
+
+    def _looming(self, flow: FlowField | None, camera: CameraModel, dt_s: float, ego: EgoMotion,
+                 rotation: np.ndarray | None, telemetry: Telemetry | None) -> Looming | None:
+        if self.looming is None or flow is None:
+            return None
+        return self.looming.estimate(flow, camera, dt_s=dt_s, ego=ego, rotation=rotation, telemetry=telemetry)
 
     def _estimate_ego(self, flow: FlowField | None, sparse: SparseFlow | None, camera: CameraModel,
                       rotation: np.ndarray | None, telemetry: Telemetry | None) -> EgoMotion:
@@ -298,3 +327,19 @@ class Pipeline:
             step = max(4, int(round(min(camera.width, camera.height) / 20)))
             corr = dense_correspondences(flow, step)
         return self.egomotion.estimate(corr, camera, rotation=rotation, telemetry=telemetry)
+
+
+@runtime_checkable
+class FlightPipeline(Protocol):
+    """What a flight loop (``fly``, the simulator's closed loop) needs from a pipeline.
+
+    :class:`Pipeline` follows it, and so do the simulator's scripted pilots.  ``process`` gets
+    only what a drone has: the newest frame, telemetry, the gyro's rotation since the previous
+    frame and the mission's goal bearing; it returns None (nothing decided yet) or a result
+    with a ``.command`` (a :class:`~flowavoid.types.Command`).
+    """
+
+    def reset(self) -> None: ...
+
+    def process(self, frame: Frame, telemetry: Telemetry | None = None, *,
+                rotation: np.ndarray | None = None, goal_bearing_deg: float | None = None) -> Any: ...

@@ -23,6 +23,7 @@ BASELINE: dict[str, Any] = {
     "egomotion": {"name": "none"},
     "detection": {"name": "baseline"},
     "tracking": {"name": "none"},
+    "looming": {"enabled": False},  # the study had no looming cue
     "planner": {"name": "baseline"},
 }
 

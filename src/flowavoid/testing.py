@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["textured_image", "shift_image", "warp_backward", "translate_flow", "random_blob_mask"]
+__all__ = ["textured_image", "shift_image", "warp_backward", "translate_flow", "random_blob_mask", "zoom_sequence"]
 
 
 def textured_image(height: int, width: int, *, seed: int = 0, scales: tuple[float, ...] = (2.0, 6.0, 18.0),
@@ -78,3 +78,47 @@ def random_blob_mask(height: int, width: int, center: tuple[float, float], radiu
     mask = np.zeros((height, width), np.uint8)
     cv2.fillPoly(mask, [np.round(pts).astype(np.int32)], 1)
     return mask.astype(bool)
+
+
+def zoom_sequence(texture: np.ndarray, *, size: tuple[int, int] = (320, 240), ttc0_s: float, fps: float,
+                  n_frames: int, center: tuple[float, float] | None = None, noise_std: float = 0.0,
+                  h264_kbps: float = 0.0, seed: int = 0) -> tuple[list[np.ndarray], np.ndarray]:
+    """Frames of a camera approaching a frontal textured plane at constant speed, with exact TTC.
+
+    Frame ``i`` is ``texture`` magnified by ``ttc0_s / (ttc0_s - i / fps)`` about ``center``
+    (default: the image centre; texture pixels map 1:1 at frame 0), so consecutive frames are
+    related by a pure zoom, a homography by construction.  ``noise_std`` adds Gaussian sensor
+    noise (gray levels); ``h264_kbps`` > 0 sends the frames through an H.264 encoder and decoder
+    (PyAV).  Returns ``(frames, ttc_s)``: ``(H, W, 3)`` uint8 BGR frames and each frame's exact
+    time to contact in seconds (``ttc0_s - i / fps``).
+    """
+    import cv2
+
+    w, h = size
+    if n_frames < 2 or ttc0_s - (n_frames - 1) / fps <= 0:
+        raise ValueError(f"zoom_sequence: expected n_frames >= 2 ending before contact, got {n_frames} frames "
+                         f"from ttc {ttc0_s} s at {fps} fps")
+    th, tw = texture.shape[:2]
+    cx, cy = ((w - 1) / 2.0, (h - 1) / 2.0) if center is None else center
+    tcx, tcy = (tw - 1) / 2.0, (th - 1) / 2.0
+    rng = np.random.default_rng(seed)
+    link = None
+    if h264_kbps > 0:
+        from flowavoid.sim.sensors import H264Link
+
+        link = H264Link(w, h, fps, h264_kbps, gop=max(2, n_frames))
+    frames, ttc = [], []
+    for i in range(n_frames):
+        t = ttc0_s - i / fps
+        inv = t / ttc0_s  # texture pixels per image pixel
+        m = np.float32([[inv, 0, tcx - inv * cx], [0, inv, tcy - inv * cy]])
+        img = cv2.warpAffine(texture, m, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                             borderMode=cv2.BORDER_REFLECT101)
+        if noise_std > 0:
+            img = np.clip(img + rng.normal(0.0, noise_std, img.shape), 0, 255).astype(np.uint8)
+        if link is not None:
+            sent = link.transmit(img)
+            img = sent if sent is not None else img
+        frames.append(np.ascontiguousarray(img))
+        ttc.append(t)
+    return frames, np.array(ttc)

@@ -37,6 +37,7 @@ __all__ = [
     "Detections",
     "Track",
     "Threat",
+    "Looming",
     "CommandLabel",
     "Command",
     "Telemetry",
@@ -483,6 +484,9 @@ class Track:
         ``"moving"`` or ``"looming"``, from the detections that fed it.
     detection_index:
         Which of this frame's detections updated it (-1 while it coasts on its prediction).
+    held:
+        True while the object is unseen but taken to be still there (it stopped): the tracker
+        keeps its last box and mask for a configurable time and re-acquires the same ID.
     """
 
     track_id: int
@@ -499,6 +503,7 @@ class Track:
     mask: np.ndarray | None = None
     trail: tuple[tuple[float, float], ...] = ()
     detection_index: int = -1
+    held: bool = False
 
     @property
     def center(self) -> tuple[float, float]:
@@ -527,6 +532,9 @@ class Threat:
         xyxy pixels, for display.
     size_deg:
         Angular width.
+    close:
+        Large in the view (at least ``ThreatConfig.close_size_deg`` wide) with an unknown time
+        to contact: close, never clear.
     """
 
     bearing_deg: float
@@ -538,6 +546,7 @@ class Threat:
     track_id: int = -1
     box: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     size_deg: float = 0.0
+    close: bool = False
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -545,7 +554,70 @@ class Threat:
             "ttc_s": None if not math.isfinite(self.ttc_s) else round(self.ttc_s, 3),
             "in_corridor": self.in_corridor, "confidence": round(self.confidence, 3),
             "source": self.source, "track_id": self.track_id,
-            "box": [round(v, 1) for v in self.box], "size_deg": round(self.size_deg, 2),
+            "box": [round(v, 1) for v in self.box], "size_deg": round(self.size_deg, 2), "close": self.close,
+        }
+
+
+@dataclass(frozen=True)
+class Looming:
+    """Frame-wide looming: how soon the camera meets what fills the view, from the flow's expansion.
+
+    Attributes
+    ----------
+    ttc_s:
+        Time to contact in seconds, counted from the later frame of the pair (``inf`` when
+        nothing expands).
+    confidence:
+        ``[0, 1]``: how clearly the expansion stands above the flow's noise (and how much of
+        the region the expansion model explains).
+    valid:
+        Whether the flow allowed a fit at all; when False, ``why`` says why.
+    why:
+        What was found, or why nothing could be.
+    region:
+        ``(x0, y0, x1, y1)`` inclusive pixels of the expanding region at the processing
+        resolution, or None.
+    region_frac:
+        Fraction of the frame the expanding region covers.
+    divergence_per_frame:
+        ``du/dx + dv/dy`` of the fitted affine flow (``2 / ttc`` in frames for a frontal surface).
+    foe:
+        Fixed point of the fitted expansion ``(x, y)`` pixels, or None.
+    distance_m:
+        ``ttc_s`` times the vehicle's forward speed where telemetry reports one, else NaN.
+    source:
+        ``"frame"`` (the whole corridor expands: a wall, a plane seen head-on) or ``"region"``
+        (one part of the view expands: an object approaching), or ``""``.
+    """
+
+    ttc_s: float = float("inf")
+    confidence: float = 0.0
+    valid: bool = False
+    why: str = ""
+    region: tuple[float, float, float, float] | None = None
+    region_frac: float = 0.0
+    divergence_per_frame: float = 0.0
+    foe: tuple[float, float] | None = None
+    distance_m: float = float("nan")
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.confidence <= 1.0:
+            raise ShapeError(f"Looming.confidence: expected a value in [0, 1], got {self.confidence}")
+        if math.isnan(self.ttc_s):
+            raise ShapeError("Looming.ttc_s: expected a number or inf, got NaN")
+
+    @classmethod
+    def invalid(cls, why: str) -> Looming:
+        return cls(valid=False, why=why)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "ttc_s": round(self.ttc_s, 3) if math.isfinite(self.ttc_s) else None,
+            "confidence": round(self.confidence, 3), "valid": self.valid, "why": self.why,
+            "region": None if self.region is None else [round(float(v), 1) for v in self.region],
+            "region_frac": round(self.region_frac, 4), "source": self.source,
+            "distance_m": round(self.distance_m, 3) if math.isfinite(self.distance_m) else None,
         }
 
 

@@ -8,7 +8,7 @@ from typing import ClassVar
 
 from flowavoid.registry import Registry
 from flowavoid.settings import Configurable
-from flowavoid.types import CameraModel, Command, EgoMotion, FlowField, SparseFlow, Telemetry, Threat
+from flowavoid.types import CameraModel, Command, EgoMotion, FlowField, Looming, SparseFlow, Telemetry, Threat
 
 __all__ = ["Planner", "PlannerInput", "PLANNERS"]
 
@@ -23,7 +23,9 @@ class PlannerInput:
 
     ``threats`` come from the threat assessment; ``flow`` / ``sparse`` are the raw flow (the
     study's balance strategy steers on it directly); ``frame_shape`` is ``(H, W)`` at the
-    processing resolution.
+    processing resolution.  ``looming`` is the frame-wide time to contact from the flow's
+    expansion; ``corridor_occupancy`` the fraction of the flight corridor that confirmed obstacles
+    cover (``[0, 1]``): a large one means "close" whatever the obstacles' time to contact.
     """
 
     threats: tuple[Threat, ...]
@@ -35,6 +37,8 @@ class PlannerInput:
     ego: EgoMotion | None = None
     telemetry: Telemetry | None = None
     goal_bearing_deg: float | None = None
+    looming: Looming | None = None
+    corridor_occupancy: float = 0.0
 
 
 class Planner(Configurable, ABC):

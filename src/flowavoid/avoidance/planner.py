@@ -5,7 +5,10 @@ image, this planner reasons on :class:`~flowavoid.types.Threat` values (bearing,
 time to contact, corridor membership, confidence):
 
 1. **Urgency** of each threat: ``confidence * max(0, 1 - ttc / ttc_horizon_s)``; a threat in the
-   flight corridor whose time to contact is unknown counts ``confidence * unknown_ttc_urgency``.
+   flight corridor whose time to contact is unknown counts ``confidence * unknown_ttc_urgency``,
+   or ``confidence * close_urgency`` when it is ``close`` (large in the view: close, never
+   clear).  The frame-wide looming (a wall filling the view) is one more threat in the corridor
+   until a tracked looming obstacle takes its place.
 2. **Cost per direction** (forward, left, right, up, down): the sum of the urgencies, each
    weighted by its angular proximity to that direction, ``exp(-d^2 / 2 sigma^2)`` with ``d``
    the angle from the threat's edge to the direction.  Threats flagged ``in_corridor`` weigh
@@ -13,6 +16,10 @@ time to contact, corridor membership, confidence):
 3. **Decision.**  Brake when a threat in the corridor is closer than ``brake_ttc_s`` or every
    escape costs at least ``blocked_cost``; go forward (yawing toward ``goal_bearing_deg``) when
    the forward cost is below ``clear_cost``; otherwise escape in the cheapest direction.
+   **Near field:** when confirmed obstacles cover ``occupied_frac`` of the corridor or more, the
+   drone never goes forward: it escapes sideways with no forward speed where a way is free, and
+   brakes otherwise; and no forward speed target exceeds ``caution_speed_mps`` while a threat
+   in the corridor is closer than ``caution_ttc_s``.
 4. **Hysteresis.**  An escape is kept for at least ``min_hold_s`` and until another direction is
    cheaper by ``switch_margin`` (or the current one becomes blocked, which switches at once), so
    noise around a threat dead ahead does not flip the drone between left and right.
@@ -39,9 +46,9 @@ from pydantic import Field, model_validator
 
 from flowavoid.avoidance.base import PLANNERS, Planner, PlannerInput
 from flowavoid.settings import Settings
-from flowavoid.types import Command, CommandLabel, Threat
+from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Threat
 
-__all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit"]
+__all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit", "looming_threat"]
 
 #: Escape directions and their labels.
 ESCAPES: dict[str, CommandLabel] = {
@@ -51,18 +58,24 @@ ESCAPES: dict[str, CommandLabel] = {
 DEFAULT_DT_S = 1.0 / 30.0
 
 
-def threat_urgency(threat: Threat, *, ttc_horizon_s: float, unknown_ttc_urgency: float) -> float:
+def threat_urgency(threat: Threat, *, ttc_horizon_s: float, unknown_ttc_urgency: float,
+                   close_urgency: float | None = None) -> float:
     """How pressing one threat is, in ``[0, 1]``.
 
     ``confidence * max(0, 1 - ttc / ttc_horizon_s)`` for a finite time to contact; for an
     unknown (infinite) one, ``confidence * unknown_ttc_urgency`` when the threat is in the
-    corridor and 0 otherwise.
+    corridor and 0 otherwise, or ``confidence * close_urgency`` (when given) for a ``close``
+    threat (large in the view with no expansion to time: close, never clear).
     """
     confidence = min(1.0, max(0.0, float(threat.confidence)))
     ttc = float(threat.ttc_s)
     if math.isfinite(ttc):
         return confidence * max(0.0, 1.0 - max(0.0, ttc) / ttc_horizon_s)
-    return confidence * unknown_ttc_urgency if threat.in_corridor else 0.0
+    if not threat.in_corridor:
+        return 0.0
+    if threat.close and close_urgency is not None:
+        return confidence * max(close_urgency, unknown_ttc_urgency)
+    return confidence * unknown_ttc_urgency
 
 
 def _proximity(threat: Threat, bearing_deg: float, elevation_deg: float, sigma_deg: float) -> float:
@@ -74,7 +87,7 @@ def _proximity(threat: Threat, bearing_deg: float, elevation_deg: float, sigma_d
 
 def direction_costs(threats: Iterable[Threat], directions: Mapping[str, tuple[float, float]], *,
                     sigma_deg: float, ttc_horizon_s: float, unknown_ttc_urgency: float,
-                    corridor_direction: str | None = "forward") -> dict[str, float]:
+                    corridor_direction: str | None = "forward", close_urgency: float | None = None) -> dict[str, float]:
     """The cost of each direction: urgencies weighted by angular proximity, summed over threats.
 
     Parameters
@@ -94,7 +107,8 @@ def direction_costs(threats: Iterable[Threat], directions: Mapping[str, tuple[fl
     for name, (bearing, elevation) in directions.items():
         total = 0.0
         for threat in threats:
-            urgency = threat_urgency(threat, ttc_horizon_s=ttc_horizon_s, unknown_ttc_urgency=unknown_ttc_urgency)
+            urgency = threat_urgency(threat, ttc_horizon_s=ttc_horizon_s, unknown_ttc_urgency=unknown_ttc_urgency,
+                                     close_urgency=close_urgency)
             if urgency <= 0.0:
                 continue
             weight = 1.0 if (name == corridor_direction and threat.in_corridor) else _proximity(
@@ -114,6 +128,20 @@ def rate_limit(previous: float, target: float, dt_s: float, *, accel: float, dec
     speeding_up = abs(target) > abs(previous) and (previous == 0.0 or math.copysign(1.0, target) == math.copysign(1.0, previous))
     limit = (accel if speeding_up else decel) * dt_s
     return previous + max(-limit, min(limit, delta))
+
+
+def looming_threat(looming: Looming | None, camera: CameraModel, *, min_confidence: float) -> Threat | None:
+    """The frame-wide looming as a threat in the corridor (None unless short, timed and confident)."""
+    if (looming is None or not looming.valid or not looming.source or looming.region is None
+            or not math.isfinite(looming.ttc_s) or looming.confidence < min_confidence):
+        return None
+    x0, y0, x1, y1 = looming.region
+    bearing = float(camera.bearing_deg((x0 + x1) / 2.0))
+    elevation = float(camera.elevation_deg((y0 + y1) / 2.0))
+    size = float(camera.bearing_deg(x1)) - float(camera.bearing_deg(x0))
+    return Threat(bearing_deg=bearing, elevation_deg=elevation, ttc_s=float(looming.ttc_s), in_corridor=True,
+                  confidence=float(looming.confidence), source="looming", track_id=-1, box=(x0, y0, x1, y1),
+                  size_deg=size)
 
 
 @dataclass(frozen=True)
@@ -158,6 +186,11 @@ class ThreatPlanner(Planner):
         max_yaw_accel_dps2: float = Field(120.0, gt=0, le=5000, description="largest change of the yaw rate per second")
         max_dt_s: float = Field(0.5, gt=0, le=10, description="a longer gap between frames restarts the smoothing from hover")
         untrusted_speed_factor: float = Field(0.5, ge=0, le=1, description="speed scale when ego-motion is invalid")
+        close_urgency: float = Field(0.7, ge=0, le=1, description="urgency of a close threat (large in the view, unknown time to contact)")
+        occupied_frac: float = Field(0.3, gt=0, le=1, description="obstacles covering this fraction of the corridor or more: never forward (escape with no forward speed, or brake)")
+        caution_ttc_s: float = Field(2.0, ge=0, le=60, description="while a threat in the corridor is closer than this ...")
+        caution_speed_mps: float = Field(0.2, ge=0, le=10, description="... no forward speed target exceeds this")
+        looming_min_confidence: float = Field(0.6, ge=0, le=1, description="the frame-wide looming counts as a threat from this confidence")
 
         @model_validator(mode="after")
         def _consistent(self) -> ThreatPlanner.Settings:
@@ -197,17 +230,44 @@ class ThreatPlanner(Planner):
                 dirs["down"] = (0.0, -a)
         return dirs
 
-    def _decide(self, inp: PlannerInput, now_s: float) -> _Target:
-        s = self.settings
+    def _threats(self, inp: PlannerInput) -> tuple[Threat, ...]:
+        """The frame's threats, plus the frame-wide looming until a tracked looming threat covers it."""
         threats = tuple(inp.threats)
-        urgency_kw = dict(ttc_horizon_s=s.ttc_horizon_s, unknown_ttc_urgency=s.unknown_ttc_urgency)
+        if any(t.source == "looming" and t.in_corridor for t in threats):
+            return threats
+        extra = looming_threat(inp.looming, inp.camera, min_confidence=self.settings.looming_min_confidence)
+        return threats if extra is None else (*threats, extra)
+
+    def _decide(self, inp: PlannerInput, now_s: float) -> _Target:
+        """The target for this frame, its forward speed capped while a corridor threat is near."""
+        s = self.settings
+        threats = self._threats(inp)
+        target = self._choose(inp, threats, now_s)
+        near = [t.ttc_s for t in threats if t.in_corridor and math.isfinite(t.ttc_s) and t.ttc_s < s.caution_ttc_s]
+        if near and target.forward > s.caution_speed_mps:
+            from dataclasses import replace
+
+            target = replace(target, forward=s.caution_speed_mps,
+                             reason=f"{target.reason}; caution: ttc {min(near):.2f} s < {s.caution_ttc_s:.2f} s, "
+                                    f"forward <= {s.caution_speed_mps:.2f} m/s")
+        return target
+
+    def _choose(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
+        s = self.settings
+        urgency_kw = dict(ttc_horizon_s=s.ttc_horizon_s, unknown_ttc_urgency=s.unknown_ttc_urgency,
+                          close_urgency=s.close_urgency)
         directions = self._directions(inp)
         costs = direction_costs(threats, {"forward": (0.0, 0.0), **directions}, sigma_deg=s.proximity_sigma_deg,
                                 **urgency_kw)
         forward_cost = costs.pop("forward")
         scored = {name: c + (s.vertical_penalty if name in ("up", "down") else 0.0) for name, c in costs.items()}
-        self.debug = {"forward_cost": forward_cost, "costs": dict(costs), "escape": self._escape}
+        occupancy = float(inp.corridor_occupancy)
+        occupied = occupancy >= s.occupied_frac
+        self.debug = {"forward_cost": forward_cost, "costs": dict(costs), "escape": self._escape,
+                      "corridor_occupancy": occupancy, "occupied": occupied}
         cost_text = " ".join(f"{k} {v:.2f}" for k, v in costs.items())
+        if occupied:
+            cost_text += f"; corridor {occupancy:.0%} occupied: no forward speed"
 
         imminent = [t for t in threats if t.in_corridor and math.isfinite(t.ttc_s) and t.ttc_s < s.brake_ttc_s]
         if imminent:
@@ -217,7 +277,7 @@ class ThreatPlanner(Planner):
                            f"brake: threat {worst.track_id} in corridor, ttc {worst.ttc_s:.2f} s < {s.brake_ttc_s:.2f} s")
 
         holding = self._escape is not None and now_s - self._escape_since_s < s.min_hold_s
-        if forward_cost < s.clear_cost and not (holding and self._escape in directions):
+        if forward_cost < s.clear_cost and not occupied and not (holding and self._escape in directions):
             self._escape = None
             return self._forward(inp, forward_cost)
 
@@ -240,7 +300,8 @@ class ThreatPlanner(Planner):
         if choice != current:
             self._escape = choice
             self._escape_since_s = now_s
-        return self._escape_target(choice, f"{why}: forward cost {forward_cost:.2f}; {cost_text}", forward_cost)
+        return self._escape_target(choice, f"{why}: forward cost {forward_cost:.2f}; {cost_text}",
+                                   s.blocked_cost if occupied else forward_cost)
 
     def _forward(self, inp: PlannerInput, forward_cost: float) -> _Target:
         s = self.settings

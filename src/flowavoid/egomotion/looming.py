@@ -1,0 +1,384 @@
+"""Frame-wide looming: the time to contact of what fills the view, from the flow's expansion.
+
+A plane seen head-on (a wall, a door, a trunk close up) expands exactly as a homography, so an
+ego-motion model explains it completely and the residual detector sees nothing.  The expansion
+itself is the classic cue: for a surface approaching the camera the flow is
+``(x - FOE) / tau`` and its divergence ``du/dx + dv/dy`` is ``2 / tau`` (``tau`` in frames).
+Insects and the optic-flow landings of small drones stop on exactly this (de Croon et al.,
+"Optic-flow based slope estimation for autonomous landing", IJMAV 2013; Paparazzi's
+``optical_flow_landing``).
+
+Per frame pair, on a coarse grid of the flow (about 40 cells across: a few hundred
+microseconds):
+
+1. **Derotation.**  The camera's rotation (the gyro's, or the essential model's rotation part)
+   is subtracted; a homography is *not* (its zoom is the signal).
+2. **Frame-wide fit.**  A robust (Huber-weighted) affine fit ``flow = b + A (x - c)`` over the
+   flight corridor; ``trace(A)`` is the divergence, its standard error from the fit gives the
+   confidence, and the cells the fit explains (over the whole frame) are the looming region: a
+   wall filling the view is one region whatever its texture.
+3. **Expanding region.**  When the corridor as a whole does not loom (an object approaching a
+   hovering camera covers only part of it), the local divergence of the smoothed grid marks
+   expanding cells; the largest group inside the corridor is fitted the same way.
+
+The result is a :class:`~flowavoid.types.Looming` (``ttc_s``, ``confidence``, ``valid``,
+``why``, ``region``); :func:`looming_detection` turns a short, confident one into a
+``"looming"`` detection for the tracker and the planner.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import Field
+
+from flowavoid.settings import Configurable, Settings
+from flowavoid.types import CameraModel, Detections, EgoMotion, FlowField, Looming, Telemetry
+
+__all__ = ["AffineFlowFit", "fit_affine_flow", "LoomingEstimator", "looming_detection", "corridor_box", "with_detection"]
+
+
+@dataclass(frozen=True)
+class AffineFlowFit:
+    """A robust affine fit ``flow = b + A (x - centre)`` of a set of flow vectors.
+
+    ``A`` is ``(2, 2)`` (``A[i, j] = d flow_i / d x_j``, per frame), ``b`` ``(2,)`` pixels per
+    frame, ``sigma_px`` the robust per-component residual scale, ``divergence_se`` the standard
+    error of ``trace(A)``, ``inliers`` ``(N,)`` bool (residual within 3 sigma, at least 0.25 px).
+    """
+
+    A: np.ndarray
+    b: np.ndarray
+    centre: np.ndarray
+    sigma_px: float
+    divergence_se: float
+    inliers: np.ndarray
+
+    @property
+    def divergence(self) -> float:
+        """``du/dx + dv/dy`` per frame: ``2 / tau`` for a frontal surface ``tau`` frames away."""
+        return float(self.A[0, 0] + self.A[1, 1])
+
+    @property
+    def ttc_frames(self) -> float:
+        """``2 / divergence`` frames, ``inf`` when the flow does not expand."""
+        d = self.divergence
+        return 2.0 / d if d > 1e-6 else math.inf
+
+    @property
+    def fixed_point(self) -> tuple[float, float] | None:
+        """Where the fitted flow is zero (the FOE of an approach), or None when ``A`` is singular."""
+        try:
+            p = self.centre - np.linalg.solve(self.A, self.b)
+        except np.linalg.LinAlgError:
+            return None
+        return (float(p[0]), float(p[1])) if np.all(np.isfinite(p)) else None
+
+    def predict(self, points: np.ndarray) -> np.ndarray:
+        """Fitted flow at ``(N, 2)`` points, ``(N, 2)`` float64."""
+        return self.b[None, :] + (np.asarray(points, np.float64) - self.centre) @ self.A.T
+
+
+def fit_affine_flow(points: np.ndarray, flows: np.ndarray, *, weights: np.ndarray | None = None,
+                    iterations: int = 3, huber_k: float = 2.0) -> AffineFlowFit | None:
+    """Robust affine fit of flow vectors (iteratively reweighted least squares, Huber weights).
+
+    Parameters
+    ----------
+    points, flows:
+        ``(N, 2)`` positions (pixels) and their flow (pixels per frame); ``N >= 6``.
+    weights:
+        Optional ``(N,)`` prior weights (the flow backend's confidence).
+
+    Returns None when the points do not span two dimensions.  Method: the affine
+    (first-order) flow model and its divergence, Koenderink & van Doorn, "Invariant properties
+    of the motion parallax field due to the movement of rigid bodies relative to an observer",
+    Optica Acta 1975; Huber IRLS as in Holland & Welsch, 1977.
+
+    Examples
+    --------
+    A pure zoom about the centre ``(159.5, 119.5)`` of a 320 x 240 image that meets the camera
+    in 25 frames: divergence ``2 / 25``, the fixed point at the centre.
+
+    >>> import numpy as np
+    >>> ys, xs = np.mgrid[4:240:8, 4:320:8].astype(np.float64)
+    >>> pts = np.column_stack([xs.ravel(), ys.ravel()])
+    >>> fit = fit_affine_flow(pts, (pts - (159.5, 119.5)) / 25.0)
+    >>> round(fit.divergence, 4), round(fit.ttc_frames, 2), [round(v, 2) for v in fit.fixed_point]
+    (0.08, 25.0, [159.5, 119.5])
+    """
+    p = np.asarray(points, np.float64)
+    f = np.asarray(flows, np.float64)
+    n = len(p)
+    if n < 6 or np.ptp(p[:, 0]) < 1e-6 or np.ptp(p[:, 1]) < 1e-6:
+        return None
+    prior = np.ones(n) if weights is None else np.clip(np.asarray(weights, np.float64), 0.0, None)
+    centre = p.mean(axis=0)
+    X = np.column_stack([np.ones(n), p - centre])
+    w = prior.copy()
+    coef = np.zeros((3, 2))
+    sigma = 0.0
+    for _ in range(iterations + 1):
+        sw = np.sqrt(w)[:, None]
+        coef, *_ = np.linalg.lstsq(X * sw, f * sw, rcond=None)
+        r = np.linalg.norm(f - X @ coef, axis=1)
+        # The median length of a 2-D Gaussian residual is 1.1774 sigma (Rayleigh).
+        sigma = float(np.median(r[prior > 0])) / 1.1774 + 1e-6 if np.any(prior > 0) else 1e-6
+        w = prior * np.minimum(1.0, huber_k * sigma / np.maximum(r, 1e-12))
+    XtWX = (X * w[:, None]).T @ X
+    try:
+        cov = np.linalg.inv(XtWX)
+    except np.linalg.LinAlgError:
+        return None
+    se = sigma * math.sqrt(max(0.0, cov[1, 1] + cov[2, 2]))
+    inliers = r <= max(3.0 * sigma, 0.25)
+    return AffineFlowFit(A=coef[1:].T.copy(), b=coef[0].copy(), centre=centre, sigma_px=sigma,
+                         divergence_se=se, inliers=inliers)
+
+
+def corridor_box(camera: CameraModel, half_width_deg: float, half_height_deg: float) -> tuple[float, float, float, float]:
+    """The flight corridor's rectangle in pixels ``(x0, y0, x1, y1)``, clipped to the image.
+
+    Examples
+    --------
+    >>> from flowavoid.types import CameraModel
+    >>> cam = CameraModel(320, 240, hfov_deg=90.0)   # fx = 160
+    >>> [round(v, 1) for v in corridor_box(cam, 45.0, 10.0)]
+    [0.0, 91.3, 319.0, 147.7]
+    """
+    dx = math.tan(math.radians(half_width_deg)) * camera.fx
+    dy = math.tan(math.radians(half_height_deg)) * camera.fy
+    return (max(0.0, camera.cx - dx), max(0.0, camera.cy - dy),
+            min(camera.width - 1.0, camera.cx + dx), min(camera.height - 1.0, camera.cy + dy))
+
+
+class LoomingEstimator(Configurable):
+    """Frame-wide time to contact from the flow's expansion (module docstring); stateless."""
+
+    class Settings(Settings):
+        cells_across: int = Field(40, ge=8, le=200, description="coarse grid: this many cells across the width")
+        looming_ttc_s: float = Field(2.5, gt=0, le=30, description="a looming detection when the time to contact is below this")
+        min_confidence: float = Field(0.6, ge=0, le=1, description="... and its confidence at least this")
+        t_scale: float = Field(6.0, gt=0, description="divergence / standard error at which the confidence reaches 0.39 (neighbouring flow errors are correlated: the fit's own error is optimistic)")
+        frame_inlier_frac: float = Field(0.6, gt=0, le=1, description="the corridor looms as a whole when one expansion explains at least this fraction of it")
+        region_min_frac: float = Field(0.025, gt=0, le=1, description="smallest expanding region, fraction of the frame (of its coarse grid cells)")
+        region_contrast: float = Field(1.5, ge=1, description="an expanding region must expand this many times faster than the frame as a whole")
+        foe_margin_frac: float = Field(0.25, ge=0, le=5, description="an expanding region looms only when its expansion's centre lies within its box grown by this fraction")
+        min_cells: int = Field(24, ge=6, description="fewer usable cells: no estimate")
+        min_flow_px: float = Field(0.05, ge=0, description="expansion whose flow at the region's edge is below this is not timed (pixels per frame)")
+        corridor_half_width_deg: float = Field(18.0, gt=0, le=90, description="flight corridor searched for expanding regions, horizontal half-angle")
+        corridor_half_height_deg: float = Field(15.0, gt=0, le=90, description="... vertical half-angle")
+
+    def estimate(self, flow: FlowField | None, camera: CameraModel, *, dt_s: float, ego: EgoMotion | None = None,
+                 rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> Looming:
+        """The frame-wide looming of one flow field (``dt_s`` seconds between its frames)."""
+        if flow is None:
+            return Looming.invalid("no dense flow (looming needs a flow field)")
+        if not (0.0 < dt_s < 1.0) or not math.isfinite(dt_s):
+            dt_s = 1.0 / 30.0  # timestamps that do not advance: assume a video rate
+        pts, vec, wts, grid = self._grid(flow, camera, ego, rotation)
+        usable = wts > 0
+        if int(usable.sum()) < self.settings.min_cells:
+            return Looming.invalid(f"too few usable flow cells ({int(usable.sum())})")
+        result, explained = self._frame_wide(pts, vec, wts, grid, camera, dt_s)
+        if result.source != "frame":
+            region = self._region(pts, vec, wts, grid, camera, dt_s, result.divergence_per_frame)
+            if region is not None and region.ttc_s < result.ttc_s and region.confidence >= self.settings.min_confidence:
+                result = region
+        if telemetry is not None and math.isfinite(telemetry.forward_mps) and telemetry.forward_mps > 0.1 \
+                and math.isfinite(result.ttc_s):
+            from dataclasses import replace
+
+            result = replace(result, distance_m=result.ttc_s * telemetry.forward_mps)
+        return result
+
+    # ------------------------------------------------------------------------------------
+    def _grid(self, flow: FlowField, camera: CameraModel, ego: EgoMotion | None,
+              rotation: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int, float, float]]:
+        """Cell centres ``(N, 2)``, derotated mean flow ``(N, 2)``, weights ``(N,)``, (gh, gw, cell w, cell h)."""
+        import cv2
+
+        h, w = flow.shape
+        gw = max(4, min(self.settings.cells_across, w // 2))
+        gh = max(3, int(round(gw * h / w)))
+        coarse = cv2.resize(flow.flow, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float64)
+        cw, ch = w / gw, h / gh
+        xs = (np.arange(gw) + 0.5) * cw - 0.5
+        ys = (np.arange(gh) + 0.5) * ch - 0.5
+        gx, gy = np.meshgrid(xs, ys)
+        pts = np.column_stack([gx.ravel(), gy.ravel()])
+        vec = coarse.reshape(-1, 2)
+        H_rot = None
+        if rotation is not None:
+            from flowavoid.egomotion.models import rotation_homography
+
+            H_rot = rotation_homography(np.asarray(rotation, np.float64), camera.scaled(w, h))
+        elif ego is not None and ego.valid and ego.model == "essential" and ego.matrix is not None:
+            H_rot = ego.matrix  # the essential model's matrix is its rotation part
+        if H_rot is not None:
+            hom = np.column_stack([pts, np.ones(len(pts))]) @ np.asarray(H_rot, np.float64).T
+            vec = vec - (hom[:, :2] / hom[:, 2:3] - pts)
+        wts = np.ones(len(pts))
+        if flow.confidence is not None:
+            wts = cv2.resize(flow.confidence, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float64).ravel()
+        wts = np.where(np.all(np.isfinite(vec), axis=1), wts, 0.0)
+        vec = np.nan_to_num(vec)
+        return pts, vec, wts, (gh, gw, cw, ch)
+
+    def _confidence(self, fit: AffineFlowFit, inlier_frac: float) -> float:
+        t = fit.divergence / max(fit.divergence_se, 1e-9)
+        if t <= 0:
+            return 0.0
+        return float(np.clip((1.0 - math.exp(-0.5 * (t / self.settings.t_scale) ** 2)) * inlier_frac, 0.0, 1.0))
+
+    def _looming_of(self, fit: AffineFlowFit, sel: np.ndarray, pts: np.ndarray, inlier_frac: float,
+                    dt_s: float, grid: tuple[int, int, float, float], source: str, why: str) -> Looming:
+        """A :class:`Looming` from a fit over the cells ``sel`` (its region is their box)."""
+        gh, gw, cw, ch = grid
+        tau = fit.ttc_frames
+        extent = float(np.max(np.linalg.norm(pts[sel] - pts[sel].mean(axis=0), axis=1))) if sel.any() else 0.0
+        if math.isfinite(tau) and fit.divergence / 2.0 * extent < self.settings.min_flow_px:
+            tau = math.inf  # expansion too slow to time within the region
+        conf = self._confidence(fit, inlier_frac) if math.isfinite(tau) else 0.0
+        region = None
+        if sel.any():
+            q = pts[sel]
+            region = (max(0.0, float(q[:, 0].min() - cw / 2 + 0.5)), max(0.0, float(q[:, 1].min() - ch / 2 + 0.5)),
+                      min(gw * cw - 1.0, float(q[:, 0].max() + cw / 2 - 0.5)), min(gh * ch - 1.0, float(q[:, 1].max() + ch / 2 - 0.5)))
+        ttc_s = tau * dt_s
+        return Looming(ttc_s=ttc_s, confidence=conf, valid=True,
+                       why=f"{why}: divergence {fit.divergence:+.4f}/frame (se {fit.divergence_se:.4f}), "
+                           f"ttc {ttc_s:.2f} s" if math.isfinite(ttc_s) else f"{why}: not expanding",
+                       region=region, region_frac=float(sel.mean()), divergence_per_frame=fit.divergence,
+                       foe=fit.fixed_point, source=source if math.isfinite(ttc_s) else "")
+
+    def _frame_wide(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
+                    camera: CameraModel, dt_s: float) -> tuple[Looming, np.ndarray]:
+        """The corridor's expansion, and which cells (flat bool) it explains."""
+        s = self.settings
+        x0, y0, x1, y1 = corridor_box(camera.scaled(int(round(grid[1] * grid[2])), int(round(grid[0] * grid[3]))),
+                                      s.corridor_half_width_deg, s.corridor_half_height_deg)
+        inside = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1) & (wts > 0)
+        if int(inside.sum()) < s.min_cells:
+            inside = wts > 0
+        fit = fit_affine_flow(pts[inside], vec[inside], weights=wts[inside])
+        if fit is None:
+            return Looming.invalid("degenerate flow cells"), np.zeros(len(pts), bool)
+        inlier_frac = float(np.average(fit.inliers, weights=wts[inside]))
+        # The region the expansion explains, over the whole frame (a wall wider than the corridor).
+        r = np.linalg.norm(vec - fit.predict(pts), axis=1)
+        explained = (r <= max(3.0 * fit.sigma_px, 0.25)) & (wts > 0)
+        sel = _component_through(explained, grid, np.flatnonzero(inside)) if inlier_frac >= s.frame_inlier_frac else inside
+        out = self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "frame", "frame-wide")
+        if out.source == "frame" and (inlier_frac < s.frame_inlier_frac or out.ttc_s >= s.looming_ttc_s
+                                      or out.confidence < s.min_confidence):
+            from dataclasses import replace
+
+            out = replace(out, source="")  # an estimate, not a frame-wide looming
+        return out, explained
+
+    def _region(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
+                camera: CameraModel, dt_s: float, frame_divergence: float) -> Looming | None:
+        """The largest expanding group of cells in the corridor, fitted on its own.
+
+        The group must expand clearly faster than the frame as a whole (``region_contrast``
+        times): a part of the view approaching, not a noisy patch of one coherent expansion
+        (whose frame-wide TTC stands).
+        """
+        import cv2
+
+        s = self.settings
+        gh, gw, cw, ch = grid
+        f = vec.reshape(gh, gw, 2).astype(np.float32)
+        f = cv2.blur(f, (3, 3))
+        div = np.gradient(f[..., 0], axis=1) / cw + np.gradient(f[..., 1], axis=0) / ch
+        limit_frames = s.looming_ttc_s / dt_s
+        expanding = (div > 2.0 / limit_frames) & (wts.reshape(gh, gw) > 0)
+        x0, y0, x1, y1 = corridor_box(camera.scaled(int(round(gw * cw)), int(round(gh * ch))),
+                                      s.corridor_half_width_deg, s.corridor_half_height_deg)
+        px, py = pts[:, 0].reshape(gh, gw), pts[:, 1].reshape(gh, gw)
+        in_corridor = (px >= x0) & (px <= x1) & (py >= y0) & (py <= y1)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(expanding.astype(np.uint8), connectivity=4)
+        best, best_area = 0, 0
+        for i in range(1, n):
+            part = labels == i
+            if np.any(part & in_corridor) and stats[i, cv2.CC_STAT_AREA] > best_area:
+                best, best_area = i, int(stats[i, cv2.CC_STAT_AREA])
+        if best == 0 or best_area < max(6, s.region_min_frac * gh * gw):
+            return None
+        sel = (labels == best).ravel()
+        fit = fit_affine_flow(pts[sel], vec[sel], weights=wts[sel])
+        if fit is None:
+            return None
+        inlier_frac = float(np.average(fit.inliers, weights=wts[sel]))
+        out = self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "region", "expanding region")
+        if out.source != "region" or out.ttc_s >= s.looming_ttc_s or out.region is None or out.foe is None:
+            return None
+        if fit.divergence < s.region_contrast * max(frame_divergence, 0.0):
+            return None
+        # Something on a collision course expands about a point inside its own image (constant
+        # bearing); expansion centred outside it is an object passing by, or rotation flow.
+        rx0, ry0, rx1, ry1 = out.region
+        mx, my = s.foe_margin_frac * (rx1 - rx0), s.foe_margin_frac * (ry1 - ry0)
+        if not (rx0 - mx <= out.foe[0] <= rx1 + mx and ry0 - my <= out.foe[1] <= ry1 + my):
+            return None
+        return out
+
+
+def _component_through(cells: np.ndarray, grid: tuple[int, int, float, float], seeds: np.ndarray) -> np.ndarray:
+    """The connected groups of ``cells`` (flat bool over the grid) that contain any of ``seeds``."""
+    import cv2
+
+    gh, gw = grid[0], grid[1]
+    m = cells.reshape(gh, gw).astype(np.uint8)
+    n, labels = cv2.connectedComponents(m, connectivity=8)
+    flat = labels.ravel()
+    keep = np.unique(flat[seeds][flat[seeds] > 0])
+    if not len(keep):
+        return cells
+    return np.isin(flat, keep) & cells
+
+
+def looming_detection(looming: Looming, shape: tuple[int, int], *, ttc_s: float, min_confidence: float,
+                      existing: Detections | None = None) -> Detections | None:
+    """A ``"looming"`` detection for a short, confident :class:`Looming`, or None.
+
+    ``shape`` is ``(H, W)``.  None also when ``existing`` already holds a looming detection
+    covering most of the region (the residual detector's FOE-based one).
+    """
+    if not (looming.valid and looming.region is not None and looming.source
+            and looming.ttc_s < ttc_s and looming.confidence >= min_confidence):
+        return None
+    h, w = shape
+    x0, y0, x1, y1 = looming.region
+    box = np.array([[max(0.0, x0), max(0.0, y0), min(w - 1.0, x1), min(h - 1.0, y1)]], np.float32)
+    if existing is not None and len(existing):
+        from flowavoid.evaluation.metrics import box_iou
+
+        loom = existing.filter([k == "looming" for k in existing.kinds])
+        if len(loom) and float(box_iou(loom.xyxy, box).max()) > 0.5:
+            return None
+    mask = np.zeros((1, h, w), bool)
+    bx = box[0].astype(int)
+    mask[0, bx[1]:bx[3] + 1, bx[0]:bx[2] + 1] = True
+    return Detections(box, np.array([looming.confidence], np.float32), mask, np.zeros((1, 2), np.float32),
+                      kinds=("looming",), ttc_s=np.array([looming.ttc_s], np.float32))
+
+
+def with_detection(dets: Detections, extra: Detections | None) -> Detections:
+    """``dets`` followed by ``extra`` (masks and TTC kept where both have them)."""
+    if extra is None or not len(extra):
+        return dets
+    if not len(dets):
+        return extra if dets.masks is not None or extra.masks is None else extra.filter(np.ones(len(extra), bool))
+    masks = None
+    if dets.masks is not None and extra.masks is not None and dets.masks.shape[1:] == extra.masks.shape[1:]:
+        masks = np.concatenate([dets.masks, extra.masks])
+    ttc_a = dets.ttc_s if dets.ttc_s is not None else np.full(len(dets), np.inf, np.float32)
+    ttc_b = extra.ttc_s if extra.ttc_s is not None else np.full(len(extra), np.inf, np.float32)
+    flow_a = dets.flow if dets.flow is not None else np.zeros((len(dets), 2), np.float32)
+    flow_b = extra.flow if extra.flow is not None else np.zeros((len(extra), 2), np.float32)
+    return Detections(np.concatenate([dets.xyxy, extra.xyxy]), np.concatenate([dets.scores, extra.scores]), masks,
+                      np.concatenate([flow_a, flow_b]), dets.kinds + extra.kinds, np.concatenate([ttc_a, ttc_b]))

@@ -1,0 +1,164 @@
+"""Frame-wide looming (issue 10): zooms with exact time to contact, static scenes, near-field rules.
+
+The zoom sequences are a camera approaching a frontal textured plane at constant speed: every
+frame pair is a pure zoom (a homography by construction), and each frame's time to contact is
+known exactly.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from flowavoid.egomotion.looming import LoomingEstimator, corridor_box, fit_affine_flow, looming_detection
+from flowavoid.egomotion.models import HomographyEgoMotion, rotation_homography
+from flowavoid.egomotion.base import dense_correspondences
+from flowavoid.flow.base import FLOW_BACKENDS
+from flowavoid.presets import DEFAULT
+from flowavoid.sim.textures import make_texture
+from flowavoid.testing import textured_image, zoom_sequence
+from flowavoid.types import CameraModel, EgoMotion, FlowField, Frame, Looming, Telemetry
+
+W, H = 320, 240
+CAM = CameraModel(W, H)
+GRID_Y, GRID_X = np.mgrid[0:H, 0:W].astype(np.float32)
+
+
+def zoom_flow(tau_frames, centre=(CAM.cx, CAM.cy)):
+    """The flow of a frontal plane ``tau_frames`` frames away (from the later frame) about ``centre``."""
+    return np.dstack([(GRID_X - centre[0]) / tau_frames, (GRID_Y - centre[1]) / tau_frames]).astype(np.float32)
+
+
+def test_affine_fit_is_exact_on_a_zoom_and_ignores_a_fifth_of_outliers():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform((0, 0), (W, H), (400, 2))
+    flow = (pts - (100.0, 80.0)) / 30.0
+    flow[:80] = rng.normal(0, 3, (80, 2))
+    fit = fit_affine_flow(pts, flow)
+    assert fit.ttc_frames == pytest.approx(30.0, rel=0.03)
+    assert fit.fixed_point == pytest.approx((100.0, 80.0), abs=3.0)
+    assert fit.inliers[80:].mean() > 0.95 and fit.inliers[:80].mean() < 0.5
+    assert fit_affine_flow(pts[:5], flow[:5]) is None  # too few points
+    assert fit_affine_flow(np.column_stack([pts[:, 0], np.ones(400)]), flow) is None  # a line, not a plane
+
+
+@pytest.mark.parametrize("fps", [15.0, 30.0])
+@pytest.mark.parametrize("ttc_s", [0.5, 1.0, 2.0, 4.0])
+def test_exact_zoom_flow_gives_its_time_to_contact(ttc_s, fps):
+    looming = LoomingEstimator().estimate(FlowField(zoom_flow(ttc_s * fps)), CAM, dt_s=1 / fps)
+    assert looming.valid
+    assert looming.ttc_s == pytest.approx(ttc_s, rel=0.01)
+    assert looming.confidence > 0.9
+    assert looming.foe == pytest.approx((CAM.cx, CAM.cy), abs=0.5)
+    short = ttc_s < LoomingEstimator().settings.looming_ttc_s
+    assert looming.source == ("frame" if short else "")
+    if short:  # a wall filling the view: the region is the whole frame
+        assert looming.region_frac > 0.95
+
+
+def test_the_homography_explaining_the_zoom_perfectly_does_not_hide_it():
+    flow = FlowField(zoom_flow(20.0))
+    ego = HomographyEgoMotion().estimate(dense_correspondences(flow, 8), CAM)
+    assert ego.valid and ego.residual_px < 0.01  # the residual detector sees nothing here
+    looming = LoomingEstimator().estimate(flow, CAM, dt_s=1 / 30, ego=ego)
+    assert looming.ttc_s == pytest.approx(20 / 30, rel=0.01) and looming.source == "frame"
+
+
+def test_an_off_centre_wall_gives_its_foe_and_the_velocity_its_distance():
+    looming = LoomingEstimator().estimate(FlowField(zoom_flow(15.0, centre=(120.0, 100.0))), CAM, dt_s=1 / 15,
+                                          telemetry=Telemetry(forward_mps=2.0))
+    assert looming.ttc_s == pytest.approx(1.0, rel=0.01)
+    assert looming.foe == pytest.approx((120.0, 100.0), abs=0.5)
+    assert looming.distance_m == pytest.approx(2.0, rel=0.01)
+    assert math.isnan(LoomingEstimator().estimate(FlowField(zoom_flow(15.0)), CAM, dt_s=1 / 15).distance_m)
+
+
+def test_static_panning_and_rotating_cameras_do_not_loom():
+    est = LoomingEstimator()
+    still = est.estimate(FlowField(np.zeros((H, W, 2), np.float32)), CAM, dt_s=1 / 30)
+    assert still.valid and math.isinf(still.ttc_s) and still.confidence == 0.0 and still.source == ""
+    pan = est.estimate(FlowField(np.full((H, W, 2), (4.0, -1.0), np.float32)), CAM, dt_s=1 / 30)
+    assert math.isinf(pan.ttc_s) or pan.ttc_s > 10.0
+    # A yaw of 2 degrees per frame: the gyro's rotation is taken out, and even without it the
+    # rotation flow does not expand.
+    a = math.radians(2.0)
+    R = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+    from flowavoid.egomotion.models import homography_flow
+
+    yaw = FlowField(homography_flow(rotation_homography(R, CAM), (H, W)))
+    for rotation in (R, None):
+        looming = est.estimate(yaw, CAM, dt_s=1 / 30, rotation=rotation)
+        assert looming.source == "" and (math.isinf(looming.ttc_s) or looming.ttc_s > 5.0)
+    rng = np.random.default_rng(1)
+    noisy = FlowField(rng.normal(0, 0.3, (H, W, 2)).astype(np.float32))
+    assert est.estimate(noisy, CAM, dt_s=1 / 30).source == ""
+
+
+def test_forward_flight_is_derotated_with_the_essential_models_rotation():
+    a = math.radians(1.5)
+    R = np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
+    from flowavoid.egomotion.models import homography_flow
+
+    H_rot = rotation_homography(R, CAM)
+    flow = zoom_flow(30.0) + homography_flow(H_rot, (H, W))
+    ego = EgoMotion(model="essential", matrix=H_rot, foe=(CAM.cx, CAM.cy), valid=True)
+    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 30, ego=ego)
+    assert looming.ttc_s == pytest.approx(1.0, rel=0.02)
+
+
+def test_an_object_approaching_a_hovering_camera_is_an_expanding_region():
+    flow = np.zeros((H, W, 2), np.float32)
+    y0, y1, x0, x1 = 75, 145, 150, 220  # an object right of centre, 70 x 70 px, 20 frames away
+    centre = ((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)
+    flow[y0:y1, x0:x1] = zoom_flow(20.0, centre)[y0:y1, x0:x1]
+    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 30)
+    assert looming.source == "region"
+    assert looming.ttc_s == pytest.approx(20 / 30, rel=0.2)
+    rx0, ry0, rx1, ry1 = looming.region
+    assert x0 - 16 <= rx0 and rx1 <= x1 + 16 and y0 - 16 <= ry0 and ry1 <= y1 + 16
+    dets = looming_detection(looming, (H, W), ttc_s=2.5, min_confidence=0.5)
+    assert dets.kinds == ("looming",) and dets.ttc_s[0] == pytest.approx(looming.ttc_s)
+    assert looming_detection(looming, (H, W), ttc_s=2.5, min_confidence=0.5, existing=dets) is None  # no duplicate
+    assert looming_detection(Looming.invalid("x"), (H, W), ttc_s=2.5, min_confidence=0.5) is None
+
+
+def test_no_flow_is_a_reported_state_and_bad_settings_name_the_field():
+    assert LoomingEstimator().estimate(None, CAM, dt_s=1 / 30).why.startswith("no dense flow")
+    tiny = LoomingEstimator().estimate(FlowField(np.zeros((4, 6, 2), np.float32)), CameraModel(6, 4), dt_s=0.1)
+    assert not tiny.valid and "too few" in tiny.why
+    from flowavoid.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="looming_ttc_s"):
+        LoomingEstimator(looming_ttc_s=-1)
+    with pytest.raises(ValueError, match="confidence"):
+        Looming(confidence=2.0)
+
+
+def test_corridor_box_is_centred_and_clipped():
+    x0, y0, x1, y1 = corridor_box(CAM, 18.0, 15.0)
+    assert (x0 + x1) / 2 == pytest.approx(CAM.cx) and (y0 + y1) / 2 == pytest.approx(CAM.cy)
+    assert corridor_box(CAM, 89.0, 89.0) == (0.0, 0.0, W - 1.0, H - 1.0)
+
+
+def _textures():
+    return {"noise": textured_image(512, 512, seed=4), "brick": make_texture("brick", size=512, seed=2),
+            "bark": make_texture("bark", size=512, seed=3)}
+
+
+@pytest.mark.parametrize("texture", ["noise", "brick", "bark"])
+@pytest.mark.parametrize("noise_std, h264_kbps", [(0.0, 0.0), (4.0, 0.0), (0.0, 400.0)])
+def test_zoom_sequences_through_real_flow_give_the_exact_ttc_within_20_percent(texture, noise_std, h264_kbps):
+    fps, ttc0 = 15.0, 1.6
+    frames, ttc = zoom_sequence(_textures()[texture], ttc0_s=ttc0, fps=fps, n_frames=5, noise_std=noise_std,
+                                h264_kbps=h264_kbps, seed=1)
+    flow = FLOW_BACKENDS.create(DEFAULT["flow"]["name"], DEFAULT["flow"]["params"])
+    est = LoomingEstimator()
+    errors = []
+    for i, image in enumerate(frames):
+        field = flow.update(Frame(image, i / fps, i))
+        if field is None:
+            continue
+        looming = est.estimate(field, CAM, dt_s=1 / fps)
+        errors.append(abs(looming.ttc_s / ttc[i] - 1.0))  # ttc counted from the later frame
+        assert looming.source == "frame" and looming.confidence > 0.6
+    assert float(np.median(errors)) <= 0.2
