@@ -56,7 +56,7 @@ def test_two_objects_crossing_keep_their_ids():
 
 
 def test_tracks_survive_two_misses_and_then_die():
-    tr = KalmanTracker(max_misses=2)
+    tr = KalmanTracker(max_misses=2, hold_s=0.0)
     for k in range(5):
         tr.update(dets(box(60 + 3 * k, 60, 20, 20)), k * DT)
     t5 = tr.update(dets(), 5 * DT)
@@ -141,3 +141,112 @@ def test_expansion_ttc_of_a_growing_region():
     mask[10:50, 20:60] = True
     assert expansion_ttc_frames(flow, mask) == pytest.approx(tau, rel=0.01)  # div = 2 / tau
     assert math.isinf(expansion_ttc_frames(-flow, mask))  # contracting: receding
+
+
+# ------------------------------------------------------------------------------ persistence
+def _colour_frame(boxes_colours, shape=(240, 320)):
+    img = np.full(shape + (3,), 90, np.uint8)
+    img[::4, :] = 60  # some background texture
+    for b, colour in boxes_colours:
+        x0, y0, x1, y1 = (int(round(v)) for v in b)
+        img[y0:y1 + 1, x0:x1 + 1] = colour
+    return img
+
+
+def test_an_object_that_stops_keeps_one_id_and_is_still_reported():
+    """Walks in, stops (motion sees nothing for 1.5 s), walks on: one ID throughout."""
+    tr = KalmanTracker(hold_s=2.0)
+    ids, held_frames = set(), 0
+    x = 40.0
+    for k in range(120):
+        moving = not (40 <= k < 85)
+        if moving:
+            x += 3.0
+        b = box(x, 120, 30, 50)
+        frame = _colour_frame([(b, (20, 40, 200))])
+        out = tr.update(dets(b) if moving else dets(), k * DT, image=frame)
+        assert len(out) == 1, (k, out)
+        ids.add(out[0].track_id)
+        if not moving and k > 45:
+            t = out[0]
+            assert t.held and t.confirmed and t.detection_index == -1
+            # Held where it stopped (no drift on the coasting velocity).
+            assert abs(t.center[0] - x) < 8.0
+            held_frames += 1
+    assert ids == {1}
+    assert held_frames > 30
+
+
+def test_held_tracks_die_after_hold_s_and_ids_are_not_reused():
+    tr = KalmanTracker(hold_s=0.5)
+    for k in range(5):
+        tr.update(dets(box(60, 60, 20, 20)), k * DT)
+    for k in range(5, 5 + 3 + 14):  # 2 coasting misses, then 0.5 s (15 frames) held
+        out = tr.update(dets(), k * DT)
+        assert len(out) == 1 and out[0].track_id == 1
+    out = tr.update(dets(), 30 * DT)
+    assert out == ()
+    assert tr.update(dets(box(60, 60, 20, 20)), 31 * DT)[0].track_id == 2
+
+
+def test_a_different_looking_object_does_not_take_a_held_id():
+    tr = KalmanTracker(hold_s=2.0)
+    b = box(100, 100, 30, 30)
+    for k in range(6):
+        tr.update(dets(b), k * DT, image=_colour_frame([(b, (200, 30, 30))]))
+    for k in range(6, 12):
+        tr.update(dets(), k * DT, image=_colour_frame([]))
+    # Something else (another colour) appears where the held one stood: a new ID, the old one held.
+    other = box(110, 100, 30, 30)
+    out = tr.update(dets(other), 12 * DT, image=_colour_frame([(other, (20, 220, 240))]))
+    assert sorted(t.track_id for t in out) == [1, 2]
+    assert next(t for t in out if t.track_id == 1).held
+    # The original comes back: it re-acquires ID 1.
+    out = tr.update(dets(b, other), 13 * DT, image=_colour_frame([(b, (200, 30, 30)), (other, (20, 220, 240))]))
+    by_id = {t.track_id: t for t in out}
+    assert by_id[1].detection_index == 0 and not by_id[1].held and by_id[2].detection_index == 1
+
+
+def test_held_boxes_move_with_the_camera():
+    from flowavoid.types import EgoMotion
+
+    tr = KalmanTracker(hold_s=2.0)
+    b = box(100, 100, 20, 20)
+    for k in range(4):
+        tr.update(dets(b), k * DT)
+    pan = EgoMotion(model="homography", matrix=np.array([[1, 0, -5.0], [0, 1, 0], [0, 0, 1]]), valid=True)
+    for k in range(4, 14):
+        out = tr.update(dets(), k * DT, ego=pan)
+    # Held from the 7th frame on; each frame after that the camera panned the scene 5 px left.
+    assert out[0].held
+    assert out[0].center[0] < 100 - 5 * 5
+
+
+def test_partial_occlusion_keeps_the_id():
+    """The box shrinks to its visible half for a while (an occluder slides over it)."""
+    tr = KalmanTracker()
+    ids = set()
+    for k in range(40):
+        cx = 80 + 2 * k
+        if 15 <= k < 25:
+            b = [cx - 15, 100 - 20, cx, 100 + 20]  # only the left half visible
+        else:
+            b = box(cx, 100, 30, 40)
+        out = tr.update(dets(b), k * DT)
+        ids.update(t.track_id for t in out)
+    assert ids == {1}
+
+
+def test_appearance_helpers():
+    from flowavoid.tracking.kalman import appearance_histogram, appearance_similarity, transform_box
+
+    img = _colour_frame([(box(50, 50, 20, 20), (0, 0, 255)), (box(150, 50, 20, 20), (255, 0, 0))])
+    red = appearance_histogram(img, None, np.array(box(50, 50, 20, 20)))
+    blue = appearance_histogram(img, None, np.array(box(150, 50, 20, 20)))
+    assert red.sum() == pytest.approx(1.0)
+    assert appearance_similarity(red, red) == pytest.approx(1.0)
+    assert appearance_similarity(red, blue) < 0.2
+    assert appearance_similarity(None, red) == 1.0
+    assert appearance_histogram(img, None, np.array([400, 400, 410, 410])) is None
+    H = np.array([[2.0, 0, 1], [0, 2.0, 0], [0, 0, 1]])
+    np.testing.assert_allclose(transform_box(np.array([0, 0, 10, 5]), H), [1, 0, 21, 10])

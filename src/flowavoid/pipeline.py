@@ -274,14 +274,8 @@ class Pipeline:
         timings["egomotion"] = (t3 - t2) * 1e3
 
         detections = self.detector.update(DetectorInput(prev, proc, camera, flow, sparse, ego))
-        looming = self._looming(flow, camera, proc.timestamp_s - prev.timestamp_s, ego, rotation, telemetry)
-        if looming is not None:
-            from flowavoid.egomotion.looming import looming_detection, with_detection
-
-            s = self.looming.settings  # type: ignore[union-attr]
-            extra = looming_detection(looming, (proc.height, proc.width), ttc_s=s.looming_ttc_s,
-                                      min_confidence=s.min_confidence, existing=detections)
-            detections = with_detection(detections, extra)
+        looming, detections = self._looming(flow, camera, proc.timestamp_s - prev.timestamp_s, ego, rotation,
+                                            telemetry, detections)
         t4 = time.perf_counter()
         timings["detection"] = (t4 - t3) * 1e3
 
@@ -309,10 +303,18 @@ class Pipeline:
         )
 
     def _looming(self, flow: FlowField | None, camera: CameraModel, dt_s: float, ego: EgoMotion,
-                 rotation: np.ndarray | None, telemetry: Telemetry | None) -> Looming | None:
+                 rotation: np.ndarray | None, telemetry: Telemetry | None,
+                 detections: Detections) -> tuple[Looming | None, Detections]:
+        """The frame-wide looming, and the detections with a looming one added when it is short."""
         if self.looming is None or flow is None:
-            return None
-        return self.looming.estimate(flow, camera, dt_s=dt_s, ego=ego, rotation=rotation, telemetry=telemetry)
+            return None, detections
+        from flowavoid.egomotion.looming import looming_detection, with_detection
+
+        looming = self.looming.estimate(flow, camera, dt_s=dt_s, ego=ego, rotation=rotation, telemetry=telemetry)
+        s = self.looming.settings
+        extra = looming_detection(looming, (camera.height, camera.width), ttc_s=s.looming_ttc_s,
+                                  min_confidence=s.min_confidence, existing=detections)
+        return looming, with_detection(detections, extra)
 
     def _estimate_ego(self, flow: FlowField | None, sparse: SparseFlow | None, camera: CameraModel,
                       rotation: np.ndarray | None, telemetry: Telemetry | None) -> EgoMotion:

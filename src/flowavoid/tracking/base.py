@@ -5,9 +5,11 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import ClassVar
 
+import numpy as np
+
 from flowavoid.registry import Registry
 from flowavoid.settings import Configurable
-from flowavoid.types import Detections, Track
+from flowavoid.types import Detections, EgoMotion, Track
 
 __all__ = ["Tracker", "TRACKERS", "NoTracker"]
 
@@ -22,8 +24,14 @@ class Tracker(Configurable, ABC):
     summary: ClassVar[str] = ""
 
     @abstractmethod
-    def update(self, detections: Detections, timestamp_s: float) -> tuple[Track, ...]:
-        """Feed one frame's detections; return the live tracks."""
+    def update(self, detections: Detections, timestamp_s: float, *, image: np.ndarray | None = None,
+               ego: EgoMotion | None = None) -> tuple[Track, ...]:
+        """Feed one frame's detections; return the live tracks.
+
+        ``image`` (BGR, the frame the detections are in) and ``ego`` (the camera's motion to the
+        next frame) are optional: trackers that keep appearance or move unseen objects with the
+        camera use them.
+        """
 
     @abstractmethod
     def reset(self) -> None:
@@ -40,9 +48,8 @@ class NoTracker(Tracker):
         super().__init__(settings, **overrides)
         self._next_id = 1
 
-    def update(self, detections: Detections, timestamp_s: float) -> tuple[Track, ...]:
-        import numpy as np
-
+    def update(self, detections: Detections, timestamp_s: float, *, image: np.ndarray | None = None,
+               ego: EgoMotion | None = None) -> tuple[Track, ...]:
         tracks = []
         for i, det in enumerate(detections):
             # Without tracking every detection stands on its own: confirmed at once.

@@ -8,8 +8,19 @@ scale ``s = sqrt(w * h)``, aspect ``a = w / h``, and their rates per second.  Th
 
 Assignment minimises ``1 - IoU`` plus a normalised centre distance (so small fast objects whose
 boxes no longer overlap still match), gated, with :func:`scipy.optimize.linear_sum_assignment`.
-A track is confirmed after ``min_hits`` matches, coasts on its prediction for up to
-``max_misses`` missed frames, then dies; identities are never reused.
+A track is confirmed after ``min_hits`` matches and coasts on its prediction for up to
+``max_misses`` missed frames.
+
+**Persistence.**  A confirmed track that is still missed after that is not dropped: an object
+that entered the view and stopped is still there, though motion can no longer see it.  The
+track is *held* for ``hold_s`` seconds: its velocity is set to zero, its box and mask stay
+where it was last seen (moved with the camera when the pipeline passes the ego-motion), and
+it carries its appearance (a hue-saturation histogram of the frame inside its last mask, when
+the pipeline passes the image).  When the object moves again, a detection near the held box
+(``hold_center_gate`` box scales, a similar size) that also looks alike
+(``min_appearance``) re-acquires the *same* ID.  Held tracks are reported (``Track.held``,
+``misses`` counting the frames since the last match) so the planner still avoids them; after
+``hold_s`` they die.  Identities are never reused.
 """
 
 from __future__ import annotations
@@ -20,11 +31,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import Field
 
-from flowavoid.settings import Settings
+from flowavoid.settings import Settings, tunable
 from flowavoid.tracking.base import TRACKERS, Tracker
-from flowavoid.types import Detections, Track
+from flowavoid.types import Detections, EgoMotion, Track
 
-__all__ = ["KalmanTracker", "box_to_state", "state_to_box", "iou_matrix"]
+__all__ = ["KalmanTracker", "box_to_state", "state_to_box", "iou_matrix", "appearance_histogram",
+           "appearance_similarity", "transform_box"]
 
 _DIM = 7
 
@@ -58,6 +70,42 @@ def iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / np.maximum(area_a + area_b - inter, 1e-9)
 
 
+def appearance_histogram(image: np.ndarray, mask: np.ndarray | None, box: np.ndarray) -> np.ndarray | None:
+    """Hue-saturation histogram (16 x 4 bins, float32, sums to 1) of ``image`` (BGR) inside
+    ``mask`` (same size), or inside ``box`` when there is no mask; None when empty."""
+    import cv2
+
+    h, w = image.shape[:2]
+    x0, y0 = max(0, int(box[0])), max(0, int(box[1]))
+    x1, y1 = min(w, int(box[2]) + 1), min(h, int(box[3]) + 1)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    hsv = cv2.cvtColor(np.ascontiguousarray(image[y0:y1, x0:x1]), cv2.COLOR_BGR2HSV)
+    m = None
+    if mask is not None and mask.shape == (h, w):
+        m = mask[y0:y1, x0:x1].astype(np.uint8)
+        if not m.any():
+            return None
+    hist = cv2.calcHist([hsv], [0, 1], m, [16, 4], [0, 180, 0, 256]).ravel().astype(np.float32)
+    total = float(hist.sum())
+    return hist / total if total > 0 else None
+
+
+def appearance_similarity(a: np.ndarray | None, b: np.ndarray | None) -> float:
+    """Bhattacharyya coefficient of two normalised histograms (1 = identical); 1.0 if either is unknown."""
+    if a is None or b is None:
+        return 1.0
+    return float(np.sum(np.sqrt(a * b)))
+
+
+def transform_box(box: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """The bounding box of ``box`` (xyxy) moved by the homography ``H``, float32."""
+    x0, y0, x1, y1 = (float(v) for v in box)
+    pts = np.array([[x0, y0, 1.0], [x1, y0, 1.0], [x0, y1, 1.0], [x1, y1, 1.0]]) @ np.asarray(H, float).T
+    pts = pts[:, :2] / pts[:, 2:3]
+    return np.array([pts[:, 0].min(), pts[:, 1].min(), pts[:, 0].max(), pts[:, 1].max()], np.float32)
+
+
 @dataclass
 class _TrackState:
     track_id: int
@@ -73,6 +121,13 @@ class _TrackState:
     detection_index: int = -1
     #: Smoothed approach rate (1 / time to contact, 1/s) from the detections' own TTC, or None.
     rate_measured: float | None = None
+    #: Held (stopped, unseen) since this timestamp, or None while it is seen or coasting.
+    held_since: float | None = None
+    #: Hue-saturation histogram (float32, sums to 1) of the frame inside the last mask, or None.
+    appearance: np.ndarray | None = None
+    #: The last detection's mask (kept while held) and box (moved with the camera since).
+    last_mask: np.ndarray | None = None
+    last_box: np.ndarray | None = None
 
 
 @TRACKERS.register("kalman", aliases=("sort",))
@@ -82,8 +137,8 @@ class KalmanTracker(Tracker):
     summary = "constant-velocity Kalman filter per obstacle, Hungarian assignment; TTC from scale rate"
 
     class Settings(Settings):
-        min_hits: int = Field(2, ge=1, description="matches before a track is confirmed")
-        max_misses: int = Field(2, ge=0, description="missed frames a track survives on its prediction")
+        min_hits: int = tunable(2, low=1, high=4, ge=1, description="matches before a track is confirmed")
+        max_misses: int = tunable(2, low=0, high=4, ge=0, description="missed frames a track survives on its prediction")
         iou_gate: float = Field(0.05, ge=0, le=1, description="a match needs at least this IoU ...")
         center_gate: float = Field(1.0, gt=0, description="... or a centre distance below this many box scales")
         position_noise_px: float = Field(2.0, gt=0, description="measurement noise of the box centre, pixels")
@@ -94,6 +149,10 @@ class KalmanTracker(Tracker):
         min_scale_rate: float = Field(0.05, ge=0, description="scale rates below this (1/s) mean not approaching")
         measured_ttc_gain: float = Field(0.8, gt=0, le=1, description="smoothing gain for the detections' own time-to-contact measurements")
         trail_length: int = Field(20, ge=0, description="centres kept for drawing the trail")
+        hold_s: float = Field(2.0, ge=0, description="a confirmed track missed beyond max_misses is held (stopped, still there) this long before it dies (0 = never held)")
+        hold_center_gate: float = Field(2.0, gt=0, description="a held track re-acquires a detection within this many box scales ...")
+        hold_size_ratio: float = Field(2.0, ge=1, description="... whose size differs by at most this factor ...")
+        min_appearance: float = Field(0.5, ge=0, le=1, description="... and whose colour histogram matches at least this well (Bhattacharyya similarity; needs the image)")
         default_dt_s: float = Field(1 / 30, gt=0, description="frame interval when timestamps do not advance")
 
     def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
@@ -101,11 +160,13 @@ class KalmanTracker(Tracker):
         self._tracks: list[_TrackState] = []
         self._next_id = 1
         self._last_t: float | None = None
+        self._last_ego: EgoMotion | None = None
 
     def reset(self) -> None:
         self._tracks = []
         self._next_id = 1
         self._last_t = None
+        self._last_ego = None
 
     # ------------------------------------------------------------------------------------
     def _F(self, dt: float) -> np.ndarray:
@@ -156,86 +217,156 @@ class KalmanTracker(Tracker):
         t.rate_measured = r if t.rate_measured is None else a * r + (1 - a) * t.rate_measured
 
     # ------------------------------------------------------------------------------------
-    def update(self, detections: Detections, timestamp_s: float) -> tuple[Track, ...]:
-        from scipy.optimize import linear_sum_assignment
-
+    def update(self, detections: Detections, timestamp_s: float, *, image: np.ndarray | None = None,
+               ego: EgoMotion | None = None) -> tuple[Track, ...]:
+        """Feed one frame's detections; ``image`` (BGR, the detections' frame) gives held tracks an
+        appearance, ``ego`` moves held boxes with the camera."""
         s = self.settings
         dt = s.default_dt_s if self._last_t is None else timestamp_s - self._last_t
         if not math.isfinite(dt) or dt <= 0:
             dt = s.default_dt_s
         self._last_t = timestamp_s
-        F = self._F(dt)
-        H = self._H()
-        R = self._R()
-        Q = self._Q(dt)
-        for t in self._tracks:
-            t.x = F @ t.x
-            t.P = F @ t.P @ F.T + Q
-            t.age += 1
-        predicted = np.array([state_to_box(t.x) for t in self._tracks], np.float32).reshape(-1, 4)
-        boxes = detections.xyxy
-        n_t, n_d = len(self._tracks), len(detections)
-        matches: list[tuple[int, int]] = []
-        if n_t and n_d:
-            iou = iou_matrix(predicted, boxes)
-            pc = (predicted[:, :2] + predicted[:, 2:]) / 2.0
-            dc = (boxes[:, :2] + boxes[:, 2:]) / 2.0
-            scale = np.sqrt(np.maximum(1.0, (predicted[:, 2] - predicted[:, 0] + 1) * (predicted[:, 3] - predicted[:, 1] + 1)))
-            dist = np.linalg.norm(pc[:, None, :] - dc[None, :, :], axis=2) / scale[:, None]
-            cost = (1.0 - iou) + 0.5 * dist
-            kinds_t = np.array([t.kind for t in self._tracks])
-            kinds_d = np.array(detections.kinds)
-            allowed = ((iou >= s.iou_gate) | (dist <= s.center_gate)) & (kinds_t[:, None] == kinds_d[None, :])
-            cost = np.where(allowed, cost, 1e6)
-            rows, cols = linear_sum_assignment(cost)
-            matches = [(int(r), int(c)) for r, c in zip(rows, cols) if allowed[r, c]]
+        # ``ego`` maps this frame to the next; held boxes from the previous frame move by the last one.
+        self._predict(dt, self._last_ego)
+        self._last_ego = ego
+        matches = self._associate(detections, image)
         matched_t = {r for r, _ in matches}
         matched_d = {c for _, c in matches}
         for r, c in matches:
-            t = self._tracks[r]
-            z = box_to_state(boxes[c])
-            y = z - H @ t.x
-            S = H @ t.P @ H.T + R
-            K = t.P @ H.T @ np.linalg.inv(S)
-            t.x = t.x + K @ y
-            t.P = (np.eye(_DIM) - K @ H) @ t.P
-            t.hits += 1
-            t.misses = 0
-            t.score = float(detections.scores[c])
-            t.detection_index = c
-            self._measure_rate(t, detections, c)
-            t.mask = detections.masks[c] if detections.masks is not None else None
+            self._correct(self._tracks[r], detections, c, image)
         for i, t in enumerate(self._tracks):
             if i not in matched_t:
-                t.misses += 1
-                t.mask = None
-                t.detection_index = -1
-        self._tracks = [t for t in self._tracks if t.misses <= s.max_misses]
-        for c in range(n_d):
+                self._missed(t, timestamp_s)
+        self._tracks = [t for t in self._tracks if self._alive(t, timestamp_s)]
+        for c in range(len(detections)):
             if c not in matched_d:
-                track = self._new_track(boxes[c], detections.kinds[c], float(detections.scores[c]),
-                                        detections.masks[c] if detections.masks is not None else None)
+                mask = detections.masks[c] if detections.masks is not None else None
+                track = self._new_track(detections.xyxy[c], detections.kinds[c], float(detections.scores[c]), mask)
                 track.detection_index = c
+                track.last_mask = mask
+                track.last_box = detections.xyxy[c].copy()
                 self._measure_rate(track, detections, c)
+                if image is not None:
+                    track.appearance = appearance_histogram(image, mask, detections.xyxy[c])
                 self._tracks.append(track)
-        out = []
+        return tuple(self._emit(t, dt) for t in self._tracks)
+
+    def _predict(self, dt: float, ego: EgoMotion | None) -> None:
+        F, Q = self._F(dt), self._Q(dt)
+        move = ego is not None and ego.valid and ego.matrix is not None
         for t in self._tracks:
-            cx, cy = float(t.x[0]), float(t.x[1])
-            if s.trail_length:
-                t.trail.append((cx, cy))
-                del t.trail[:-s.trail_length]
-            rate = float(t.x[6])
-            if t.rate_measured is not None:
-                # The detections measure the approach directly (flow expansion, looming): that
-                # leads the box-scale estimate, which lags behind a filter's smoothing.
-                ttc = 1.0 / t.rate_measured if t.rate_measured > s.min_scale_rate else math.inf
-            else:
-                ttc = 1.0 / rate if (t.hits >= s.min_ttc_hits and rate > s.min_scale_rate) else math.inf
-            out.append(Track(
-                track_id=t.track_id, box=state_to_box(t.x),
-                velocity_pxpf=np.array([t.x[4] * dt, t.x[5] * dt], np.float32),
-                scale_rate=rate, ttc_s=ttc, age=t.age, hits=t.hits, misses=t.misses, score=t.score,
-                kind=t.kind, confirmed=t.hits >= s.min_hits, mask=t.mask, trail=tuple(t.trail),
-                detection_index=t.detection_index,
-            ))
-        return tuple(out)
+            if move:  # a stopped object stays put in the world: its image moves with the camera
+                assert ego is not None and ego.matrix is not None
+                if t.last_box is not None:
+                    t.last_box = transform_box(t.last_box, ego.matrix)
+                if t.held_since is not None:
+                    t.x[:4] = box_to_state(transform_box(state_to_box(t.x), ego.matrix))
+            if t.held_since is not None:
+                t.age += 1
+                continue
+            t.x = F @ t.x
+            t.P = F @ t.P @ F.T + Q
+            t.age += 1
+
+    def _associate(self, detections: Detections, image: np.ndarray | None) -> list[tuple[int, int]]:
+        """Gated Hungarian assignment of detections to tracks (held ones: wider gate, same look)."""
+        from scipy.optimize import linear_sum_assignment
+
+        s = self.settings
+        n_t, n_d = len(self._tracks), len(detections)
+        if not n_t or not n_d:
+            return []
+        predicted = np.array([state_to_box(t.x) for t in self._tracks], np.float32).reshape(-1, 4)
+        boxes = detections.xyxy
+        iou = iou_matrix(predicted, boxes)
+        pc = (predicted[:, :2] + predicted[:, 2:]) / 2.0
+        dc = (boxes[:, :2] + boxes[:, 2:]) / 2.0
+        area_t = np.maximum(1.0, (predicted[:, 2] - predicted[:, 0] + 1) * (predicted[:, 3] - predicted[:, 1] + 1))
+        area_d = np.maximum(1.0, (boxes[:, 2] - boxes[:, 0] + 1) * (boxes[:, 3] - boxes[:, 1] + 1))
+        scale = np.sqrt(area_t)
+        dist = np.linalg.norm(pc[:, None, :] - dc[None, :, :], axis=2) / scale[:, None]
+        cost = (1.0 - iou) + 0.5 * dist
+        kinds_t = np.array([t.kind for t in self._tracks])
+        kinds_d = np.array(detections.kinds)
+        allowed = ((iou >= s.iou_gate) | (dist <= s.center_gate)) & (kinds_t[:, None] == kinds_d[None, :])
+        held = np.array([t.held_since is not None for t in self._tracks])
+        if held.any():
+            ratio = np.sqrt(np.maximum(area_t[:, None] / area_d[None, :], area_d[None, :] / area_t[:, None]))
+            near = (dist <= s.hold_center_gate) & (ratio <= s.hold_size_ratio) & (kinds_t[:, None] == kinds_d[None, :])
+            for r in np.nonzero(held)[0]:
+                for c in np.nonzero(near[r])[0]:
+                    if image is not None and self._tracks[r].appearance is not None:
+                        look = appearance_histogram(image, detections.masks[c] if detections.masks is not None else None,
+                                                    boxes[c])
+                        sim = appearance_similarity(self._tracks[r].appearance, look)
+                        near[r, c] = sim >= s.min_appearance
+                        cost[r, c] += 1.0 - sim
+            allowed[held] = near[held]
+        cost = np.where(allowed, cost, 1e6)
+        rows, cols = linear_sum_assignment(cost)
+        return [(int(r), int(c)) for r, c in zip(rows, cols) if allowed[r, c]]
+
+    def _correct(self, t: _TrackState, detections: Detections, c: int, image: np.ndarray | None) -> None:
+        H, R = self._H(), self._R()
+        if t.held_since is not None:  # moving again: restart the velocity estimate from zero
+            t.held_since = None
+            t.P[4:, 4:] = np.diag([100.0**2, 100.0**2, 1.0])
+        z = box_to_state(detections.xyxy[c])
+        y = z - H @ t.x
+        S = H @ t.P @ H.T + R
+        K = t.P @ H.T @ np.linalg.inv(S)
+        t.x = t.x + K @ y
+        t.P = (np.eye(_DIM) - K @ H) @ t.P
+        t.hits += 1
+        t.misses = 0
+        t.score = float(detections.scores[c])
+        t.detection_index = c
+        self._measure_rate(t, detections, c)
+        t.mask = detections.masks[c] if detections.masks is not None else None
+        t.last_mask = t.mask
+        t.last_box = detections.xyxy[c].copy()
+        if image is not None:
+            look = appearance_histogram(image, t.mask, detections.xyxy[c])
+            if look is not None:
+                t.appearance = look if t.appearance is None else 0.7 * t.appearance + 0.3 * look
+
+    def _missed(self, t: _TrackState, timestamp_s: float) -> None:
+        s = self.settings
+        t.misses += 1
+        t.detection_index = -1
+        t.mask = None
+        if t.held_since is None and t.misses > s.max_misses and s.hold_s > 0 and t.hits >= s.min_hits:
+            t.held_since = timestamp_s
+            t.x[4:] = 0.0  # stopped: it stays where it was last seen
+            if t.last_box is not None:
+                t.x[:4] = box_to_state(t.last_box)
+            t.rate_measured = None
+        if t.held_since is not None:
+            t.mask = t.last_mask
+
+    def _alive(self, t: _TrackState, timestamp_s: float) -> bool:
+        s = self.settings
+        if t.held_since is not None:
+            return timestamp_s - t.held_since <= s.hold_s + 1e-9
+        return t.misses <= s.max_misses
+
+    def _emit(self, t: _TrackState, dt: float) -> Track:
+        s = self.settings
+        cx, cy = float(t.x[0]), float(t.x[1])
+        if s.trail_length:
+            t.trail.append((cx, cy))
+            del t.trail[:-s.trail_length]
+        rate = float(t.x[6])
+        if t.rate_measured is not None:
+            # The detections measure the approach directly (flow expansion, looming): that
+            # leads the box-scale estimate, which lags behind a filter's smoothing.
+            ttc = 1.0 / t.rate_measured if t.rate_measured > s.min_scale_rate else math.inf
+        else:
+            ttc = 1.0 / rate if (t.hits >= s.min_ttc_hits and rate > s.min_scale_rate) else math.inf
+        return Track(
+            track_id=t.track_id, box=state_to_box(t.x),
+            velocity_pxpf=np.array([t.x[4] * dt, t.x[5] * dt], np.float32),
+            scale_rate=rate, ttc_s=ttc, age=t.age, hits=t.hits, misses=t.misses, score=t.score,
+            kind=t.kind, confirmed=t.hits >= s.min_hits, mask=t.mask, trail=tuple(t.trail),
+            detection_index=t.detection_index, held=t.held_since is not None,
+        )
