@@ -151,8 +151,7 @@ def test_resolve_pipeline_labels(configs):
 
 
 def test_real_presets_when_the_backends_are_registered():
-    if not all(n in FLOW_BACKENDS for n in ("farneback", "dis_fast")):
-        pytest.skip("farneback / dis_fast are not registered (the flow backends have not landed)")
+    assert {"farneback", "dis_fast"} <= set(FLOW_BACKENDS.names()), "built-in flow backends missing (flow/dense.py)"
     out = bench(None, (160, 120), 6, ("default", "baseline"), 1)
     assert [r["pipeline"] for r in out["rows"]] == ["default", "baseline"]
     assert out["ratio_default_vs_baseline"] > 0

@@ -79,3 +79,85 @@ def test_cli_set_maps_onto_fields():
     assert cfg.flow.params == {"levels": 4} and cfg.name == "mine"
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         build_overrides(sets=["oops"])
+
+
+# --- hardening: bad input is one ConfigError, in bounded time and memory ----------------------
+
+
+def test_set_conflicts_duplicates_and_limits():
+    import time
+
+    from flowavoid.cli.common import MAX_SET_VALUE_CHARS, parse_sets
+
+    with pytest.raises(ConfigError, match="conflicts with --set flow="):
+        parse_sets(["flow=dis", "flow.name=farneback"])
+    with pytest.raises(ConfigError, match="given twice"):
+        parse_sets(["flow.name=dis", "flow.name=farneback"])
+    with pytest.raises(ConfigError, match="given twice"):
+        parse_sets(["flow.name.x=1", "flow.name=farneback"])
+    with pytest.raises(ConfigError, match="dotted key"):
+        parse_sets(["flow..name=dis"])
+    with pytest.raises(ConfigError, match="dotted key"):
+        parse_sets(["=dis"])
+    t0 = time.process_time()
+    with pytest.raises(ConfigError, match=f"at most {MAX_SET_VALUE_CHARS}"):
+        parse_sets(["flow.name=" + "[" * 100_000])
+    assert time.process_time() - t0 < 5.0  # bounded: the value is refused before it is parsed
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        parse_sets(["flow.name=" + "[" * 2000 + "]" * 2000])
+    assert parse_sets(["a.b=[1, 2]", "a.c=x y"]) == {"a": {"b": [1, 2], "c": "x y"}}
+
+
+def test_config_file_must_be_regular_utf8_shallow_toml(tmp_path):
+    import os
+
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(b"name = \"caf\xe9\"\n")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_config(bad)
+    deep = tmp_path / "deep.toml"
+    deep.write_text("x = " + "[" * 3000 + "]" * 3000 + "\n")
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        load_config(deep)
+    nested = tmp_path / "nested.toml"
+    nested.write_text("x = " + "[" * 20 + "]" * 20 + "\n")
+    with pytest.raises(ConfigError, match="levels deep"):
+        load_config(nested)
+    fifo = tmp_path / "config.fifo"
+    os.mkfifo(fifo)
+    with pytest.raises(ConfigError, match="special file"):
+        load_config(fifo)  # would block for ever if it were opened
+    with pytest.raises(ConfigError, match="is a folder"):
+        load_config(tmp_path)
+
+
+def test_durations_must_be_finite():
+    from flowavoid.cli.common import MAX_DURATION_S, check_finite
+
+    assert check_finite(None, "--seconds") is None
+    for bad in (float("inf"), float("nan"), 0.0, -1.0, MAX_DURATION_S * 2):
+        with pytest.raises(ConfigError, match="--max-time: expected a finite value"):
+            check_finite(bad, "--max-time")
+
+
+def test_a_builtin_module_that_fails_to_import_is_an_error_not_a_drop():
+    from flowavoid.registry import BuiltinImportError, Registry
+
+    missing = Registry("widget", builtin_modules=("flowavoid.no_such_module",))
+    with pytest.raises(BuiltinImportError, match="flowavoid.no_such_module failed to import"):
+        missing.names()
+    broken = Registry("widget", builtin_modules=("json", "flowavoid._no_such_package.module"))
+    with pytest.raises(BuiltinImportError):
+        "x" in broken  # noqa: B015 - the lookup itself must raise
+
+
+def test_every_registry_loads_all_its_builtins():
+    from flowavoid.cli.app import registries
+    from flowavoid.io.base import DATASET_FORMATS
+    from flowavoid.io.datasets import FLOW_FORMATS, FORMATS, MASK_FORMATS
+
+    for role, registry in {**registries(), "dataset": DATASET_FORMATS}.items():
+        assert len(registry) > 0, role
+    assert sorted(FORMATS) == DATASET_FORMATS.names()
+    assert sorted(FLOW_FORMATS) == sorted(n for n, c in DATASET_FORMATS.items() if c.kind in ("flow", "both"))
+    assert sorted(MASK_FORMATS) == sorted(n for n, c in DATASET_FORMATS.items() if c.kind in ("mask", "both"))

@@ -160,9 +160,8 @@ def test_parse_names():
 
 
 def test_real_backends_on_the_synthetic_shift_when_registered(shift_data):
-    names = [n for n in ("farneback", "dis_medium") if n in FLOW_BACKENDS]
-    if not names:
-        pytest.skip("farneback / dis_medium are not registered (the flow backends have not landed)")
+    names = ["farneback", "dis_medium"]  # built-ins (flow/dense.py): a missing one fails here
+    assert set(names) <= set(FLOW_BACKENDS.names())
     out = evaluate_flow(shift_data, "folder", names)
     for name in names:
         assert out["summary"][name]["epe"] < 0.5

@@ -363,11 +363,8 @@ def test_cli_refuses_arm_without_confirmation_and_bad_options():
 
 
 def test_simulated_flight_ends_after_one_land_when_the_episode_is_truncated():
-    pytest.importorskip("pybullet")
-    from flowavoid.vehicles.base import VEHICLES
+    from flowavoid.vehicles.base import VEHICLES  # the sim vehicle is built in (pybullet is a dependency)
 
-    if "sim" not in VEHICLES:
-        pytest.skip("the simulator vehicle is not part of this installation")
     env = VEHICLES.create("sim", scenario="open", width=160, height=120, fps=15, max_time_s=2.0, flow_truth=False)
     infos = []
     summary = fly(env, make_pipeline(tracking={"name": "none"}), SafetySupervisor(geofence_radius_m=None),

@@ -7,7 +7,8 @@ import sys
 
 import pytest
 
-pytest.importorskip("pybullet")
+# pybullet is a dependency, not an extra: a missing one is an error here, not a skip.
+import pybullet  # noqa: E402, F401
 
 from typer.testing import CliRunner  # noqa: E402
 

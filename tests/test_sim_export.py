@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("pybullet")
+# pybullet is a dependency, not an extra: a missing one is an error here, not a skip.
+import pybullet  # noqa: E402, F401
 
 import cv2  # noqa: E402
 

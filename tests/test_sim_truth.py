@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("pybullet")
+# pybullet is a dependency, not an extra: a missing one is an error here, not a skip.
+import pybullet  # noqa: E402, F401
 
 from flowavoid.sim.camera import camera_rotation, pixel_rays, projection_matrix  # noqa: E402
 from flowavoid.sim.env import SimEnv  # noqa: E402

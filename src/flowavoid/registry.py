@@ -15,7 +15,14 @@ from flowavoid.errors import ConfigError, UnknownNameError
 
 T = TypeVar("T")
 
-__all__ = ["Registry"]
+__all__ = ["Registry", "BuiltinImportError", "format_validation_error"]
+
+
+class BuiltinImportError(ImportError):
+    """A registry's built-in module failed to import (a broken installation, not bad input).
+
+    Deliberately not a :class:`~flowavoid.errors.FlowavoidError`: the CLI shows its traceback.
+    """
 
 
 class Registry(Generic[T]):
@@ -59,12 +66,12 @@ class Registry(Generic[T]):
         for module in self._builtin_modules:
             try:
                 importlib.import_module(module)
-            except ModuleNotFoundError as exc:
-                # A built-in module (or its package) that is not part of this installation:
-                # its members are simply absent. A missing import *inside* it propagates.
-                missing = exc.name or ""
-                if not missing or not (module == missing or module.startswith(missing + ".")):
-                    raise
+            except ImportError as exc:
+                # A built-in that cannot be imported is a broken installation, never a member
+                # that is silently absent (tests would turn into skips, names into "unknown").
+                raise BuiltinImportError(
+                    f"{self.role} registry: the built-in module {module} failed to import "
+                    f"({type(exc).__name__}: {exc}); reinstall flowavoid or fix that module") from exc
         self._loaded = True
 
     def resolve(self, name: str) -> str:

@@ -9,7 +9,6 @@ from __future__ import annotations
 import inspect
 import math
 import sys
-import tomllib
 from pathlib import Path
 from typing import Any, Optional
 
@@ -17,6 +16,7 @@ import typer
 from rich.console import Console
 from rich.panel import Panel
 
+from flowavoid.cli.common import parse_toml_value
 from flowavoid.errors import ConfigError
 
 __all__ = ["fly_command", "build_vehicle", "VEHICLE_CHOICES"]
@@ -36,10 +36,7 @@ def _parse_vehicle_sets(items: list[str] | None) -> dict[str, Any]:
         if "=" not in item:
             raise ConfigError(f"--vehicle-set {item!r}: expected KEY=VALUE, e.g. command_timeout_s=2.0")
         key, raw = (part.strip() for part in item.split("=", 1))
-        try:
-            out[key] = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            out[key] = raw
+        out[key] = parse_toml_value(raw, option=f"--vehicle-set {key[:40]}")  # bounded size and nesting
     return out
 
 
@@ -115,7 +112,7 @@ def fly_command(
     vehicle_sets: Optional[list[str]] = typer.Option(None, "--vehicle-set", help="any vehicle setting KEY=VALUE (repeatable)"),
     port: int = typer.Option(8765, "--port", min=0, max=65535, help="ground-station port on 127.0.0.1 (0 = any free port)"),
     no_groundstation: bool = typer.Option(False, "--no-groundstation", help="do not start the ground-station web page"),
-    max_time: Optional[float] = typer.Option(None, "--max-time", min=0.1, help="land after S seconds"),
+    max_time: Optional[float] = typer.Option(None, "--max-time", min=0.1, max=86_400.0, help="land after S seconds"),
     goal_bearing: Optional[float] = typer.Option(None, "--goal-bearing", help="head this many degrees right of the nose when clear"),
     goal: Optional[str] = typer.Option(None, "--goal", help="head for X,Y metres from take-off (x forward / north, y right / east); needs a vehicle that reports its position"),
     rate: float = typer.Option(30.0, "--rate", min=1.0, max=200.0, help="control loop rate, Hz"),

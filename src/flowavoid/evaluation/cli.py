@@ -57,7 +57,7 @@ def flow_command(
     sequences: Optional[str] = typer.Option(None, "--sequences", help="comma-separated sequences (default: all)"),
     max_pairs: Optional[int] = typer.Option(None, "--max-pairs", min=1, help="only the first N pairs (quick checks)"),
     repeats: int = typer.Option(1, "--repeats", min=1, help="timed calls per pair; ms is their median"),
-    threads: int = typer.Option(1, "--threads", min=1, help="OpenCV threads while timing"),
+    threads: int = typer.Option(1, "--threads", min=1, max=256, help="OpenCV threads while timing"),
     per_pair: bool = typer.Option(False, "--per-pair", help="also print one row per backend and pair"),
     json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
 ) -> None:
@@ -180,7 +180,7 @@ def bench_command(
     frames: int = typer.Option(120, "--frames", min=2, help="frames per pass"),
     pipelines: str = typer.Option("default,baseline", "--pipelines", help="comma-separated presets or TOML config files"),
     repeats: int = typer.Option(3, "--repeats", min=1, help="rounds; each pipeline processes the clip once per round"),
-    threads: int = typer.Option(1, "--threads", min=1, help="OpenCV threads"),
+    threads: int = typer.Option(1, "--threads", min=1, max=256, help="OpenCV threads"),
     json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
 ) -> None:
     """Frames per second of whole pipelines, side by side (alternating rounds, one thread)."""

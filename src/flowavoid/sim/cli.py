@@ -69,12 +69,12 @@ def export(
     scenario: str = typer.Argument(..., help="scenario name (flowavoid sim list)"),
     out: Path = typer.Option(..., "--out", help="output folder (one sub-folder per sequence + manifest.json)"),
     seeds: str = typer.Option("0", "--seeds", help="seeds: N, A-B or a comma list"),
-    frames: int = typer.Option(60, "--frames", help="frames per sequence"),
+    frames: int = typer.Option(60, "--frames", min=2, max=100_000, help="frames per sequence"),
     pilot: str = typer.Option("oracle", "--pilot", help="scripted flight: oracle, straight, weave, hover"),
-    speed: float = typer.Option(1.2, "--speed", help="pilot cruise speed, m/s"),
-    fps: float = typer.Option(15.0, "--fps", help="frames per second"),
-    width: int = typer.Option(320, "--width", help="image width"),
-    height: int = typer.Option(240, "--height", help="image height"),
+    speed: float = typer.Option(1.2, "--speed", min=0.0, max=20.0, help="pilot cruise speed, m/s"),
+    fps: float = typer.Option(15.0, "--fps", min=1.0, max=240.0, help="frames per second"),
+    width: int = typer.Option(320, "--width", min=16, max=4096, help="image width"),
+    height: int = typer.Option(240, "--height", min=16, max=4096, help="image height"),
     hfov: float = typer.Option(82.6, "--hfov", help="horizontal field of view, degrees"),
 ) -> None:
     """Write frames, exact .flo flow, occlusions, masks, depth and truth.jsonl for each seed."""
@@ -123,7 +123,7 @@ def make_pipeline_factory(preset: str = "default", config: Path | None = None) -
 @sim_app.command("run")
 def run(
     scenario: str = typer.Option("all", "--scenario", help="scenario name, or 'all' (the benchmark scenarios)"),
-    episodes: int = typer.Option(5, "--episodes", help="episodes (seeds) per scenario"),
+    episodes: int = typer.Option(5, "--episodes", min=1, max=100_000, help="episodes (seeds) per scenario"),
     seed: int = typer.Option(0, "--seed", help="first seed"),
     planner: str = typer.Option("default", "--planner",
                                 help="avoidance planner of the default pipeline, 'default', or a privileged "
@@ -131,8 +131,8 @@ def run(
     baseline: bool = typer.Option(True, "--baseline/--no-baseline", help="also fly the study's baseline pipeline"),
     preset: str = typer.Option("default", "--pipeline", help="pipeline preset the planner plugs into"),
     config: Optional[Path] = typer.Option(None, "--config", help="pipeline TOML config instead of a preset"),
-    max_time: float = typer.Option(40.0, "--max-time", help="time limit per episode, simulated seconds"),
-    fps: float = typer.Option(15.0, "--fps", help="simulated camera frame rate"),
+    max_time: float = typer.Option(40.0, "--max-time", min=0.1, max=86_400.0, help="time limit per episode, simulated seconds"),
+    fps: float = typer.Option(15.0, "--fps", min=1.0, max=240.0, help="simulated camera frame rate"),
     video: Optional[Path] = typer.Option(None, "--video", help="record the first planner's episodes (.mp4)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write rows and summary as JSON ('-' = stdout)"),
 ) -> None:

@@ -82,6 +82,11 @@ def build_scene(name: str, seed: int = 0, **settings: object) -> SceneSpec:
     return SCENARIOS.create(name, **settings).build(seed)
 
 
+#: Most seeds one command takes, and the largest seed (numpy's seed range).
+MAX_SEEDS = 100_000
+MAX_SEED = 2**32 - 1
+
+
 def parse_seeds(text: str) -> list[int]:
     """Seeds from ``"3"``, ``"0-9"`` or ``"1,4,7-9"``."""
     seeds: list[int] = []
@@ -97,6 +102,9 @@ def parse_seeds(text: str) -> list[int]:
             raise ConfigError(f"seeds: expected 'N', 'A-B' or a comma list, got {text!r}", key="seeds") from None
         if a < 0 or b < a:
             raise ConfigError(f"seeds: expected 0 <= A <= B in 'A-B', got {chunk!r}", key="seeds")
+        if b > MAX_SEED or len(seeds) + (b - a + 1) > MAX_SEEDS:  # "0-100000000000" must not fill memory
+            raise ConfigError(f"seeds: expected at most {MAX_SEEDS} seeds, each at most {MAX_SEED}, got {chunk!r}",
+                              key="seeds")
         seeds.extend(range(a, b + 1))
     if not seeds:
         raise ConfigError(f"seeds: expected at least one seed, got {text!r}", key="seeds")
