@@ -39,6 +39,11 @@ _OVERWRITE = typer.Option(False, "--overwrite", help="replace output files that 
 __all__ = ["app", "build_overrides", "make_pipeline"]
 
 
+_RERUN = typer.Option(None, "--rerun", help="Rerun log: FILE.rrd, or 'viewer' to spawn / connect a viewer "
+                                             "(needs flowavoid[rerun])")
+_MCAP = typer.Option(None, "--mcap", help="MCAP log with Foxglove schemas (needs flowavoid[mcap])")
+
+
 @app.command()
 def run(
     source: str = typer.Argument(..., help="video file, image folder, camera index, 'demo' or 'sim:SCENARIO'"),
@@ -59,6 +64,8 @@ def run(
     view: str = _VIEW,
     out_width: Optional[int] = typer.Option(None, "--out-width", min=64, max=7680,
                                             help="width of the annotated video (default: the source's own size)"),
+    rerun: Optional[str] = _RERUN,
+    mcap: Optional[Path] = _MCAP,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
     overwrite: bool = _OVERWRITE,
 ) -> None:
@@ -75,7 +82,8 @@ def run(
         folder = default_run_folder(source)
         out, events, summary = folder / "annotated.mp4", folder / "events.jsonl", folder / "summary.json"
         console.print(f"writing to [bold]{folder}[/bold]/ (choose with --out, --events, --summary)")
-    check_outputs({"--out": out, "--events": events, "--summary": summary, "--plot": plot},
+    check_outputs({"--out": out, "--events": events, "--summary": summary, "--plot": plot, "--mcap": mcap,
+                   "--rerun": None if rerun in (None, "viewer") else Path(rerun)},
                   inputs=[source, config], overwrite=overwrite)
     pipe = make_pipeline(config, pipeline, build_overrides(flow=flow, detector=detector, egomotion=egomotion,
                                                            tracker=tracker, planner=planner, max_width=max_width,
@@ -84,9 +92,16 @@ def run(
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
     outputs = RunOutputs(video=out, events=events, summary=summary, plot=plot, view=view, out_width=out_width)
-    with terminate_as_exit(), open_source(source) as src:
-        result = run_pipeline(src, pipe, outputs, max_frames=max_frames, progress=not quiet)
+    with terminate_as_exit(), open_source(source) as src, open_logs(rerun, mcap) as logs:
+        result = run_pipeline(src, pipe, outputs, max_frames=max_frames, progress=not quiet, on_result=logs.log)
     _print_run(result)
+
+
+def open_logs(rerun: str | None, mcap: Path | None):  # type: ignore[no-untyped-def]
+    """The --rerun / --mcap logs as one context manager whose ``log(result)`` writes to each."""
+    from flowavoid.logs.base import LogGroup, open_log
+
+    return LogGroup([open_log(t) for t in (rerun, mcap) if t is not None])
 
 
 def default_run_folder(source: str) -> Path:

@@ -1,0 +1,133 @@
+"""What a log records per frame, taken once from a pipeline result, and the log's lifecycle."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flowavoid.errors import ConfigError
+
+__all__ = ["ResultLog", "LoggedFrame", "LogGroup", "logged_frame", "open_log"]
+
+
+@dataclass(frozen=True)
+class LoggedFrame:
+    """One frame's loggable content, in the result's frame pixels.
+
+    ``boxes`` are ``(N, 4)`` xyxy with ``labels`` (``"#3 TTC 1.8 s"``) and ``track_ids`` (-1 for a
+    detection no track took up); ``ttc_s`` maps track id to time to contact (finite only).
+    """
+
+    index: int
+    timestamp_s: float
+    image: np.ndarray
+    mask: np.ndarray | None
+    boxes: np.ndarray
+    labels: tuple[str, ...]
+    track_ids: tuple[int, ...]
+    foe: tuple[float, float] | None
+    ttc_s: dict[int, float]
+    command: dict[str, Any] | None
+
+
+def logged_frame(result: Any, command: Any = None) -> LoggedFrame:
+    """The :class:`LoggedFrame` of a pipeline ``FrameResult`` (``command``: the one sent, if not the planner's)."""
+    from flowavoid.viz.labels import format_ttc
+
+    frame = result.frame
+    boxes, labels, ids = [], [], []
+    taken = set()
+    ttc: dict[int, float] = {}
+    for track in result.tracks:
+        box = np.asarray(track.box, np.float64).reshape(-1)
+        if box.size == 4 and np.isfinite(box).all():
+            boxes.append(box)
+            labels.append(f"#{track.track_id} {format_ttc(track.ttc_s)}")
+            ids.append(int(track.track_id))
+            taken.add(track.detection_index)
+        if track.ttc_s is not None and math.isfinite(track.ttc_s) and track.ttc_s > 0:
+            ttc[int(track.track_id)] = float(track.ttc_s)
+    det = result.detections
+    for i, (box, kind) in enumerate(zip(det.xyxy, det.kinds)):
+        if i not in taken:
+            boxes.append(np.asarray(box, np.float64))
+            labels.append(str(kind))
+            ids.append(-1)
+    mask = None
+    if det.masks is not None and len(det):
+        mask = det.masks.any(axis=0)
+    ego = result.ego
+    foe = None
+    if ego is not None and ego.foe is not None and all(math.isfinite(v) for v in ego.foe):
+        foe = (float(ego.foe[0]), float(ego.foe[1]))
+    cmd = command if command is not None else result.command
+    return LoggedFrame(index=int(frame.index), timestamp_s=float(frame.timestamp_s), image=frame.image, mask=mask,
+                       boxes=np.array(boxes, np.float64).reshape(-1, 4), labels=tuple(labels), track_ids=tuple(ids),
+                       foe=foe, ttc_s=ttc, command=None if cmd is None else cmd.to_json())
+
+
+class ResultLog:
+    """Base of the log writers: ``log(result)`` per frame, then ``close()`` (or a ``with`` block)."""
+
+    def log(self, result: Any, command: Any = None) -> None:
+        """Record one pipeline result (``command``: the command actually sent, when known)."""
+        if result is None:
+            return
+        self.write(logged_frame(result, command))
+
+    def write(self, item: LoggedFrame) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Finish the file; safe to call more than once."""
+
+    def __enter__(self) -> ResultLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_log(target: str | Path) -> ResultLog:
+    """A log for ``target``: ``*.rrd`` (Rerun file), ``viewer`` (spawn or connect a Rerun viewer)
+    or ``*.mcap`` (MCAP with Foxglove schemas)."""
+    text = str(target)
+    if text == "viewer":
+        from flowavoid.logs.rerun_log import RerunLog
+
+        return RerunLog(None)
+    suffix = Path(text).suffix.lower()
+    if suffix == ".rrd":
+        from flowavoid.logs.rerun_log import RerunLog
+
+        return RerunLog(Path(text))
+    if suffix == ".mcap":
+        from flowavoid.logs.mcap_log import McapLog
+
+        return McapLog(Path(text))
+    raise ConfigError(f"log target {text!r}: expected a .rrd or .mcap file, or 'viewer'", key="log")
+
+
+class LogGroup(ResultLog):
+    """Several logs fed together (none: ``log`` does nothing); closes each, also after an error."""
+
+    def __init__(self, logs: list[ResultLog]) -> None:
+        self.logs = list(logs)
+
+    def log(self, result: Any, command: Any = None) -> None:
+        if result is None or not self.logs:
+            return
+        item = logged_frame(result, command)
+        for log in self.logs:
+            log.write(item)
+
+    def close(self) -> None:
+        from contextlib import ExitStack
+
+        with ExitStack() as stack:
+            for log in self.logs:
+                stack.callback(log.close)
