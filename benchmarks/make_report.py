@@ -502,6 +502,45 @@ def _sim_section(docs: list[tuple[str, dict[str, Any]]], closed_loop: list[dict[
     return lines
 
 
+def _tune_check_section(doc: dict[str, Any]) -> list[str]:
+    res = doc.get("result") or {}
+    rows = res.get("rows") or []
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'tune'))}", ""] + _provenance(doc)
+    if not rows:
+        return lines + ["(no rows)", ""]
+    columns = [c for c in dict.fromkeys(k for r in rows for k in r) if c != "candidate"]
+    lines += _table(["candidate", *columns], [[_cell(r["candidate"]), *[_num(r.get(c)) if isinstance(r.get(c), float)
+                                                                        else _cell(r.get(c, "-")) for c in columns]]
+                                              for r in rows]) + [""]
+    values, defaults = res.get("values") or {}, res.get("code_defaults") or {}
+    lines += [f"The preset takes the **{_cell(res.get('chosen'))}** (the best candidate only when it scores no "
+              f"worse on these validation seeds). Score: {_cell((doc.get('settings') or {}).get('score', '?'))}.", ""]
+    lines += _table(["setting", "code default", "chosen"],
+                    [[f"`{k}`", _cell(defaults.get(k)), _cell(v)] for k, v in sorted(values.items())]) + [""]
+    return lines
+
+
+def _tune_section(doc: dict[str, Any]) -> list[str]:
+    res = doc.get("result") or {}
+    rows = res.get("rows") or []
+    st = doc.get("settings") or {}
+    lines = [f"### {doc.get('title', doc.get('benchmark', 'tune'))}", ""] + _provenance(doc)
+    space = st.get("space") or {}
+    lines += _table(["setting", "search range"],
+                    [[f"`{k}`", (", ".join(str(c) for c in d.get("choices") or []) if d.get("kind") == "choice" else
+                                 f"{d.get('low'):g} to {d.get('high'):g} ({d.get('kind')}"
+                                 + (", log" if d.get("log") else "") + ")")] for k, d in sorted(space.items())]) + [""]
+    best = sorted(rows, key=lambda r: (-float(r.get("score") or 0), r.get("trial", 0)))[:5]
+    if best:
+        keys = [k for k in best[0] if k not in ("trial", "phase", "score")]
+        lines += [f"{len(rows)} candidates (seed {st.get('seed')}, scenarios {_cell(st.get('scenarios'))}); the best "
+                  "five on the tuning seeds:", ""]
+        lines += _table(["trial", "phase", "score", *keys],
+                        [[str(r["trial"]), _cell(r["phase"]), _num(r.get("score"), 4), *[_cell(r.get(k)) for k in keys]]
+                         for r in best]) + [""]
+    return lines
+
+
 # --------------------------------------------------------------------------------------------
 # README headlines (validation numbers only)
 # --------------------------------------------------------------------------------------------
@@ -726,6 +765,15 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
         for doc in by_kind["sim_speed"]:
             lines += _sim_speed_section(doc)
     lines += _sim_section(sims, by_kind.get("closed_loop"))
+    if by_kind.get("tune") or by_kind.get("tune_check"):
+        lines += ["## Tuning (benchmarks/tune.py)", "",
+                  "How the default preset's tunable settings were chosen: a seeded search on simulator tuning "
+                  "seeds, then a check on validation seeds (apart from those the tables above report). The "
+                  "chosen values are in `src/flowavoid/presets/tuned.toml`.", ""]
+        for doc in by_kind.get("tune_check", []):
+            lines += _tune_check_section(doc)
+        for doc in by_kind.get("tune", []):
+            lines += _tune_section(doc)
     return "\n".join(lines).rstrip() + "\n"
 
 

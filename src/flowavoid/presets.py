@@ -7,14 +7,52 @@ and left/right flow-balance steering in a region of interest.  It is kept unchan
 every improvement can be shown side by side with it.
 
 ``default`` is the best pipeline we have measured (see BENCHMARKS.md for the numbers that chose
-it).
+it).  The values of its tunable settings (those declared with
+:func:`flowavoid.settings.tunable`) come from ``presets/tuned.toml``, which
+``benchmarks/tune.py`` writes after a search on simulator tuning seeds and a check on
+validation seeds; without that file the settings classes' own defaults apply.
 """
 
 from __future__ import annotations
 
+import tomllib
+from pathlib import Path
 from typing import Any
 
-__all__ = ["PRESETS", "BASELINE", "DEFAULT"]
+from flowavoid.errors import ConfigError
+
+__all__ = ["PRESETS", "BASELINE", "DEFAULT", "TUNED_PATH", "read_tuned"]
+
+#: The tuned values of the default preset (``[section.params]`` tables), written by benchmarks/tune.py.
+TUNED_PATH = Path(__file__).with_name("presets") / "tuned.toml"
+
+
+def read_tuned(path: str | Path = TUNED_PATH) -> dict[str, dict[str, Any]]:
+    """``{section: {field: value}}`` from a tuned-values file; empty when there is none."""
+    p = Path(path)
+    if not p.is_file():
+        return {}
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc}); regenerate it with python benchmarks/tune.py") from None
+    out = {}
+    for section, table in data.items():
+        params = table.get("params") if isinstance(table, dict) else None
+        if not isinstance(params, dict) or set(table) != {"params"}:
+            raise ConfigError(f"{p}: [{section}]: expected only a [{section}.params] table", key=section)
+        out[section] = dict(params)
+    return out
+
+
+def _with_tuned(preset: dict[str, Any], tuned: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in preset.items()}
+    for section, params in tuned.items():
+        if section not in out:
+            raise ConfigError(f"{TUNED_PATH}: [{section}.params]: the default preset has no {section!r} stage",
+                              key=section)
+        out[section]["params"] = {**out[section].get("params", {}), **params}
+    return out
 
 BASELINE: dict[str, Any] = {
     "name": "baseline",
@@ -38,5 +76,7 @@ DEFAULT: dict[str, Any] = {
     "tracking": {"name": "kalman"},
     "planner": {"name": "threat"},
 }
+
+DEFAULT = _with_tuned(DEFAULT, read_tuned())
 
 PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT}

@@ -106,7 +106,7 @@ class FragmentationScore:
         return percentile(self.counts, 90)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"fragmentation_median": self.median, "fragmentation_p90": self.p90,
+        return {"fragmentation_median": _round(self.median), "fragmentation_p90": _round(self.p90),
                 "fragmentation_max": max(self.counts) if self.counts else None,
                 "fragmented_cases": len(self.counts)}
 
