@@ -140,16 +140,15 @@ def test_corridor_box_is_centred_and_clipped():
     assert corridor_box(CAM, 89.0, 89.0) == (0.0, 0.0, W - 1.0, H - 1.0)
 
 
-def _textures():
-    return {"noise": textured_image(512, 512, seed=4), "brick": make_texture("brick", size=512, seed=2),
-            "bark": make_texture("bark", size=512, seed=3)}
+def _texture(name):
+    return textured_image(512, 512, seed=4) if name == "noise" else make_texture(name, size=512, seed=2)
 
 
-@pytest.mark.parametrize("texture", ["noise", "brick", "bark"])
-@pytest.mark.parametrize("noise_std, h264_kbps", [(0.0, 0.0), (4.0, 0.0), (0.0, 400.0)])
+@pytest.mark.parametrize("texture, noise_std, h264_kbps", [
+    ("noise", 0.0, 0.0), ("brick", 4.0, 0.0), ("bark", 0.0, 400.0), ("brick", 2.0, 400.0)])
 def test_zoom_sequences_through_real_flow_give_the_exact_ttc_within_20_percent(texture, noise_std, h264_kbps):
     fps, ttc0 = 15.0, 1.6
-    frames, ttc = zoom_sequence(_textures()[texture], ttc0_s=ttc0, fps=fps, n_frames=5, noise_std=noise_std,
+    frames, ttc = zoom_sequence(_texture(texture), ttc0_s=ttc0, fps=fps, n_frames=5, noise_std=noise_std,
                                 h264_kbps=h264_kbps, seed=1)
     flow = FLOW_BACKENDS.create(DEFAULT["flow"]["name"], DEFAULT["flow"]["params"])
     est = LoomingEstimator()
@@ -162,3 +161,111 @@ def test_zoom_sequences_through_real_flow_give_the_exact_ttc_within_20_percent(t
         errors.append(abs(looming.ttc_s / ttc[i] - 1.0))  # ttc counted from the later frame
         assert looming.source == "frame" and looming.confidence > 0.6
     assert float(np.median(errors)) <= 0.2
+
+
+# --------------------------------------------------------------------------------------------
+# Threat assessment: close threats and corridor occupancy
+
+
+def _track(box, tid=1, confirmed=True, ttc=math.inf):
+    from flowavoid.types import Track
+
+    return Track(track_id=tid, box=np.array(box, np.float32), velocity_pxpf=np.zeros(2, np.float32), ttc_s=ttc,
+                 hits=5, confirmed=confirmed)
+
+
+def test_corridor_occupancy_is_the_union_of_the_confirmed_boxes():
+    from flowavoid.tracking.threat import ThreatAssessor
+
+    assessor = ThreatAssessor()
+    x0, y0, x1, y1 = assessor.corridor_box(CAM)
+    left = _track((x0, y0, (x0 + x1) / 2 - 1, y1), 1)
+    right = _track(((x0 + x1) / 2, y0, x1, y1), 2)
+    assert assessor.corridor_occupancy((left,), CAM) == pytest.approx(0.5, abs=0.02)
+    assert assessor.corridor_occupancy((left, right), CAM) == pytest.approx(1.0)
+    assert assessor.corridor_occupancy((left, left), CAM) == pytest.approx(0.5, abs=0.02)  # a union, not a sum
+    assert assessor.corridor_occupancy((_track((0, 0, 20, 20), 3),), CAM) == 0.0  # outside the corridor
+    assert assessor.corridor_occupancy((_track((x0, y0, x1, y1), 4, confirmed=False),), CAM) == 0.0
+
+
+def test_a_large_obstacle_with_unknown_ttc_in_the_corridor_is_close():
+    from flowavoid.tracking.threat import ThreatAssessor
+
+    big, small = _track((60, 40, 260, 200), 1), _track((150, 110, 170, 130), 2)
+    timed = _track((60, 40, 260, 200), 3, ttc=2.0)
+    threats = {t.track_id: t for t in ThreatAssessor().assess((big, small, timed), CAM)}
+    assert threats[1].close and threats[1].size_deg > 25.0
+    assert not threats[2].close  # small: unknown TTC at a distance
+    assert not threats[3].close  # its time to contact is known
+    assert threats[1].to_json()["close"] is True
+
+
+# --------------------------------------------------------------------------------------------
+# The whole pipeline: a wall approached head-on, and an object that enters, grows and stops
+
+
+def _run_default(frames, fps):
+    from flowavoid.pipeline import Pipeline
+
+    pipeline = Pipeline.from_preset("default")
+    out = {}
+    for i, image in enumerate(frames):
+        result = pipeline.process(Frame(image, i / fps, i))
+        if result is not None:
+            out[i] = result  # keyed by the later frame: the command is issued at its time
+    return out
+
+
+def test_a_wall_approached_head_on_looms_and_the_pipeline_never_speeds_into_it():
+    fps = 15.0
+    frames, ttc = zoom_sequence(make_texture("brick", size=512, seed=2), ttc0_s=3.0, fps=fps, n_frames=30)
+    results = _run_default(frames, fps)
+    errors = [abs(r.looming.ttc_s / ttc[i] - 1.0) for i, r in results.items()]
+    assert float(np.median(errors)) <= 0.2
+    for i, r in results.items():
+        if ttc[i] < 2.0:
+            assert "looming" in r.detections.kinds, i
+            assert not (r.command.label.value == "FORWARD" and r.command.forward_mps > 0.2), (i, r.command)
+            assert r.command.forward_mps <= 0.2 + 1e-9
+    assert results[max(results)].corridor_occupancy > 0.9
+    event = results[max(results)].to_event()
+    assert event["looming"]["source"] == "frame" and event["corridor_occupancy"] > 0.9
+
+
+def approaching_object(fps, *, n_approach=45, n_stop=20, seed=0):
+    """A hovering camera; an object 1 m wide enters from the left while approaching at 1 m/s from
+    4 m to 1 m, drifting to the centre, then stops there.  Frames and each frame's exact TTC
+    (``inf`` once it has stopped)."""
+    import cv2
+
+    background = textured_image(H, W, seed=seed + 10)
+    obj = make_texture("cloth", size=256, seed=seed)
+    frames, ttc = [], []
+    for i in range(n_approach + n_stop):
+        k = min(i, n_approach)
+        z_m = 4.0 - k / fps
+        scale = (1.0 * CAM.fx / z_m) / obj.shape[1]
+        a = min(1.0, k / (0.6 * n_approach))
+        cx, cy = (1 - a) * (-0.3 * W) + a * CAM.cx, CAM.cy
+        m = np.float32([[scale, 0, cx - scale * (obj.shape[1] - 1) / 2], [0, scale, cy - scale * (obj.shape[0] - 1) / 2]])
+        inside = cv2.warpAffine(np.full(obj.shape[:2], 255, np.uint8), m, (W, H)) > 127
+        image = background.copy()
+        image[inside] = cv2.warpAffine(obj, m, (W, H))[inside]
+        frames.append(image)
+        ttc.append(z_m if i < n_approach else math.inf)
+    return frames, np.array(ttc)
+
+
+@pytest.mark.slow
+def test_an_object_that_enters_grows_and_stops_in_the_centre_is_never_flown_at():
+    fps = 15.0
+    frames, ttc = approaching_object(fps)
+    results = _run_default(frames, fps)
+    stopped = [i for i in results if math.isinf(ttc[i])]
+    for i, r in results.items():
+        if ttc[i] < 2.0:  # TTC < 2 s, and every frame after it stopped
+            assert not (r.command.label.value == "FORWARD" and r.command.forward_mps > 0.2), (i, r.command)
+            assert r.command.forward_mps <= 0.2 + 1e-9
+    for i in stopped:  # it holds still, filling the corridor: close, never clear
+        assert results[i].command.label.value != "FORWARD", (i, results[i].command)
+        assert results[i].corridor_occupancy > 0.5

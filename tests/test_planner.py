@@ -182,6 +182,10 @@ def test_rate_limits_between_consecutive_commands():
             for name in ("forward_mps", "lateral_mps", "vertical_mps"):
                 a, b = getattr(p_cmd, name), getattr(cmd, name)
                 limit = (s.max_accel_mps2 if abs(b) > abs(a) and a * b >= 0 else s.max_decel_mps2) * d
+                if name == "forward_mps" and "caution" in cmd.reason and b < a:
+                    # The caution ceiling near an obstacle is the one exception: slowing is never delayed.
+                    assert b <= s.caution_speed_mps + 1e-9
+                    continue
                 assert abs(b - a) <= limit + 1e-9, (name, a, b, d)
             assert abs(cmd.yaw_rate_dps - p_cmd.yaw_rate_dps) <= s.max_yaw_accel_dps2 * d + 1e-9
         prev = (cmd, t)
@@ -231,3 +235,86 @@ def test_bad_settings_raise_config_error_naming_the_field():
         ThreatPlanner(max_accel_mps2=-1.0)
     with pytest.raises(ConfigError, match="unknown key"):
         ThreatPlanner(max_accel=1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Near field (issue 10): close threats, corridor occupancy, the caution ceiling, frame-wide looming
+
+
+def near_inp(threats=(), t=0.0, occupancy=0.0, looming=None) -> PlannerInput:
+    return PlannerInput(threats=tuple(threats), frame_shape=(240, 320), camera=CAMERA, timestamp_s=t,
+                        corridor_occupancy=occupancy, looming=looming)
+
+
+def test_a_hand_split_into_small_unknown_ttc_boxes_is_close_never_clear():
+    # Issue 10's case: several small boxes with unknown TTC used to give "clear: forward cost 0.04".
+    pieces = [threat(bearing=b, ttc=math.inf, size=6.0, confidence=0.2, tid=i) for i, b in enumerate((-8, 0, 8))]
+    planner = ThreatPlanner()
+    before = planner.update(near_inp(pieces, 0.0))
+    assert before.label is CommandLabel.FORWARD  # the old view: nothing urgent
+    planner.reset()
+    speeds = []
+    for k in range(60):
+        cmd = planner.update(near_inp(pieces, k / FPS, occupancy=0.6))
+        assert cmd.label is not CommandLabel.FORWARD
+        speeds.append(cmd.forward_mps)
+    assert max(speeds) == 0.0  # never a forward speed toward it
+    assert "occupied" in cmd.reason
+
+
+def test_occupied_corridor_escapes_sideways_where_a_way_is_free_and_brakes_where_none_is():
+    planner = ThreatPlanner()
+    big = threat(bearing=-10.0, ttc=math.inf, size=30.0, confidence=1.0)
+    big = Threat(**{**big.__dict__, "close": True})
+    cmds = [planner.update(near_inp([big], k / FPS, occupancy=0.5)) for k in range(10)]
+    assert {c.label for c in cmds} == {CommandLabel.RIGHT}  # away from the obstacle on the left
+    assert all(c.forward_mps == 0.0 for c in cmds)
+    planner.reset()
+    wall = Threat(**{**threat(bearing=0.0, ttc=math.inf, size=120.0).__dict__, "close": True})
+    cmd = planner.update(near_inp([wall], 0.0, occupancy=1.0))
+    assert cmd.label is CommandLabel.BRAKE
+
+
+def test_close_threats_weigh_more_than_unknown_ones():
+    far = threat(ttc=math.inf, size=30.0)
+    close = Threat(**{**far.__dict__, "close": True})
+    kw = dict(ttc_horizon_s=4.0, unknown_ttc_urgency=0.15)
+    assert threat_urgency(far, **kw, close_urgency=0.7) == pytest.approx(0.15)
+    assert threat_urgency(close, **kw, close_urgency=0.7) == pytest.approx(0.7)
+    assert threat_urgency(close, **kw) == pytest.approx(0.15)  # without the rule: as before
+    assert threat_urgency(Threat(**{**close.__dict__, "in_corridor": False}), **kw, close_urgency=0.7) == 0.0
+
+
+def test_no_forward_faster_than_the_caution_speed_while_a_corridor_threat_is_near():
+    s = ThreatPlanner.Settings()
+    planner = ThreatPlanner()
+    for k in range(60):  # reach cruise speed first
+        planner.update(near_inp([], k / FPS))
+    assert planner.update(near_inp([], 2.0)).forward_mps == pytest.approx(s.cruise_speed_mps, abs=1e-3)
+    # A threat in the corridor at 1.9 s, off to the side so that forward stays the cheapest way.
+    side = threat(bearing=14.0, ttc=1.9, size=2.0, confidence=0.2)
+    for k in range(30):
+        cmd = planner.update(near_inp([side], 2.0 + (k + 1) / FPS))
+        assert cmd.forward_mps <= s.caution_speed_mps + 1e-9
+        assert "caution" in cmd.reason
+
+
+def test_frame_wide_looming_is_a_threat_until_a_tracked_one_takes_over():
+    from flowavoid.avoidance.planner import looming_threat
+    from flowavoid.types import Looming
+
+    wall = Looming(ttc_s=0.6, confidence=0.9, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=1.0,
+                   source="frame")
+    t = looming_threat(wall, CAMERA, min_confidence=0.6)
+    assert t.in_corridor and t.source == "looming" and t.ttc_s == pytest.approx(0.6)
+    assert t.size_deg == pytest.approx(float(CAMERA.bearing_deg(319.0) - CAMERA.bearing_deg(0.0)))
+    assert looming_threat(Looming(ttc_s=0.6, confidence=0.3, valid=True, region=(0, 0, 9, 9), source="frame"),
+                          CAMERA, min_confidence=0.6) is None
+    assert looming_threat(Looming(), CAMERA, min_confidence=0.6) is None
+    cmd = ThreatPlanner().update(near_inp([], 0.0, looming=wall))
+    assert cmd.label is CommandLabel.BRAKE and "brake" in cmd.reason
+    # With a tracked looming threat in the corridor, that one counts (not both).
+    tracked = Threat(bearing_deg=0.0, elevation_deg=0.0, ttc_s=3.5, in_corridor=True, confidence=1.0,
+                     source="looming", track_id=4, size_deg=10.0)
+    cmd = ThreatPlanner().update(near_inp([tracked], 0.0, looming=wall))
+    assert cmd.label is not CommandLabel.BRAKE

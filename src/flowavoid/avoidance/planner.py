@@ -152,6 +152,7 @@ class _Target:
     yaw: float
     label: CommandLabel
     reason: str
+    forward_ceiling: float = math.inf  # applied after the rate limits: slowing near an obstacle is never delayed
 
 
 @PLANNERS.register("threat", aliases=("default",))
@@ -244,10 +245,10 @@ class ThreatPlanner(Planner):
         threats = self._threats(inp)
         target = self._choose(inp, threats, now_s)
         near = [t.ttc_s for t in threats if t.in_corridor and math.isfinite(t.ttc_s) and t.ttc_s < s.caution_ttc_s]
-        if near and target.forward > s.caution_speed_mps:
+        if near:
             from dataclasses import replace
 
-            target = replace(target, forward=s.caution_speed_mps,
+            target = replace(target, forward=min(target.forward, s.caution_speed_mps), forward_ceiling=s.caution_speed_mps,
                              reason=f"{target.reason}; caution: ttc {min(near):.2f} s < {s.caution_ttc_s:.2f} s, "
                                     f"forward <= {s.caution_speed_mps:.2f} m/s")
         return target
@@ -360,6 +361,8 @@ class ThreatPlanner(Planner):
         out = tuple(
             rate_limit(p, v, dt, accel=s.max_accel_mps2, decel=s.max_decel_mps2) for p, v in zip(prev[:3], smoothed[:3])
         ) + (rate_limit(prev[3], smoothed[3], dt, accel=s.max_yaw_accel_dps2, decel=s.max_yaw_accel_dps2),)
+        if out[0] > target.forward_ceiling:
+            out = (target.forward_ceiling, *out[1:])
         out = tuple(0.0 if abs(v) < 1e-9 else v for v in out)
         self._velocity = out  # type: ignore[assignment]
         self.debug["label"] = target.label.value

@@ -165,6 +165,7 @@ class LoomingEstimator(Configurable):
         frame_inlier_frac: float = Field(0.6, gt=0, le=1, description="the corridor looms as a whole when one expansion explains at least this fraction of it")
         region_min_frac: float = Field(0.025, gt=0, le=1, description="smallest expanding region, fraction of the frame (of its coarse grid cells)")
         region_contrast: float = Field(1.5, ge=1, description="an expanding region must expand this many times faster than the frame as a whole")
+        min_isotropy: float = Field(0.35, ge=0, le=1, description="an expanding region must grow in both directions: the smaller of du/dx and dv/dy at least this fraction of the larger")
         foe_margin_frac: float = Field(0.25, ge=0, le=5, description="an expanding region looms only when its expansion's centre lies within its box grown by this fraction")
         min_cells: int = Field(24, ge=6, description="fewer usable cells: no estimate")
         min_flow_px: float = Field(0.05, ge=0, description="expansion whose flow at the region's edge is below this is not timed (pixels per frame)")
@@ -317,6 +318,11 @@ class LoomingEstimator(Configurable):
         if out.source != "region" or out.ttc_s >= s.looming_ttc_s or out.region is None or out.foe is None:
             return None
         if fit.divergence < s.region_contrast * max(frame_divergence, 0.0):
+            return None
+        # An approaching surface grows in both directions; the trailing edge of something sliding
+        # across a still background "expands" along its motion only.
+        sx, sy = float(fit.A[0, 0]), float(fit.A[1, 1])
+        if min(sx, sy) < s.min_isotropy * max(sx, sy):
             return None
         # Something on a collision course expands about a point inside its own image (constant
         # bearing); expansion centred outside it is an object passing by, or rotation flow.
