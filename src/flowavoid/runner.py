@@ -114,7 +114,10 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
                     break
                 t1 = time.perf_counter()
                 n_read += 1
-                result = pipeline.process(frame)
+                # a source that carries a gyro / velocity (a ROS bag) hands them over with the frame
+                sensors = getattr(source, "sensors_for", None)
+                telemetry, rotation = sensors(frame.index) if callable(sensors) else (None, None)
+                result = pipeline.process(frame, telemetry, rotation=rotation)
                 t2 = time.perf_counter()
                 prev_source, last_source = last_source, frame
                 bar(1)

@@ -35,7 +35,8 @@ __all__ = ["FrameSource", "SOURCES", "open_source", "to_bgr", "VIDEO_SUFFIXES", 
 SOURCES: Registry[FrameSource] = Registry(
     "frame source",
     builtin_modules=("flowavoid.frames.video", "flowavoid.frames.folder", "flowavoid.frames.camera",
-                     "flowavoid.frames.array", "flowavoid.frames.synthetic", "flowavoid.sim.source"),
+                     "flowavoid.frames.array", "flowavoid.frames.synthetic", "flowavoid.sim.source",
+                     "flowavoid.frames.rosbag"),
 )
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".h264", ".264", ".mjpg", ".mjpeg", ".ts", ".mpg", ".mpeg", ".wmv", ".flv"}
@@ -163,6 +164,7 @@ def open_source(spec: str | int | Path, **options: Any) -> FrameSource:
 
     * an integer (or a string of digits) -> camera index;
     * ``"demo"`` -> the built-in synthetic scene;
+    * a ROS 2 bag folder (with ``metadata.yaml``), a ROS 1 ``.bag`` or an ``.mcap`` file -> ROS bag;
     * a directory -> image folder (sorted by name);
     * a file with a video suffix (or any other file) -> video file via PyAV;
     * ``"sim:SCENARIO"`` -> a simulated flight (needs the simulator).
@@ -185,6 +187,9 @@ def open_source(spec: str | int | Path, **options: Any) -> FrameSource:
     path = Path(text).expanduser()
     if not path.exists():
         raise SourceError(f"{text}: no such file or directory")
+    if (path.is_dir() and (path / "metadata.yaml").is_file()) or (
+            path.is_file() and path.suffix.lower() in (".bag", ".mcap")):
+        return SOURCES.create("rosbag", path=str(path), **options)  # ROS 2 bag folder, ROS 1 bag, MCAP
     if path.is_dir():
         return SOURCES.create("folder", path=str(path), **options)
     if not path.is_file():
