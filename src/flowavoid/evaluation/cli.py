@@ -117,14 +117,24 @@ def detect_command(
     image_only = getattr(DETECTORS.get(cfg.detection.name), "needs", "dense") == "image"
     stages = cfg.detection.name if image_only else f"{cfg.flow.name} + {cfg.detection.name}"
     table = Table(title=f"detection: pipeline {cfg.name} ({stages}) on {path}")
-    columns = ("sequence", "J", "F", "precision", "recall", "fps")
-    for column in columns:
-        table.add_column(column, justify="left" if column == "sequence" else "right")
+    columns = {"sequence": "sequence", "J": "J", "J_all_frames": "J all", "F": "F", "precision": "P", "recall": "R",
+               "fragmentation_median": "frag", "id_switches_per_100": "IDsw", "idf1": "IDF1", "fps": "fps"}
+    for key, title in columns.items():
+        table.add_column(title, justify="left" if key == "sequence" else "right", no_wrap=key == "sequence")
     for row in result["rows"]:
-        table.add_row(*(_fmt(row[c]) if c != "fps" else _fmt(row[c], 1) for c in columns))
+        name = row["sequence"] + (" (no object)" if row.get("no_object") else "")
+        table.add_row(name, *(_fmt(row.get(c), 1 if c in ("fps", "id_switches_per_100") else 3) for c in list(columns)[1:]))
     s = result["summary"]
-    table.add_row("[bold]all[/bold]", *(_fmt(s[c]) if c != "fps" else _fmt(s[c], 1) for c in columns[1:]))
+    table.add_row("[bold]all[/bold]", *(_fmt(s.get(c), 1 if c in ("fps", "id_switches_per_100") else 3)
+                                        for c in list(columns)[1:]))
     console.print(table)
+    if s.get("J_spread"):
+        sp = s["J_spread"]
+        console.print(f"J over {sp['count']} sequences: mean {_fmt(sp['mean'])}, std {_fmt(sp['std'])}, "
+                      f"min {_fmt(sp['min'])}, max {_fmt(sp['max'])}")
+    console.print("J: frames with an object; J all: every frame (empty ones score 1 when nothing is found); "
+                  "P / R: box precision / recall, IoU >= 0.5, all frames; frag: median detections on one object; "
+                  "IDsw: ID switches per object per 100 frames")
     if json is not None:
         console.print(f"wrote {write_json(json, result)}")
 
