@@ -51,8 +51,10 @@ def get(url: str, *, headers: dict[str, str] | None = None) -> tuple[int, dict[s
         return e.code, dict(e.headers), e.read()
 
 
-def post(url: str) -> tuple[int, Any]:
-    req = urllib.request.Request(url, data=b"", method="POST")
+def post(url: str, token: str | None = None, headers: dict[str, str] | None = None) -> tuple[int, Any]:
+    """POST with the session token when given (the page sends it from its meta tag)."""
+    all_headers = {**({"X-Flowavoid-Token": token} if token else {}), **(headers or {})}
+    req = urllib.request.Request(url, data=b"", method="POST", headers=all_headers)
     try:
         with urllib.request.urlopen(req, timeout=5) as r:
             return r.status, json.loads(r.read())
@@ -136,14 +138,14 @@ def test_mjpeg_stream_sends_new_pictures(station):
 
 
 def test_estop_post_triggers_once(station):
-    status, reply = post(station.url + "estop")
+    status, reply = post(station.url + "estop", station.token)
     assert status == 503 and reply["estop"] is False  # nothing bound yet
     estop = EmergencyStop()
     station.bind_estop(estop)
-    status, reply = post(station.url + "estop")
+    status, reply = post(station.url + "estop", station.token)
     assert status == 200 and reply == {"estop": True, "first": True}
     assert estop.triggered and estop.source == "groundstation"
-    status, reply = post(station.url + "estop")
+    status, reply = post(station.url + "estop", station.token)
     assert reply == {"estop": True, "first": False}
     assert station.estop_requests == 3
 
@@ -341,6 +343,8 @@ def test_page_shows_live_state_and_its_button_lands_the_flight(chromium):
             label = chromium.evaluate("document.getElementById('label').textContent")
             assert label in {lab.value for lab in CommandLabel}
             assert chromium.evaluate("document.getElementById('mode').textContent").startswith("DRY RUN")
+            estop_text = chromium.evaluate("document.getElementById('estop-status').textContent")
+            assert "armed" not in estop_text and "dry run" in estop_text, estop_text
             _wait(lambda: chromium.evaluate("document.getElementById('view').naturalWidth") > 0, 10.0,
                   "the picture to load")
             assert chromium.evaluate("document.getElementById('view').naturalWidth") == 160

@@ -7,6 +7,8 @@ const $ = (id) => document.getElementById(id);
 let shownVersion = -1;
 let imageLoading = false;
 let failures = 0;
+// The session's token, embedded in the page: the server refuses an e-stop POST without it.
+const TOKEN = (document.querySelector('meta[name="flowavoid-token"]') || {}).content || "";
 
 function fmt(value, digits, unit) {
   if (value === null || value === undefined || Number.isNaN(value)) return "-";
@@ -51,6 +53,10 @@ function render(state) {
   }
 
   const status = $("estop-status");
+  if (!estop.triggered && flight.vehicle !== undefined && !status.classList.contains("triggered")) {
+    setText("estop-status", flight.armed ? "e-stop armed: press to land now"
+                                         : "dry run: motors are off; the e-stop ends the flight");
+  }
   if (estop.triggered) {
     status.textContent = `E-STOP triggered (${estop.source}): ${estop.reason}`;
     status.className = "estop-status triggered";
@@ -108,7 +114,7 @@ async function estop() {
   $("estop-status").textContent = "E-STOP sent...";
   $("estop-status").className = "estop-status triggered";
   try {
-    const response = await fetch("/estop", { method: "POST", body: "" });
+    const response = await fetch("/estop", { method: "POST", body: "", headers: { "X-Flowavoid-Token": TOKEN } });
     const reply = await response.json();
     if (!response.ok || !reply.estop) throw new Error(reply.error || "HTTP " + response.status);
   } catch (err) {
