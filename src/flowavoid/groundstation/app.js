@@ -15,6 +15,25 @@ function fmt(value, digits, unit) {
   return Number(value).toFixed(digits) + (unit || "");
 }
 
+// The same formats as the annotated video (flowavoid.viz.labels): "TTC 1.8 s" / "TTC -", "+14 deg".
+function signed(value, digits) {
+  if (value === null || value === undefined || !Number.isFinite(Number(value))) return "-";
+  const v = Number(value);
+  return (v >= 0 ? "+" : "") + v.toFixed(digits);
+}
+
+function fmtTTC(seconds) {
+  if (seconds === null || seconds === undefined || !Number.isFinite(Number(seconds)) || Number(seconds) <= 0) {
+    return "TTC -";
+  }
+  return "TTC " + Number(seconds).toFixed(1) + " s";
+}
+
+function fmtBearing(deg) {
+  const text = signed(deg, 0);
+  return text === "-" ? "- deg" : text + " deg";
+}
+
 function setText(id, text) {
   const el = $(id);
   if (el.textContent !== String(text)) el.textContent = String(text);
@@ -30,8 +49,8 @@ function render(state) {
 
   setText("label", cmd.label || "-");
   setText("reason", cmd.reason || "");
-  setText("velocity", `fwd ${fmt(cmd.forward_mps, 2)} lat ${fmt(cmd.lateral_mps, 2)} ` +
-          `up ${fmt(cmd.vertical_mps, 2)} m/s, yaw ${fmt(cmd.yaw_rate_dps, 0)} deg/s`);
+  setText("velocity", `fwd ${signed(cmd.forward_mps, 2)} lat ${signed(cmd.lateral_mps, 2)} ` +
+          `vert ${signed(cmd.vertical_mps, 2)} m/s, yaw ${signed(cmd.yaw_rate_dps, 1)} dps`);
   const supEl = $("supervisor-state");
   setText("supervisor-state", sup.state || "-");
   supEl.className = "state " + (sup.state || "");
@@ -54,7 +73,7 @@ function render(state) {
 
   const status = $("estop-status");
   if (!estop.triggered && flight.vehicle !== undefined && !status.classList.contains("triggered")) {
-    setText("estop-status", flight.armed ? "e-stop armed: press to land now"
+    setText("estop-status", flight.armed ? "e-stop ready: press to land now"
                                          : "dry run: motors are off; the e-stop ends the flight");
   }
   if (estop.triggered) {
@@ -69,9 +88,9 @@ function render(state) {
   body.replaceChildren(...threats.map((t) => {
     const tr = document.createElement("tr");
     if (t.in_corridor) tr.className = "corridor";
-    for (const v of [t.track_id, fmt(t.bearing_deg, 1), fmt(t.elevation_deg, 1),
-                     t.ttc_s === null ? "inf" : fmt(t.ttc_s, 2), t.in_corridor ? "yes" : "no",
-                     fmt(t.confidence, 2)]) {
+    const id = t.track_id === undefined || t.track_id < 0 ? "-" : "#" + t.track_id;
+    for (const v of [id, fmtBearing(t.bearing_deg), fmtBearing(t.elevation_deg), fmtTTC(t.ttc_s),
+                     t.in_corridor ? "yes" : "no", fmt(t.confidence, 2)]) {
       const td = document.createElement("td");
       td.textContent = v;
       tr.appendChild(td);
