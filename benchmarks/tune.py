@@ -54,7 +54,7 @@ DETECTION_SECTIONS = ("detection", "tracking")
 PLANNER_SECTIONS = ("planner",)
 #: Scenarios with independently moving objects (detection) and seeds / frames per clip.
 DETECTION_SCENARIOS = ("crossing", "kite", "park", "thrown_ball")
-FULL = {"seeds": 2, "frames": 60, "trials": 24, "scenarios": DETECTION_SCENARIOS}
+FULL = {"seeds": 2, "frames": 60, "trials": 16, "scenarios": DETECTION_SCENARIOS}
 QUICK = {"seeds": 1, "frames": 16, "trials": 2, "scenarios": ("crossing",)}
 #: Validation seeds of the check: apart from the ones the benchmarks report (1000 up).
 CHECK_SEED_OFFSET = 100
@@ -142,8 +142,14 @@ def search(space: Mapping[tuple[str, str], Any], start: Mapping[tuple[str, str],
     rng = np.random.default_rng(seed)
     history: list[dict[str, Any]] = []
 
+    from flowavoid.errors import ConfigError
+
     def run(values: dict[tuple[str, str], Any], phase: str) -> None:
-        value = float(score(values))
+        try:
+            value = float(score(values))
+        except ConfigError as exc:  # a combination the settings reject (e.g. clear_cost >= blocked_cost)
+            log(f"  trial {len(history)} ({phase}): rejected by the settings: {exc}")
+            value = -math.inf
         history.append({"trial": len(history), "phase": phase, "values": values, "score": value})
         best = best_trial(history)
         log(f"  trial {len(history) - 1:>3} ({phase}): score {value:.4f}   best {best['score']:.4f} "

@@ -251,3 +251,37 @@ def test_sim_export_writes_both_files_with_reproducing_commands_and_removes_its_
     with pytest.raises(SystemExit, match="not a simulator export"):
         run_all.run_sim_export(run_all.Suite(None, tmp_path / "results", True, [], sim_data=keep))
     assert (keep / "detect" / "mine.txt").is_file()
+
+
+def test_bench_reports_processing_widths_and_the_same_width_ratio():
+    run_all = _load_script("run_all")
+    result = {"rows": [{"pipeline": "default", "fps": 100.0}, {"pipeline": "baseline", "fps": 16.0},
+                       {"pipeline": "baseline_320", "fps": 40.0}], "ratio_default_vs_baseline": 6.25}
+    extra = run_all.processing_widths(result, 640)
+    assert extra == {"processing_width_px": {"default": 320, "baseline": 640, "baseline_320": 320},
+                     "ratio_same_width": 2.5, "same_width_baseline": "baseline_320"}
+    report = _load_script("make_report")
+    text = " ".join(report._ratio_lines({**result, **extra}))
+    assert "6.25x** (default processes at 320 px wide, baseline at 640 px" in text
+    assert "At the same processing width (320 px): 2.50x" in text
+
+
+def test_closed_loop_rates_carry_wilson_intervals_and_counts():
+    run_all = _load_script("run_all")
+    rows = [{"planner": "default", "success": s, "collided": c} for s, c in
+            [(True, False)] * 18 + [(False, True)] * 2]
+    out = run_all.with_intervals({"rows": rows, "summary": {"default": {"success_rate": 0.9, "episodes": 20}}})
+    success = out["summary"]["default"]["success"]
+    assert (success["successes"], success["trials"], success["rate"]) == (18, 20, 0.9)
+    assert round(success["wilson_low"], 3) == 0.699 and round(success["wilson_high"], 3) == 0.972
+    assert out["summary"]["default"]["collision"]["successes"] == 2
+    report = _load_script("make_report")
+    assert report._rate_text(success, percent=True) == "90 % [70-97 %]"
+
+
+def test_a_mixed_split_is_refused():
+    run_all = _load_script("run_all")
+    assert run_all.seeds_split([1000, 1001])[0] == "validation"
+    assert run_all.seeds_split([3])[0] == "tuning"
+    with pytest.raises(SystemExit, match="both splits"):
+        run_all.seeds_split([3, 1000])
