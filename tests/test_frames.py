@@ -521,3 +521,59 @@ class TestOpenSource:
     def test_registered_names(self):
         for name, cls in [("video", VideoSource), ("folder", FolderSource), ("camera", CameraSource)]:
             assert SOURCES.get(name) is cls
+
+
+# --- hardening: sources that would block or blow up memory fail at once, with one line --------
+
+
+def test_special_files_and_huge_camera_indices_are_refused(tmp_path):
+    import os
+
+    from flowavoid.frames.base import MAX_CAMERA_INDEX, open_source
+
+    fifo = tmp_path / "clip.mp4"
+    os.mkfifo(fifo)
+    with pytest.raises(SourceError, match="special file"):
+        open_source(str(fifo))  # FFmpeg would block on it where Ctrl-C cannot reach
+    for spec in (str(MAX_CAMERA_INDEX + 1), "9" * 5000):
+        with pytest.raises(SourceError, match=f"expected 0 to {MAX_CAMERA_INDEX}"):
+            open_source(spec)
+
+
+def test_a_stream_nobody_sends_to_times_out(tmp_path):
+    import socket
+
+    from flowavoid.frames.video import VideoSource
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:  # a free loopback port, nobody sending
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    with pytest.raises(SourceError, match="no data within 0.5 s"):
+        VideoSource(path=f"udp://127.0.0.1:{port}", timeout_s=0.5)
+
+
+def test_a_decompression_bomb_is_refused_from_its_header(tmp_path):
+    import struct
+    import zlib
+
+    from flowavoid.errors import FormatError
+    from flowavoid.frames.base import open_source
+    from flowavoid.io.util import MAX_IMAGE_PIXELS, image_header_size, read_image
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    # 20000 x 20000 gray declared by a ~20 kB file: decoding it would take 400 MB (1.2 GB as BGR)
+    bomb = (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", 20000, 20000, 8, 0, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\0" * 20001 * 1000)) + chunk(b"IEND", b""))
+    assert len(bomb) < 100_000 and image_header_size(bomb) == (20000, 20000) and 20000 ** 2 > MAX_IMAGE_PIXELS
+    (tmp_path / "0.png").write_bytes(bomb)
+    with pytest.raises(FormatError, match="declares 20000x20000 pixels"):
+        read_image(tmp_path / "0.png")
+    with pytest.raises(SourceError, match="no frame could be decoded"), open_source(str(tmp_path)) as src:
+        list(src)
+    import cv2
+
+    ok, jpg = cv2.imencode(".jpg", np.zeros((30, 40, 3), np.uint8))
+    ok2, bmp = cv2.imencode(".bmp", np.zeros((30, 40, 3), np.uint8))
+    assert image_header_size(bytes(jpg)) == (40, 30) and image_header_size(bytes(bmp)) == (40, 30)

@@ -172,6 +172,8 @@ def iter_events(path: str | Path) -> Iterator[dict[str, Any]]:
         The file cannot be read, or a line is not a JSON object; the message names the line.
     """
     p = Path(path)
+    if p.exists() and not p.is_file():  # a FIFO or a device would block the read for good
+        raise FormatError(f"{p}: is not a regular file; expected a JSON Lines events file")
     try:
         file = open(p, "rb")
     except OSError as exc:
@@ -186,6 +188,8 @@ def iter_events(path: str | Path) -> Iterator[dict[str, Any]]:
                 continue
             try:
                 record = json.loads(line)
+            except RecursionError:
+                raise FormatError(f"{p}: line {number}: nested too deeply to be an event record") from None
             except json.JSONDecodeError as exc:
                 tail = "" if raw.endswith(b"\n") else " (the last line is incomplete: its writer was probably interrupted)"
                 raise FormatError(f"{p}: line {number}: not valid JSON ({exc.msg} at column {exc.colno}){tail}") from None

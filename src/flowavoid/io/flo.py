@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from flowavoid.errors import FormatError, ShapeError
+from flowavoid.io.util import read_bytes
 
 __all__ = ["read_flo", "write_flo", "FLO_TAG", "UNKNOWN_FLOW_THRESHOLD"]
 
@@ -30,10 +31,7 @@ def read_flo(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         ``(H, W)`` bool, False where the file marks the flow unknown (or non-finite).
     """
     p = Path(path)
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise FormatError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    data = read_bytes(p).tobytes()  # regular files only, bounded size
     if len(data) < 12:
         raise FormatError(f"{p}: too short for a .flo header ({len(data)} bytes)")
     tag = np.frombuffer(data, "<f4", 1, 0)[0]
