@@ -81,3 +81,34 @@ def test_sim_clock_reads_simulated_time():
     assert clock() == 0.0
     env.state = SimpleNamespace(time_s=2.5)
     assert clock() == 2.5
+
+
+def test_backends_output_is_clean():
+    import re
+
+    res = CliRunner().invoke(app, ["backends", "all"], terminal_width=200)
+    assert res.exit_code == 0, res.output
+    text = res.output
+    assert "PydanticUndefined" not in text and "path (required)" in text
+    assert not re.search(r":(func|class|meth|mod|attr):`", text) and "``" not in text
+    assert not re.search(r"\d\.\d{6,}", text), re.search(r".{30}\d\.\d{6,}.{10}", text)
+    assert re.search(r"use_post_proc: (on|off)", text)
+
+
+def test_flags_read_as_flags_in_help():
+    res = CliRunner().invoke(app, ["run", "--help"], terminal_width=120)
+    assert res.exit_code == 0
+    assert "--quiet" in res.output and "<bool>" not in res.output
+
+
+def test_setting_text_formats():
+    from pydantic_core import PydanticUndefined
+
+    from flowavoid.cli.app import plain_text, setting_text
+
+    assert setting_text("dt_s", 1 / 30) == "dt_s = 0.03333"
+    assert setting_text("speed", 3.0) == "speed = 3.0"
+    assert setting_text("arm", False) == "arm: off"
+    assert setting_text("path", PydanticUndefined) == "path (required)"
+    assert setting_text("signs", (1.0, -1.0)) == "signs = (1.0, -1.0)"
+    assert plain_text("uses :func:`time.monotonic` and ``run demo``") == "uses monotonic and run demo"

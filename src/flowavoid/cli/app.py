@@ -19,6 +19,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # click's plain help: flags read as flags (typer's rich panels print "--quiet <bool>")
+    rich_markup_mode=None,
 )
 
 console = Console()
@@ -192,14 +194,45 @@ def backends(
         for name, cls in registry.items():
             rows = describe_settings(cls.Settings)  # type: ignore[attr-defined]
             space = search_space(cls.Settings)  # type: ignore[attr-defined]
-            settings = "\n".join(f"{n} = {d!r}" + (f" (tuned over {space[n].describe()})" if n in space else "")
-                                 for n, _, d, _ in rows) or "-"
-            what = getattr(cls, "summary", "") or (cls.__doc__ or "").strip().split("\n")[0]
+            settings = "\n".join(setting_text(n, d) + (f" (tuned over {space[n].describe()})" if n in space else "")
+                                  for n, _, d, _ in rows) or "-"
+            what = plain_text(getattr(cls, "summary", "") or (cls.__doc__ or "").strip().split("\n")[0])
             kind = getattr(cls, "kind", None)
             if r == "flow":
                 what = f"[{kind}{', reference only' if getattr(cls, 'reference_only', False) else ''}] {what}"
             table.add_row(name, what, settings)
         console.print(table)
+
+
+def _short_float(value: float) -> str:
+    text = f"{value:.4g}"
+    return text + ".0" if text.lstrip("-").isdigit() else text
+
+
+def setting_text(name: str, default: Any) -> str:
+    """One setting as ``backends`` shows it: ``name = 0.05``, ``path (required)``, ``flag: on``."""
+    from pydantic_core import PydanticUndefined
+
+    if default is PydanticUndefined:
+        return f"{name} (required)"
+    if isinstance(default, bool):
+        return f"{name}: {'on' if default else 'off'}"
+    if isinstance(default, float):
+        return f"{name} = {_short_float(default)}"
+    if isinstance(default, tuple) and default and all(isinstance(v, float) for v in default):
+        return f"{name} = ({', '.join(_short_float(v) for v in default)})"
+    if isinstance(default, str):
+        return f"{name} = '{default}'"
+    return f"{name} = {default}"
+
+
+def plain_text(text: str) -> str:
+    """Docstring text without Sphinx roles and literals (``:func:`x``` and ````x```` read as ``x``)."""
+    import re
+
+    text = re.sub(r":[a-z]+:`~?([^`<]*?)(?:\s*<[^>]*>)?`", lambda m: m.group(1).split(".")[-1] if "." in m.group(1)
+                  and " " not in m.group(1) else m.group(1), text)
+    return text.replace("``", "")
 
 
 def _mount() -> None:
