@@ -607,7 +607,7 @@ def run_sim_speed(suite: Suite) -> None:
 def run_closed_loop(suite: Suite) -> None:
     from flowavoid.errors import FlowavoidError
     from flowavoid.sim.cli import make_pipeline_factory
-    from flowavoid.sim.closed_loop import run_batch
+    from flowavoid.sim.batch import run_batch
 
     from flowavoid.splits import SIM_VALIDATION_SEEDS
 

@@ -31,6 +31,9 @@ log = logging.getLogger(__name__)
 
 __all__ = ["TelloVehicle"]
 
+#: ``info["link_warning"]`` stays this long after the last datagram from another host.
+FOREIGN_WINDOW_S = 1.0
+
 @VEHICLES.register("tello")
 class TelloVehicle(Vehicle):
     """A DJI / Ryze Tello flown through the SDK's ``rc`` command.
@@ -46,8 +49,11 @@ class TelloVehicle(Vehicle):
 
     Observation ``info`` holds ``state_age_s``, ``rc`` (this step's stick values: sent when armed
     and flying, only computed otherwise), ``last_rc_sent``, ``sent`` (the command text this call
-    sent, ``"keepalive"`` or None), ``armed``, ``tof_m`` and the receivers' counters (``frames_decoded``, ``decode_errors``, ``state_packets``,
-    ``malformed_state_packets``).
+    sent, ``"keepalive"`` or None), ``armed``, ``tof_m``, the receivers' counters
+    (``frames_decoded``, ``corrupt_frames``, ``decode_errors``, ``state_packets``,
+    ``malformed_state_packets``, ``foreign_state_datagrams``, ``foreign_video_datagrams``) and, while
+    datagrams from another host keep coming, ``link_warning`` (the supervisor's ``link`` rule
+    hovers on it).
     """
 
     summary = "DJI Tello over the SDK 2.0 UDP protocol (video, state, rc)"
@@ -96,6 +102,8 @@ class TelloVehicle(Vehicle):
         self._flying = False
         self._last_sent_s = -math.inf
         self._last_rc: tuple[int, int, int, int] | None = None  # None: no rc sent yet
+        self._foreign_seen = 0
+        self._foreign_at = -math.inf
 
     @classmethod
     def from_djitellopy(cls, tello: Any, settings: Any = None, **overrides: Any) -> TelloVehicle:
@@ -271,5 +279,18 @@ class TelloVehicle(Vehicle):
         if fields is not None and "tof" in fields:
             info["tof_m"] = fields["tof"] / CM_PER_M
         info.update(self._link.stats())
+        warning = self._link_warning(info, now)
+        if warning:
+            info["link_warning"] = warning
         info.update(extra)
         return Observation(frame, telemetry, frame_age, info)
+
+    def _link_warning(self, stats: dict[str, Any], now: float) -> str | None:
+        """Why the link is not to be trusted now: datagrams from a host that is not the Tello lately."""
+        foreign = int(stats.get("foreign_state_datagrams", 0)) + int(stats.get("foreign_video_datagrams", 0))
+        if foreign > self._foreign_seen:
+            self._foreign_seen, self._foreign_at = foreign, now
+        if now - self._foreign_at <= FOREIGN_WINDOW_S:
+            return (f"{foreign} state / video datagrams from a host that is not the Tello ({self.settings.host}) "
+                    f"in this flight, the latest {now - self._foreign_at:.1f} s ago")
+        return None
