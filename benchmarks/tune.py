@@ -230,7 +230,7 @@ def fly_values(values: Mapping[tuple[str, str], Any], seeds: list[int], max_time
 
     from flowavoid.config import load_config
     from flowavoid.pipeline import Pipeline
-    from flowavoid.sim.closed_loop import run_batch
+    from flowavoid.sim.batch import run_batch
 
     config = load_config(preset="default", overrides=overrides_of({**(fixed or {}), **values}))
     cv2.setRNGSeed(0)

@@ -14,7 +14,8 @@ from typer.testing import CliRunner  # noqa: E402
 
 from flowavoid.errors import ConfigError, UnknownNameError  # noqa: E402
 from flowavoid.sim.cli import make_pipeline_factory, sim_app  # noqa: E402
-from flowavoid.sim.closed_loop import benchmark_scenarios, run_batch, run_episode  # noqa: E402
+from flowavoid.sim.batch import run_batch  # noqa: E402
+from flowavoid.sim.closed_loop import benchmark_scenarios, run_episode  # noqa: E402
 from flowavoid.types import Command, CommandLabel  # noqa: E402
 
 SMALL = {"width": 96, "height": 72}
@@ -34,7 +35,7 @@ class Forward:
     def reset(self) -> None:
         self.frames = 0
 
-    def process(self, frame, telemetry=None):
+    def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
         self.frames += 1
         if self.frames == 1:
             return None
@@ -42,18 +43,18 @@ class Forward:
 
 
 class Hover(Forward):
-    def process(self, frame, telemetry=None):
+    def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
         return _Result(Command.hover())
 
 
 class GoalSeeker(Forward):
-    """Accepts goal_bearing_deg, so the runner tells it where the goal is."""
+    """Steers to the goal bearing the runner gives it."""
 
     def __init__(self) -> None:
         super().__init__()
         self.bearings: list[float] = []
 
-    def process(self, frame, telemetry=None, *, goal_bearing_deg=None):
+    def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
         self.bearings.append(goal_bearing_deg)
         return _Result(Command(forward_mps=1.0, yaw_rate_dps=2.0 * goal_bearing_deg, label=CommandLabel.FORWARD))
 
@@ -72,7 +73,7 @@ def test_hover_does_not_collide_and_makes_no_progress():
     assert r.min_clearance_m > 4.0 and r.max_command_mps == 0.0
 
 
-def test_goal_bearing_is_given_to_pipelines_that_accept_it():
+def test_goal_bearing_is_given_to_the_pipeline():
     seeker = GoalSeeker()
     r = run_episode("open", 0, seeker, max_time_s=25.0, env_settings={**SMALL, "scenario_settings": {}})
     assert r.success and r.goal_reached
@@ -114,7 +115,7 @@ def test_oracle_reference_flies_around_the_pole_and_video_is_written(tmp_path):
 
 def test_bad_pipeline_output_is_reported():
     class Bad(Hover):
-        def process(self, frame, telemetry=None):
+        def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
             return "forward"
 
     with pytest.raises(ConfigError, match="Command"):

@@ -38,17 +38,18 @@ def test_registered_as_vehicle_and_rejects_bad_settings():
     env.close()
 
 
-def test_observation_carries_frame_telemetry_and_truth():
+def test_observation_carries_frame_and_telemetry_and_truth_is_behind_a_call():
     with SimEnv(scenario="park", **SMALL) as env:
         obs = env.reset(seed=2)
         assert isinstance(obs.frame, Frame) and obs.frame.image.shape == (120, 160, 3)
         assert obs.frame_age_s == 0.0 and obs.frame.index == 0
-        assert isinstance(obs.info["truth"], FrameTruth) and obs.info["flow_truth"] is None
+        assert isinstance(env.truth(), FrameTruth) and env.flow_truth() is None
+        assert "truth" not in obs.info and "flow_truth" not in obs.info
         assert obs.info["scenario"] == "park" and obs.info["seed"] == 2
         result = env.step(Command(forward_mps=1.0, yaw_rate_dps=20.0, label=CommandLabel.FORWARD))
         o = result.observation
         assert o.frame.index == 1 and o.frame.timestamp_s == pytest.approx(1 / 15)
-        flow = o.info["flow_truth"]
+        flow = env.flow_truth()
         assert isinstance(flow, FlowTruth) and flow.flow.shape == (120, 160, 2) and flow.flow.dtype == np.float32
         assert (flow.from_index, flow.to_index) == (0, 1)
         tel = o.telemetry
@@ -58,7 +59,7 @@ def test_observation_carries_frame_telemetry_and_truth():
         assert "truth" not in result.info
         assert 0.0 < result.info["progress"] < 0.05
         # The gyro-like rotation: turning right by the yaw rate integrated over the step.
-        rot = result.info["rotation_since_previous"]
+        rot = o.info["rotation_since_previous"]
         turned = math.degrees(math.atan2(rot[0, 2], rot[0, 0]))
         assert np.allclose(rot @ rot.T, np.eye(3)) and turned == pytest.approx(-tel.yaw_deg, abs=1e-6)
 

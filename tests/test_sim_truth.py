@@ -95,11 +95,11 @@ def _warp_errors(env: SimEnv, command: Command, steps: int = 6, moving_only: boo
     """Mean |frame_t - warp(frame_t+1, flow)| over photometrically valid pixels (depth < 12 m),
     with the true flow, the flow shifted by 1 px and zero flow; averaged from step 2 on."""
     obs = env.reset(seed=0)
-    prev, prev_truth = obs.frame.image.astype(np.float32), obs.info["truth"]
+    prev, prev_truth = obs.frame.image.astype(np.float32), env.truth()
     rows = []
     for i in range(steps):
         result = env.step(command)
-        ft = result.observation.info["flow_truth"]
+        ft = env.flow_truth()
         cur = result.observation.frame.image.astype(np.float32)
         sel = ft.photometric_valid & (prev_truth.depth_m < 12.0)
         if moving_only:
@@ -110,7 +110,7 @@ def _warp_errors(env: SimEnv, command: Command, steps: int = 6, moving_only: boo
         zero = np.abs(cur - prev).mean(axis=2)[sel].mean()
         if i >= 2:
             rows.append((true, shifted, zero))
-        prev, prev_truth = cur, result.observation.info["truth"]
+        prev, prev_truth = cur, env.truth()
     return np.mean(rows, axis=0)
 
 
@@ -137,7 +137,8 @@ def test_forward_flight_flow_radiates_from_the_image_centre():
     env = SimEnv(scenario="open", velocity_tau_s=0.0)
     env.reset(seed=0)
     env.step(Command(forward_mps=2.0))
-    ft = env.step(Command(forward_mps=2.0)).observation.info["flow_truth"]
+    env.step(Command(forward_mps=2.0))
+    ft = env.flow_truth()
     env.close()
     cam = env.camera
     v, u = np.mgrid[0:cam.height, 0:cam.width].astype(np.float64)
@@ -156,12 +157,12 @@ def test_occlusions_mark_the_background_a_moving_object_covers():
     ball = ObjectSpec("ball", "ball", (PartSpec(Sphere(0.5), texture="ball", tile_m=1.0),),
                       Linear((4.0, 1.0, 1.5), (0.0, -3.0, 0.0)))  # moving right in the image
     env = SimEnv(scene_factory=lambda seed: _spec(wall_segment("wall", 8.0, -10.0, 10.0), ball))
-    obs = env.reset(seed=0)
-    m0 = obs.info["truth"].moving_labels > 0
-    result = env.step(Command.hover())
+    env.reset(seed=0)
+    m0 = env.truth().moving_labels > 0
+    env.step(Command.hover())
     env.close()
-    m1 = result.observation.info["truth"].moving_labels > 0
-    ft = result.observation.info["flow_truth"]
+    m1 = env.truth().moving_labels > 0
+    ft = env.flow_truth()
     covered = m1 & ~m0  # background at t that the ball hides at t+1
     assert covered.sum() > 50
     assert ft.occluded[covered].mean() > 0.9
@@ -178,7 +179,8 @@ def test_moving_object_mask_and_box_match_its_projection():
                       Linear((x, y, 1.5), (0.0, 0.0, 0.0)))
     post = ObjectSpec("post", "pole", (PartSpec(Box((0.1, 0.1, 1.5)), texture="paint"),), Static((6.0, 2.0, 1.5)))
     env = SimEnv(scene_factory=lambda seed: _spec(ball, post))
-    truth = env.reset(seed=0).info["truth"]
+    env.reset(seed=0)
+    truth = env.truth()
     env.close()
     cam = env.camera
     u = cam.cx + cam.fx * (-y) / x  # right of the axis
@@ -205,7 +207,7 @@ def test_time_to_contact_flying_straight_at_a_wall():
     for _ in range(5):
         result = env.step(Command(forward_mps=speed))
     env.close()
-    truth = result.observation.info["truth"]
+    truth = env.truth()
     wall = truth.objects[0]
     x = truth.drone_position_m[0]
     assert wall.distance_m == pytest.approx(8.0 - x - env.kinematics.limits.radius_m, abs=1e-6)
@@ -217,7 +219,8 @@ def test_time_to_contact_of_an_approaching_object_and_of_a_hovering_drone():
     ball = ObjectSpec("ball", "ball", (PartSpec(Sphere(0.2), texture="ball"),), Linear((10.0, 0.0, 1.5), (-4.0, 0.0, 0.0)))
     aside = ObjectSpec("aside", "ball", (PartSpec(Sphere(0.2), texture="ball"),), Linear((10.0, 3.0, 1.5), (-4.0, 0.0, 0.0)))
     env = SimEnv(scene_factory=lambda seed: _spec(ball, aside))
-    truth = env.reset(seed=0).info["truth"]
+    env.reset(seed=0)
+    truth = env.truth()
     env.close()
     head_on, passing = truth.objects
     gap = 10.0 - 0.2 - env.kinematics.limits.radius_m

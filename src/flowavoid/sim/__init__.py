@@ -14,7 +14,13 @@ Layout::
     pilots        scripted flights (straight, privileged "oracle") for datasets and demos
     source        the ``"sim"`` frame source (``open_source("sim:park")``)
     export        dataset export in the layouts the evaluation commands read
-    closed_loop   episodes and batches of closed-loop flights with collision statistics
+    sensors       sensor and link models (ideal, tello): what the flight loop gets
+    navigation    goal bearing from the reported position or dead reckoning
+    difficulty    difficulty measures of a generated world (free gaps, density, speeds)
+    closed_loop   one closed-loop episode and its result
+    executors     many episodes: serially, in worker processes or as Ray tasks, with retries
+    batch         batches: every planner on the same worlds
+    protocol      the declared benchmark protocol (``flowavoid sim bench``) and its tables
     cli           the ``flowavoid sim`` sub-commands
 
 Importing this package imports nothing heavy: PyBullet is imported only when a scene is built.
@@ -37,7 +43,7 @@ _LAZY = {
     "ObjectTruth": "flowavoid.sim.truth",
     "export_dataset": "flowavoid.sim.export",
     "run_episode": "flowavoid.sim.closed_loop",
-    "run_batch": "flowavoid.sim.closed_loop",
+    "run_batch": "flowavoid.sim.batch",
     "EpisodeResult": "flowavoid.sim.closed_loop",
 }
 

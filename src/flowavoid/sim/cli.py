@@ -91,7 +91,7 @@ def export(
 
 
 def make_pipeline_factory(preset: str = "default", config: Path | None = None) -> Any:
-    """``factory(planner_name) -> pipeline`` for :func:`~flowavoid.sim.closed_loop.run_batch`.
+    """``factory(planner_name) -> pipeline`` for :func:`~flowavoid.sim.batch.run_batch`.
 
     ``baseline`` is the study's pipeline (preset ``baseline``); ``default`` is ``preset`` as it
     is; any other name is ``preset`` with that avoidance planner; the names in
@@ -137,7 +137,7 @@ def run(
     json_out: Optional[Path] = typer.Option(None, "--json", help="write rows and summary as JSON ('-' = stdout)"),
 ) -> None:
     """Fly the full pipeline in closed loop; count collisions, clearance and progress per episode."""
-    from flowavoid.sim.closed_loop import run_batch
+    from flowavoid.sim.batch import run_batch
 
     planners = [planner] + (["baseline"] if baseline and planner != "baseline" else [])
     console = _console() if json_out is None or str(json_out) != "-" else None

@@ -1,19 +1,25 @@
 """Closed-loop flights: a pipeline flies the simulated drone; collisions are counted.
 
-A *pipeline* is duck-typed: ``reset()`` before each episode and ``process(frame,
-telemetry=None)`` per frame, returning None (nothing decided yet, e.g. on the first frame) or
-an object with ``.command`` (a :class:`~flowavoid.types.Command`).  Pipelines that set
-``wants_observation = True`` also receive ``observation=`` (the simulator's full observation,
-ground truth included: the privileged pilots of :mod:`flowavoid.sim.pilots`), a pipeline
-with ``bind(env)`` is given each episode's environment, and a ``process`` that accepts
-``goal_bearing_deg`` is told where the goal lies (degrees from the heading, positive right),
-as a real drone would know from its mission.
+A pipeline follows the :class:`~flowavoid.pipeline.FlightPipeline` protocol: ``reset()``
+before each episode and ``process(frame, telemetry=None, *, rotation=None,
+goal_bearing_deg=None)`` for each new frame, returning None (nothing decided yet, e.g. on the
+first frame) or an object with ``.command`` (a :class:`~flowavoid.types.Command`).  It gets
+exactly what a drone has, through the episode's sensor profile (:mod:`flowavoid.sim.sensors`):
+the newest delivered frame, the telemetry, the gyro's rotation since the previous frame, and
+the goal bearing computed from the reported position or, without one (``tello``), by dead
+reckoning of the reported velocity (:class:`~flowavoid.sim.navigation.DeadReckoning`).  While
+no new frame has arrived (latency, a dropped frame) the last command is held.  Privileged
+pilots (:class:`~flowavoid.sim.pilots.PrivilegedPilot`) are also handed the environment with
+``bind(env)``: their explicit door to the truth.
 
 Per episode (:class:`EpisodeResult`): collided, minimum clearance (metres between the drone's
 collision sphere and any obstacle surface, over the whole path), progress (fraction of the
-start-goal distance covered, 0..1), time, mean and max command speed.  *Success* means
-reaching the goal without a collision.  :func:`run_batch` flies several planners on the same
-scenarios and seeds and returns::
+start-goal distance covered, 0..1), time, path length and its optimality (course length over
+path length, for successful episodes), the world's difficulty measures
+(:func:`~flowavoid.sim.difficulty.world_difficulty`), mean and max command speed.  *Success*
+means reaching the goal without a collision.  :func:`flowavoid.sim.batch.run_batch` flies
+several planners on the same scenarios and seeds (serially, in worker processes or as Ray
+tasks, :mod:`flowavoid.sim.executors`) and returns::
 
     {"rows": [{"scenario": str, "seed": int, "planner": str, "collided": bool,
                "min_clearance_m": float, "progress": float, ...}, ...],
@@ -25,8 +31,8 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
@@ -38,8 +44,8 @@ from flowavoid.types import Command
 
 log = logging.getLogger(__name__)
 
-__all__ = ["EpisodeResult", "run_episode", "run_batch", "summarize", "benchmark_scenarios", "VideoWriter",
-           "goal_bearing_deg"]
+__all__ = ["EpisodeResult", "EpisodeSpec", "run_episode", "summarize", "benchmark_scenarios", "VideoWriter",
+           "failed_result", "check_pipeline"]
 
 
 @dataclass(frozen=True)
@@ -65,9 +71,24 @@ class EpisodeResult:
     mean_yaw_rate_dps:
         Mean absolute commanded yaw rate.
     ended_by:
-        ``"collision"``, ``"goal"`` or ``"time"``.
+        ``"collision"``, ``"goal"``, ``"time"``, ``"landed"`` (the pipeline commanded a
+        landing or stop) or ``"error"`` (the episode could not be flown: see ``error``).
     wall_s:
         Real seconds the episode took (simulation and pipeline).
+    difficulty, sensors:
+        The scenario's difficulty level (1 easy, 2 default, 3 hard) and the sensor profile.
+    path_length_m, course_length_m, path_optimality:
+        Horizontal distance flown, the straight start-goal distance, and their ratio
+        (course / path, 1 = straight) for successful episodes (None otherwise).
+    frames_delivered, frames_dropped:
+        Frames the pipeline got and frames the link lost.
+    world:
+        The world's difficulty measures (:func:`~flowavoid.sim.difficulty.world_difficulty`).
+    attempts, error:
+        How many times the episode was started (a failed worker's episode is retried) and,
+        for ``ended_by == "error"``, why it could not be flown.
+    failure_video:
+        Path of the annotated video of a failed episode, when requested.
     """
 
     scenario: str
@@ -86,13 +107,70 @@ class EpisodeResult:
     mean_yaw_rate_dps: float
     ended_by: str
     wall_s: float
+    difficulty: int = 2
+    sensors: str = "ideal"
+    path_length_m: float = 0.0
+    course_length_m: float = 0.0
+    path_optimality: float | None = None
+    frames_delivered: int = 0
+    frames_dropped: int = 0
+    world: dict[str, float] = field(default_factory=dict)
+    attempts: int = 1
+    error: str | None = None
+    failure_video: str | None = None
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
         for key, value in out.items():
             if isinstance(value, float):
                 out[key] = round(value, 4) if math.isfinite(value) else None
+        out["world"] = {k: (round(v, 4) if isinstance(v, float) and math.isfinite(v) else
+                            (None if isinstance(v, float) else v)) for k, v in self.world.items()}
         return out
+
+    @classmethod
+    def from_json(cls, row: dict[str, Any]) -> EpisodeResult:
+        """Inverse of :meth:`to_json` (None floats come back as NaN)."""
+        data = dict(row)
+        for key in ("min_clearance_m", "progress", "time_s", "mean_command_mps", "max_command_mps",
+                    "mean_yaw_rate_dps", "wall_s", "path_length_m", "course_length_m"):
+            if data.get(key) is None:
+                data[key] = math.nan
+        data["world"] = {k: (math.nan if v is None else v) for k, v in (data.get("world") or {}).items()}
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode to fly: which world (scenario, difficulty, seed), which planner, which sensors.
+
+    ``env_settings`` are extra :class:`~flowavoid.sim.env.SimEnv` settings (``fps``...).
+    """
+
+    scenario: str
+    seed: int
+    planner: str = "default"
+    difficulty: int = 2
+    sensors: str = "ideal"
+    max_time_s: float = 40.0
+    env_settings: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def key(self) -> tuple[str, int, int, str, str]:
+        return (self.scenario, self.difficulty, self.seed, self.planner, self.sensors)
+
+    def label(self) -> str:
+        return f"{self.scenario}_d{self.difficulty}_s{self.seed}_{self.planner}_{self.sensors}"
+
+
+def failed_result(spec: EpisodeSpec, error: str, attempts: int) -> EpisodeResult:
+    """The row of an episode that could not be flown: reported, counted as a failure."""
+    nan = math.nan
+    return EpisodeResult(
+        scenario=spec.scenario, seed=spec.seed, planner=spec.planner, collided=False, collided_with=None,
+        goal_reached=False, success=False, min_clearance_m=nan, progress=nan, time_s=nan, steps=0,
+        mean_command_mps=nan, max_command_mps=nan, mean_yaw_rate_dps=nan, ended_by="error", wall_s=nan,
+        difficulty=spec.difficulty, sensors=spec.sensors, attempts=attempts, error=error)
 
 
 class VideoWriter:
@@ -153,6 +231,20 @@ def _overlay(image: np.ndarray, lines: Sequence[str]) -> np.ndarray:
     return out
 
 
+
+
+def _overlay(image: np.ndarray, lines: Sequence[str], *, scale: float = 0.38) -> np.ndarray:
+    import cv2
+
+    out = image.copy()
+    step = int(round(36 * scale))
+    for i, text in enumerate(lines):
+        y = step + step * i
+        cv2.putText(out, text, (5, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(out, text, (5, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
 def _command_of(output: object) -> Command:
     if output is None:
         return Command.hover("no decision yet")
@@ -163,39 +255,101 @@ def _command_of(output: object) -> Command:
     return command
 
 
-def _accepts(func: Callable[..., Any], name: str) -> bool:
-    import inspect
+def check_pipeline(pipeline: Any) -> None:
+    from flowavoid.pipeline import FlightPipeline
 
-    try:
-        params = inspect.signature(func).parameters
-    except (TypeError, ValueError):  # builtins without a signature: pass nothing extra
-        return False
-    return name in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    if not isinstance(pipeline, FlightPipeline):
+        raise ConfigError(f"run_episode: expected a pipeline with reset() and process(frame, telemetry, *, rotation, "
+                          f"goal_bearing_deg) (flowavoid.pipeline.FlightPipeline), got {type(pipeline).__name__}")
 
 
-def goal_bearing_deg(observation: Any) -> float:
-    """Bearing of the goal from the drone's heading in degrees, positive to the right."""
-    tel = observation.telemetry
-    from flowavoid.sim.env import world_position
+def _cause(info: dict[str, Any], ended_by: str) -> str:
+    if ended_by == "collision":
+        return f"COLLISION with {info.get('collided_with')}"
+    if ended_by == "landed":
+        return "LANDED before the goal (the pipeline or supervisor commanded a landing)"
+    if ended_by == "time":
+        return f"TIMEOUT at {info.get('time_s', 0.0):.1f} s, progress {info.get('progress', 0.0):.2f}"
+    return ended_by.upper()
 
-    pos = world_position(tel.position_m)
-    goal = np.asarray(observation.info["goal_m"], np.float64)
-    heading = -math.radians(tel.yaw_deg)
-    want = math.atan2(goal[1] - pos[1], goal[0] - pos[0])
-    return -math.degrees((want - heading + math.pi) % (2 * math.pi) - math.pi)
+
+class _Flight:
+    """Bookkeeping of one episode: commands, path, frames, the video."""
+
+    def __init__(self, title: str, video: VideoWriter | None) -> None:
+        self.title = title
+        self.video = video
+        self.speeds: list[float] = []
+        self.yaw_rates: list[float] = []
+        self.path_m = 0.0
+        self.frames = 0
+        self.last_image: np.ndarray | None = None
+
+    def record(self, command: Command, info: dict[str, Any], frame: Any, moved_m: float) -> None:
+        self.speeds.append(command.speed_mps)
+        self.yaw_rates.append(abs(command.yaw_rate_dps))
+        self.path_m += moved_m
+        if self.video is not None and frame is not None:
+            self.last_image = _overlay(frame.image, [
+                f"{self.title}  t={info['time_s']:.1f}s",
+                f"{command.label.value} f{command.forward_mps:+.1f} l{command.lateral_mps:+.1f} "
+                f"y{command.yaw_rate_dps:+.0f}",
+                f"clear {info['clearance_m']:.2f} m  prog {info['progress']:.2f}"
+                + ("  COLLISION" if info["collided"] else ""),
+            ])
+            self.video.write(self.last_image)
+
+    def end_card(self, cause: str, fps: float) -> None:
+        """One second of the last frame with the cause written large."""
+        if self.video is None or self.last_image is None:
+            return
+        card = _overlay(self.last_image // 2, ["", "", "", cause], scale=0.45)
+        for _ in range(max(1, int(round(fps)))):
+            self.video.write(card)
+
+
+def _fly(env: Any, obs: Any, pipeline: Any, flight: _Flight) -> dict[str, Any]:
+    """The loop: feed each newly delivered frame, step the drone, until the episode ends."""
+    from flowavoid.sim.env import telemetry_position
+    from flowavoid.sim.navigation import DeadReckoning, bearing_deg
+
+    goal = telemetry_position(env.spec.goal_m)[:2]
+    nav = DeadReckoning()
+    command = Command.hover("no decision yet")
+    last_index: int | None = None
+    while True:
+        tel = obs.telemetry
+        position = nav.update(tel)
+        frame = obs.frame
+        if frame is not None and frame.index != last_index:
+            last_index = frame.index
+            flight.frames += 1
+            bearing = bearing_deg(position, tel.yaw_deg, goal) if math.isfinite(tel.yaw_deg) else None
+            out = pipeline.process(frame, tel, rotation=obs.info.get("rotation_since_previous"),
+                                   goal_bearing_deg=bearing)
+            command = _command_of(out)
+        before = np.asarray(env.state.position_m, np.float64)[:2].copy()
+        result = env.step(command)
+        obs = result.observation
+        moved = float(np.linalg.norm(np.asarray(env.state.position_m, np.float64)[:2] - before))
+        flight.record(command, result.info, obs.frame, moved)
+        if result.terminated or result.truncated:
+            return result.info
 
 
 def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = "default",
                 max_time_s: float = 60.0, video_path: str | Path | None = None,
-                env_settings: dict[str, Any] | None = None, video: VideoWriter | None = None) -> EpisodeResult:
+                env_settings: dict[str, Any] | None = None, video: VideoWriter | None = None,
+                difficulty: int = 2, sensors: str | None = None,
+                failure_video_dir: str | Path | None = None) -> EpisodeResult:
     """Fly one episode of ``scenario`` with ``seed`` under ``pipeline``.
 
     Parameters
     ----------
-    scenario, seed:
-        Which world.
+    scenario, seed, difficulty:
+        Which world (difficulty level 1 easy, 2 default, 3 hard).
     pipeline:
-        See the module notes.
+        A :class:`~flowavoid.pipeline.FlightPipeline` (see the module notes).
     planner_name:
         Recorded in the result.
     max_time_s:
@@ -206,85 +360,100 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
         Extra :class:`~flowavoid.sim.env.SimEnv` settings (``fps``, ``width``...).
     video:
         An open :class:`VideoWriter` to append to instead (several episodes in one file).
+    sensors:
+        Sensor profile (``ideal``, ``tello``); default: ``env_settings["sensors"]`` or ideal.
+    failure_video_dir:
+        Write the episode, annotated and ending on a card with the cause, as
+        ``<dir>/<scenario>_d<difficulty>_s<seed>_<planner>_<sensors>.mp4`` if it fails.
     """
+    from flowavoid.sim.difficulty import world_difficulty
     from flowavoid.sim.env import SimEnv
 
-    settings = {"flow_truth": False, **(env_settings or {}), "scenario": scenario, "max_time_s": max_time_s}
+    check_pipeline(pipeline)
+    settings: dict[str, Any] = {"flow_truth": False, **(env_settings or {}), "scenario": scenario,
+                                "max_time_s": max_time_s}
+    if sensors is not None:
+        settings["sensors"] = sensors
+    scenario_settings = {**settings.get("scenario_settings", {}), "difficulty": int(difficulty)}
+    settings["scenario_settings"] = scenario_settings
+    sensors = str(settings.get("sensors", "ideal"))
+    spec = EpisodeSpec(scenario, int(seed), planner_name, int(difficulty), sensors)
     wall0 = time.perf_counter()
-    speeds: list[float] = []
-    yaw_rates: list[float] = []
-    own_video = None
+    own_video = failure_path = None
     with SimEnv(settings) as env:
         obs = env.reset(seed=seed)
+        fps = float(env.settings.fps)
         if video is None and video_path is not None:
-            own_video = video = VideoWriter(video_path, env.settings.fps, (env.camera.width, env.camera.height))
+            own_video = video = VideoWriter(video_path, fps, (env.camera.width, env.camera.height))
+        elif video is None and failure_video_dir is not None:
+            failure_path = Path(failure_video_dir) / f"{spec.label()}.mp4"
+            own_video = video = VideoWriter(failure_path, fps, (env.camera.width, env.camera.height))
+        flight = _Flight(f"{scenario} d{difficulty} s{seed} {planner_name} {sensors}", video)
         try:
-            if hasattr(pipeline, "bind"):
-                pipeline.bind(env)
+            if callable(getattr(pipeline, "bind", None)):
+                pipeline.bind(env)  # privileged pilots: their explicit door to the truth
             pipeline.reset()
-            wants_obs = bool(getattr(pipeline, "wants_observation", False))
-            wants_goal = _accepts(pipeline.process, "goal_bearing_deg")
-            steps = 0
-            while True:
-                kwargs: dict[str, Any] = {}
-                if wants_obs:
-                    kwargs["observation"] = obs
-                if wants_goal:
-                    kwargs["goal_bearing_deg"] = goal_bearing_deg(obs)
-                if _accepts(pipeline.process, "rotation"):
-                    kwargs["rotation"] = obs.info.get("rotation_since_previous")
-                out = pipeline.process(obs.frame, telemetry=obs.telemetry, **kwargs)
-                command = _command_of(out)
-                speeds.append(command.speed_mps)
-                yaw_rates.append(abs(command.yaw_rate_dps))
-                result = env.step(command)
-                steps += 1
-                obs = result.observation
-                if video is not None and obs.frame is not None:
-                    info = obs.info
-                    video.write(_overlay(obs.frame.image, [
-                        f"{scenario} s{seed} {planner_name}  t={info['time_s']:.1f}s",
-                        f"{command.label.value} f{command.forward_mps:+.1f} l{command.lateral_mps:+.1f} "
-                        f"y{command.yaw_rate_dps:+.0f}",
-                        f"clear {info['clearance_m']:.2f} m  prog {info['progress']:.2f}"
-                        + ("  COLLISION" if info["collided"] else ""),
-                    ]))
-                if result.terminated or result.truncated:
-                    break
+            info = _fly(env, obs, pipeline, flight)
+            ended_by = _ended_by(info)
+            if failure_path is not None and ended_by != "goal":
+                flight.end_card(_cause(info, ended_by), fps)
         finally:
             if own_video is not None:
                 own_video.close()
-        info = result.info
-    collided = bool(info["collided"])
-    goal = bool(info["goal_reached"])
+        world = world_difficulty(env.spec)
+        course = env.spec.course_length_m
+    success = ended_by == "goal"
+    if failure_path is not None and success:
+        failure_path.unlink(missing_ok=True)
+        failure_path = None
     return EpisodeResult(
-        scenario=scenario, seed=int(seed), planner=planner_name, collided=collided,
-        collided_with=info["collided_with"], goal_reached=goal, success=goal and not collided,
+        scenario=scenario, seed=int(seed), planner=planner_name, collided=bool(info["collided"]),
+        collided_with=info["collided_with"], goal_reached=bool(info["goal_reached"]), success=success,
         min_clearance_m=max(float(info["min_clearance_m"]), 0.0), progress=float(info["progress"]),
-        time_s=float(info["time_s"]), steps=steps, mean_command_mps=float(np.mean(speeds)),
-        max_command_mps=float(np.max(speeds)), mean_yaw_rate_dps=float(np.mean(yaw_rates)),
-        ended_by="collision" if collided else ("goal" if goal else "time"), wall_s=time.perf_counter() - wall0,
+        time_s=float(info["time_s"]), steps=len(flight.speeds), mean_command_mps=float(np.mean(flight.speeds)),
+        max_command_mps=float(np.max(flight.speeds)), mean_yaw_rate_dps=float(np.mean(flight.yaw_rates)),
+        ended_by=ended_by, wall_s=time.perf_counter() - wall0, difficulty=int(difficulty), sensors=sensors,
+        path_length_m=flight.path_m, course_length_m=course,
+        path_optimality=(course / flight.path_m) if success and flight.path_m > 0 else None,
+        frames_delivered=flight.frames, frames_dropped=int(info.get("frames_dropped", 0)), world=world,
+        failure_video=None if failure_path is None else str(failure_path),
     )
+
+
+def _ended_by(info: dict[str, Any]) -> str:
+    if info["collided"]:
+        return "collision"
+    if info["goal_reached"]:
+        return "goal"
+    return "landed" if info.get("landed") else "time"
 
 
 def summarize(results: Iterable[EpisodeResult]) -> dict[str, dict[str, Any]]:
     """Per planner: ``success_rate``, ``episodes``, ``collision_rate``, ``mean_progress``,
-    ``mean_min_clearance_m``, ``mean_time_s``."""
+    ``mean_min_clearance_m``, ``mean_time_s`` (episodes that could not be flown count as
+    failures and are counted in ``errors``)."""
     by: dict[str, list[EpisodeResult]] = {}
     for r in results:
         by.setdefault(r.planner, []).append(r)
     out: dict[str, dict[str, Any]] = {}
     for planner, rows in by.items():
         n = len(rows)
+        flown = [r for r in rows if r.ended_by != "error"]
         out[planner] = {
             "success_rate": round(sum(r.success for r in rows) / n, 4),
             "episodes": n,
             "collision_rate": round(sum(r.collided for r in rows) / n, 4),
-            "mean_progress": round(float(np.mean([r.progress for r in rows])), 4),
-            "mean_min_clearance_m": round(float(np.mean([r.min_clearance_m for r in rows])), 4),
-            "mean_time_s": round(float(np.mean([r.time_s for r in rows])), 3),
+            "mean_progress": _mean([r.progress for r in flown], 4),
+            "mean_min_clearance_m": _mean([r.min_clearance_m for r in flown], 4),
+            "mean_time_s": _mean([r.time_s for r in flown], 3),
+            "errors": n - len(flown),
         }
     return out
+
+
+def _mean(values: Sequence[float], digits: int) -> float | None:
+    """Rounded mean, None without values (plain JSON)."""
+    return round(float(np.mean(values)), digits) if len(values) else None
 
 
 def benchmark_scenarios() -> list[str]:
@@ -292,69 +461,3 @@ def benchmark_scenarios() -> list[str]:
     from flowavoid.sim.scenarios import SCENARIOS
 
     return [name for name, cls in SCENARIOS.items() if getattr(cls, "category", "") == "benchmark"]
-
-
-def run_batch(scenarios: str | Sequence[str], episodes: int, seed: int,
-              pipeline_factory: Callable[[str], Any], *, planners: Sequence[str] = ("default", "baseline"),
-              max_time_s: float = 60.0, video_path: str | Path | None = None,
-              env_settings: dict[str, Any] | None = None,
-              on_episode: Callable[[EpisodeResult], None] | None = None) -> dict[str, Any]:
-    """Fly every planner on the same scenarios and seeds.
-
-    Parameters
-    ----------
-    scenarios:
-        Names, or ``"all"`` for :func:`benchmark_scenarios`.
-    episodes, seed:
-        Seeds ``seed .. seed + episodes - 1`` per scenario.
-    pipeline_factory:
-        ``factory(planner_name) -> pipeline``; called once per planner, the pipeline is reset
-        before each episode.
-    planners:
-        Planner names, flown alternately on each (scenario, seed).
-    video_path:
-        Record the first planner's episodes, one after the other, in this file.
-    on_episode:
-        Called with each result as it finishes (progress display).
-
-    Returns
-    -------
-    ``{"rows": [...], "summary": {...}}`` (see the module notes), plus ``"settings"``.
-    """
-    from flowavoid.sim.scenarios import SCENARIOS
-
-    names = benchmark_scenarios() if scenarios == "all" else ([scenarios] if isinstance(scenarios, str) else list(scenarios))
-    for name in names:
-        SCENARIOS.resolve(name)  # unknown names fail before anything flies
-    if episodes < 1:
-        raise ConfigError(f"episodes: expected >= 1, got {episodes}", key="episodes")
-    if not planners:
-        raise ConfigError("planners: expected at least one planner", key="planners")
-    pipelines = {name: pipeline_factory(name) for name in planners}
-    results: list[EpisodeResult] = []
-    video = None
-    try:
-        for scenario in names:
-            for s in range(seed, seed + episodes):
-                for planner in planners:
-                    if video_path is not None and video is None and planner == planners[0]:
-                        from flowavoid.sim.env import SimEnv
-
-                        probe = SimEnv(env_settings or {})
-                        video = VideoWriter(video_path, probe.settings.fps, (probe.camera.width, probe.camera.height))
-                    r = run_episode(scenario, s, pipelines[planner], planner_name=planner, max_time_s=max_time_s,
-                                    env_settings=env_settings, video=video if planner == planners[0] else None)
-                    results.append(r)
-                    log.info("%s seed %d %s: %s, progress %.2f, min clearance %.2f m", scenario, s, planner,
-                             r.ended_by, r.progress, r.min_clearance_m)
-                    if on_episode is not None:
-                        on_episode(r)
-    finally:
-        if video is not None:
-            video.close()
-    return {
-        "rows": [r.to_json() for r in results],
-        "summary": summarize(results),
-        "settings": {"scenarios": names, "episodes": episodes, "seed": seed, "planners": list(planners),
-                     "max_time_s": max_time_s, **({"env": env_settings} if env_settings else {})},
-    }

@@ -2,12 +2,13 @@
 
 ::
 
-    with SimEnv(scenario="park", fps=15) as env:
+    with SimEnv(scenario="park", fps=15, sensors="tello") as env:
         obs = env.reset(seed=0)
         while True:
             result = env.step(Command(forward_mps=1.0, label=CommandLabel.FORWARD))
-            truth = result.observation.info["truth"]        # this frame's FrameTruth
-            flow = result.observation.info["flow_truth"]    # FlowTruth from the previous frame to this one
+            obs = result.observation      # what the drone reports: frame, telemetry, gyro
+            truth = env.truth()           # this frame's FrameTruth (evaluation only)
+            flow = env.flow_truth()       # FlowTruth from the previous rendered frame to this one
             if result.terminated or result.truncated:
                 break
 
@@ -15,19 +16,25 @@ Each :meth:`step` advances the simulated clock by ``1 / fps`` seconds: the drone
 command (first-order, with limits), moving objects follow their scripts, the path in between
 is checked for contact in small sub-steps, and the new frame is rendered.  The optical flow
 *into* the new frame (from the previous one) is only known once the new frame exists, so each
-observation carries the flow of the frame pair that ends at it; ``reset`` has none.
+step has the flow of the frame pair that ends at it; ``reset`` has none.
 
-``observation.info`` (and, without the arrays, ``StepResult.info``) holds:
-``truth`` (:class:`~flowavoid.sim.truth.FrameTruth`), ``flow_truth``
-(:class:`~flowavoid.sim.truth.FlowTruth` or None), ``collided`` (bool), ``collided_with``
+**Sensors and truth apart.**  The :class:`~flowavoid.vehicles.base.Observation` holds only
+what a drone reports, through the sensor profile (``sensors``, :mod:`flowavoid.sim.sensors`:
+``ideal`` is the renderer's frame and the exact state; ``tello`` adds latency, drops, H.264,
+blur, gyro noise, coarse velocity and no position): ``frame`` (the newest frame that has
+arrived), ``telemetry``, ``frame_age_s``, and in ``info`` the gyro's
+``rotation_since_previous`` (the ``(3, 3)`` camera rotation from the previously delivered frame
+to this one: a direction ``d`` in the earlier camera frame is ``R @ d`` in this one), the
+mission's ``goal_m`` (world frame), ``time_s``, ``scenario`` and ``seed``.  Ground truth is
+reached only through explicit calls: :meth:`SimEnv.truth` (:class:`~flowavoid.sim.truth.FrameTruth`),
+:meth:`SimEnv.flow_truth` and :meth:`SimEnv.episode_info`; ``StepResult.info`` (what the
+caller of ``step`` gets for evaluation, not the pipeline) holds ``collided``, ``collided_with``
 (object name, ``"ground"`` or None), ``goal_reached``, ``clearance_m`` (now),
 ``min_clearance_m`` (so far this episode), ``progress`` (0..1 along the course), ``time_s``,
-``scenario``, ``seed``, ``goal_m`` (world frame) and ``rotation_since_previous`` (the exact
-``(3, 3)`` camera rotation from the previous frame, what a gyro would give: a direction ``d`` in
-the previous camera frame is ``R @ d`` in this one).  ``Telemetry.position_m`` follows the
+``scenario``, ``seed``, ``landed`` and ``frames_dropped``.  ``Telemetry.position_m`` follows the
 package's convention, ``(x forward at take-off, y right, z up)`` from the start; the scene's world
-frame has y to the *left* (:func:`telemetry_position` / :func:`world_position` convert).  An episode is *terminated* by a collision or by reaching the goal,
-*truncated* at ``max_time_s``.
+frame has y to the *left* (:func:`telemetry_position` / :func:`world_position` convert).  An
+episode is *terminated* by a collision or by reaching the goal, *truncated* at ``max_time_s``.
 """
 
 from __future__ import annotations
@@ -45,8 +52,14 @@ from flowavoid.sim.camera import camera_rotation, pixel_rays
 from flowavoid.sim.drone import DroneKinematics, DroneLimits, DroneState
 from flowavoid.sim.scene import RenderOutput, Scene
 from flowavoid.sim.spec import SceneSpec
-from flowavoid.sim.truth import FlowTruth, FrameTruth, ObjectTruth, compute_flow, object_boxes
-from flowavoid.types import CameraModel, Command, CommandLabel, Frame, Telemetry
+from flowavoid.sim.truth import (
+    FlowTruth,
+    FrameTruth,
+    ObjectTruth,
+    compute_flow,
+    object_boxes,
+)
+from flowavoid.types import CameraModel, Command, CommandLabel
 from flowavoid.vehicles.base import Observation, StepResult, Vehicle
 
 __all__ = ["SimEnv"]
@@ -83,6 +96,9 @@ class SimEnv(Vehicle):
         near_m: float = Field(0.05, gt=0.0, description="Near clipping plane")
         far_m: float = Field(150.0, gt=1.0, description="Far clipping plane")
         texture_size: int = Field(256, ge=16, le=2048, description="Texels per texture tile (power of two)")
+        sensors: str = Field("ideal", description="Sensor and link profile: ideal or tello (flowavoid.sim.sensors)")
+        sensor_settings: dict[str, Any] = Field(default_factory=dict,
+                                                description="Overrides of the sensor profile's settings")
 
     def __init__(self, settings: Any = None, *, scene_factory: Callable[[int], SceneSpec] | None = None,
                  **overrides: Any) -> None:
@@ -105,6 +121,12 @@ class SimEnv(Vehicle):
         self._spec: SceneSpec | None = None
         self._next_seed = s.seed
         self._seed = s.seed
+        from flowavoid.sim.sensors import SensorModel, sensor_settings
+
+        self.sensors = SensorModel(sensor_settings(s.sensors, s.sensor_settings), self.camera, s.fps)
+        self._truth: FrameTruth | None = None
+        self._flow_truth: FlowTruth | None = None
+        self._last_info: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ properties
     @property
@@ -128,6 +150,32 @@ class SimEnv(Vehicle):
     @property
     def seed(self) -> int:
         return self._seed
+
+    # ------------------------------------------------------------------ truth (evaluation, privileged pilots)
+    def truth(self) -> FrameTruth:
+        """The exact truth of the newest rendered frame: depth, masks, objects, the drone's pose.
+
+        This is the door to ground truth: the observation the flight loop and the pipeline get
+        holds only what a drone reports (see :mod:`flowavoid.sim.sensors`); evaluation, dataset
+        export and the privileged pilots ask here.
+        """
+        if self._truth is None:
+            raise EnvironmentStateError("SimEnv.truth: call reset() first")
+        return self._truth
+
+    def flow_truth(self) -> FlowTruth | None:
+        """The exact flow from the previous rendered frame to the newest (None after reset or
+        with ``flow_truth = False``)."""
+        if self._truth is None:
+            raise EnvironmentStateError("SimEnv.flow_truth: call reset() first")
+        return self._flow_truth
+
+    def episode_info(self) -> dict[str, Any]:
+        """Evaluation scalars now: ``collided``, ``collided_with``, ``goal_reached``,
+        ``clearance_m``, ``min_clearance_m``, ``progress``, ``time_s``, ``scenario``, ``seed``."""
+        if self._truth is None:
+            raise EnvironmentStateError("SimEnv.episode_info: call reset() first")
+        return dict(self._last_info)
 
     # ------------------------------------------------------------------ lifecycle
     def _reset(self, seed: int | None) -> Observation:
@@ -153,6 +201,7 @@ class SimEnv(Vehicle):
         self._render = self._scene.render(*self._camera_pose(self._drone))
         truth = self._frame_truth(self._render, self._drone)
         self._min_clearance = self._clearance(truth)
+        self.sensors.reset(self._seed)
         return self._observation(truth, None)
 
     def _close(self) -> None:
@@ -178,15 +227,13 @@ class SimEnv(Vehicle):
         truth = self._frame_truth(render, new, poses)
         self._min_clearance = min(self._min_clearance, sweep_min, self._clearance(truth))
         self._collided_with = hit
-        r_prev, r_now = self._camera_pose(prev)[0], self._camera_pose(new)[0]
-        obs = self._observation(truth, flow, rotation=r_now.T @ r_prev)
-        goal = bool(obs.info["goal_reached"])
+        obs = self._observation(truth, flow)
+        goal = bool(self._last_info["goal_reached"])
         # LAND and STOP end the flight: the simulated drone sets down where it is.
         landed = command.label in (CommandLabel.LAND, CommandLabel.STOP)
         terminated = hit is not None or goal or landed
         truncated = (not terminated) and new.time_s >= self.settings.max_time_s - 1e-9
-        info = {k: v for k, v in obs.info.items() if k not in ("truth", "flow_truth")}
-        info["landed"] = landed
+        info = {**self._last_info, "landed": landed, "frames_dropped": self.sensors.frames_dropped}
         return StepResult(obs, terminated=terminated, truncated=truncated, info=info)
 
     # ------------------------------------------------------------------ internals
@@ -319,25 +366,31 @@ class SimEnv(Vehicle):
     def _clearance(truth: FrameTruth) -> float:
         return min((o.distance_m for o in truth.objects), default=math.inf)
 
-    def _observation(self, truth: FrameTruth, flow: FlowTruth | None, rotation: np.ndarray | None = None) -> Observation:
+    def _observation(self, truth: FrameTruth, flow: FlowTruth | None) -> Observation:
+        """Keep the truth behind :meth:`truth`; hand out what the sensors report."""
+        from flowavoid.sim.sensors import TrueState
+
         state = self._drone
         spec = self.spec
-        v = state.velocity_body_mps
-        telemetry = Telemetry(
-            timestamp_s=float(state.time_s), battery_pct=100.0, height_m=float(state.position_m[2]), roll_deg=0.0,
-            pitch_deg=0.0, yaw_deg=state.yaw_deg, forward_mps=float(v[0]), lateral_mps=float(v[1]),
-            vertical_mps=float(v[2]), position_m=telemetry_position(state.position_m), armed=True, flying=True,
-            mode="sim")
-        frame = Frame(self._render.image, float(state.time_s), self._index)
-        info = {
-            "truth": truth, "flow_truth": flow, "collided": self._collided_with is not None,
-            "collided_with": self._collided_with, "goal_reached": spec.goal_reached(state.position_m),
-            "clearance_m": self._clearance(truth), "min_clearance_m": self._min_clearance,
-            "progress": spec.progress(state.position_m), "time_s": float(state.time_s),
-            "scenario": spec.name, "seed": spec.seed, "goal_m": spec.goal_m,
-            "rotation_since_previous": np.eye(3) if rotation is None else rotation,
+        self._truth, self._flow_truth = truth, flow
+        self._last_info = {
+            "collided": self._collided_with is not None, "collided_with": self._collided_with,
+            "goal_reached": spec.goal_reached(state.position_m), "clearance_m": self._clearance(truth),
+            "min_clearance_m": self._min_clearance, "progress": spec.progress(state.position_m),
+            "time_s": float(state.time_s), "scenario": spec.name, "seed": spec.seed,
         }
-        return Observation(frame=frame, telemetry=telemetry, frame_age_s=0.0, info=info)
+        true = TrueState(
+            time_s=float(state.time_s), index=self._index, image=self._render.image,
+            camera_rotation=self._camera_pose(state)[0], velocity_body_mps=np.asarray(state.velocity_body_mps),
+            yaw_rate_dps=float(state.yaw_rate_dps), yaw_deg=state.yaw_deg, height_m=float(state.position_m[2]),
+            position_m=telemetry_position(state.position_m))
+        self.sensors.capture(true)
+        reading = self.sensors.read(true)
+        # Mission knowledge (where the goal is) and the gyro; nothing that a drone cannot know.
+        info = {"rotation_since_previous": reading.gyro_rotation, "goal_m": spec.goal_m,
+                "time_s": float(state.time_s), "scenario": spec.name, "seed": spec.seed}
+        return Observation(frame=reading.frame, telemetry=reading.telemetry, frame_age_s=reading.frame_age_s,
+                           info=info)
 
 
 def _angle_diff(a: float, b: float) -> float:

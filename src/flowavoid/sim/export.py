@@ -56,9 +56,9 @@ def _write_png(path: Path, image: np.ndarray) -> None:
         raise OSError(f"could not write {path}")
 
 
-def _write_frame(seq: Path, index: int, obs: Any, truth_file: Any) -> None:
-    truth = obs.info["truth"]
-    _write_png(seq / "frames" / f"{index:05d}.png", obs.frame.image)
+def _write_frame(seq: Path, index: int, env: Any, truth_file: Any) -> None:
+    truth = env.truth()
+    _write_png(seq / "frames" / f"{index:05d}.png", env.sensors.last_image)
     _write_png(seq / "masks" / f"{index:05d}.png", truth.moving_labels)
     depth_mm = np.where(np.isfinite(truth.depth_m), truth.depth_m * DEPTH_SCALE_MM, 0.0)
     depth_mm = np.where(depth_mm > 65535.0, 0.0, np.rint(depth_mm)).astype(np.uint16)
@@ -69,6 +69,7 @@ def _write_frame(seq: Path, index: int, obs: Any, truth_file: Any) -> None:
 def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, frames: int = 60,
                    pilot: str = "oracle", speed_mps: float = 1.2, fps: float = 15.0, width: int = 320,
                    height: int = 240, hfov_deg: float = 82.6, scenario_settings: dict[str, Any] | None = None,
+                   sensors: str = "ideal",
                    on_sequence: Callable[[str, int], None] | None = None) -> Path:
     """Fly ``scenario`` once per seed and write the dataset; returns the manifest's path.
 
@@ -86,6 +87,10 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
         ``straight``/``weave`` fly at the goal.
     fps, width, height, hfov_deg:
         Camera and frame rate.
+    sensors:
+        Sensor profile (:mod:`flowavoid.sim.sensors`): every captured frame is written as the
+        receiver decodes it (blur, exposure, noise, H.264); drops and latency are link timing,
+        which a dataset of every frame at its capture time does not have.
     on_sequence:
         Called with ``(name, frames written)`` after each sequence.
     """
@@ -113,7 +118,8 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
                 if old.is_file():
                     old.unlink()
         env = SimEnv(scenario=scenario, scenario_settings=scenario_settings or {}, width=width, height=height,
-                     hfov_deg=hfov_deg, fps=fps, flow_truth=True, max_time_s=frames / fps + 1.0)
+                     hfov_deg=hfov_deg, fps=fps, flow_truth=True, max_time_s=frames / fps + 1.0,
+                     sensors=sensors)
         cam = env.camera
         camera_json = {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg, "fx": cam.fx,
                        "fy": cam.fy, "cx": cam.cx, "cy": cam.cy}
@@ -124,19 +130,19 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
             flight = make_pilot(pilot, env, speed_mps=speed_mps)
             flight.reset()
             for i in range(frames):
-                _write_frame(seq, i, obs, truth_file)
+                _write_frame(seq, i, env, truth_file)
                 written = i + 1
                 if i == frames - 1:
                     break
-                result = env.step(flight.process(obs.frame, obs.telemetry, observation=obs).command)
+                result = env.step(flight.process(obs.frame, obs.telemetry).command)
                 obs = result.observation
-                flow = obs.info["flow_truth"]
+                flow = env.flow_truth()
                 write_flo(seq / "flow" / f"{i:05d}.flo", flow.flow, flow.defined)
                 _write_png(seq / "occlusions" / f"{i:05d}.png", flow.occluded.astype(np.uint8) * 255)
                 if result.terminated or result.truncated:
                     info = result.info
                     ended_by = "collision" if info["collided"] else ("goal" if info["goal_reached"] else "time")
-                    _write_frame(seq, i + 1, obs, truth_file)
+                    _write_frame(seq, i + 1, env, truth_file)
                     written = i + 2
                     break
         sequences.append({"name": name, "path": name, "scenario": scenario, "seed": seed, "frames": written,
@@ -161,7 +167,7 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
         "seeds": sorted({s["seed"] for s in previous.values()}),
         "sequences": sorted(previous.values(), key=lambda s: s["name"]),
         "frames": frames, "size": [width, height], "fps": fps, "hfov_deg": hfov_deg, "camera": camera_json,
-        "pilot": pilot, "speed_mps": speed_mps, "depth_scale_mm": DEPTH_SCALE_MM, "layout": LAYOUT,
+        "pilot": pilot, "speed_mps": speed_mps, "sensors": sensors, "depth_scale_mm": DEPTH_SCALE_MM, "layout": LAYOUT,
     })
     manifest_path.write_text(json.dumps(manifest, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return manifest_path

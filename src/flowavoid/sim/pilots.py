@@ -8,24 +8,26 @@
   contact while staying close to the goal direction.  It is a reference for what a perfect
   perception could achieve and flies the demo and the dataset export without crashing.
 
-Both are duck-typed pipelines for :func:`flowavoid.sim.closed_loop.run_episode`: ``reset()``
-and ``process(frame, telemetry=None, *, observation=None)`` returning an object with a
-``.command``; they set ``wants_observation = True`` so the runner passes the full observation,
-and the oracle has ``bind(env)``, which the runner calls with the episode's environment.
+Both follow the :class:`~flowavoid.pipeline.FlightPipeline` protocol (``reset()`` and
+``process(frame, telemetry=None, *, rotation=None, goal_bearing_deg=None)`` returning an object
+with a ``.command``) and are :class:`PrivilegedPilot`: ``bind(env)``, which the closed-loop
+runner calls with the episode's environment, is their explicit door to the truth
+(:meth:`~flowavoid.sim.env.SimEnv.truth`): they fly from the drone's exact pose, whatever
+the sensor profile reports.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from flowavoid.errors import ConfigError
 from flowavoid.types import Command, CommandLabel, Frame, Telemetry
-from flowavoid.vehicles.base import Observation
 
-__all__ = ["PilotOutput", "StraightPilot", "OraclePilot", "PILOTS", "make_pilot"]
+__all__ = ["PilotOutput", "PrivilegedPilot", "StraightPilot", "OraclePilot", "PILOTS", "make_pilot"]
 
 
 @dataclass(frozen=True)
@@ -36,37 +38,47 @@ class PilotOutput:
     notes: dict[str, float] = field(default_factory=dict)
 
 
-def _heading_error_rad(obs: Observation, target_world: np.ndarray) -> float:
-    """Angle from the drone's heading to a world direction, positive to the right."""
-    tel = obs.telemetry
-    heading = -math.radians(tel.yaw_deg) if math.isfinite(tel.yaw_deg) else 0.0
+def _heading_error_rad(heading_rad: float, target_world: np.ndarray) -> float:
+    """Angle from a heading (counter-clockwise from +x) to a world direction, positive to the right."""
     want = math.atan2(float(target_world[1]), float(target_world[0]))
-    return -((want - heading + math.pi) % (2 * math.pi) - math.pi)
+    return -((want - heading_rad + math.pi) % (2 * math.pi) - math.pi)
 
 
-def _position(obs: Observation) -> np.ndarray:
-    if obs.telemetry.position_m is None:
-        raise ConfigError("pilot: the observation carries no position (not a simulator observation?)")
-    from flowavoid.sim.env import world_position
+class PrivilegedPilot:
+    """Base of the pilots that fly from the simulator's truth: ``bind(env)`` before flying."""
 
-    return world_position(obs.telemetry.position_m)
+    def __init__(self, env: object = None) -> None:
+        self.env: Any = None
+        if env is not None:
+            self.bind(env)
+
+    def bind(self, env: object) -> None:
+        """Fly this environment (the closed-loop runner calls it with the episode's env)."""
+        from flowavoid.sim.env import SimEnv
+
+        if not isinstance(env, SimEnv):
+            raise ConfigError(f"{type(self).__name__}: expected a SimEnv, got {type(env).__name__}")
+        self.env = env
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def _pose(self) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """The drone's exact world position, heading (rad, counter-clockwise), the goal and the time."""
+        if self.env is None:
+            raise ConfigError(f"{type(self).__name__}: not bound to an environment; call bind(env) first")
+        state = self.env.state
+        return (np.asarray(state.position_m, np.float64).copy(), float(state.heading_rad),
+                np.asarray(self.env.spec.goal_m, np.float64), float(state.time_s))
 
 
-def _goal(obs: Observation) -> np.ndarray:
-    goal = obs.info.get("goal_m")
-    if goal is None:
-        raise ConfigError("pilot: the observation carries no goal_m (not a simulator observation?)")
-    return np.asarray(goal, np.float64)
-
-
-class StraightPilot:
+class StraightPilot(PrivilegedPilot):
     """Fly towards the goal at ``speed_mps``; ``weave_dps`` adds a sinusoidal yaw of that
     amplitude and ``weave_hz`` frequency (rotation in the flow)."""
 
-    wants_observation = True
-
     def __init__(self, speed_mps: float = 1.0, *, weave_dps: float = 0.0, weave_hz: float = 0.2,
-                 altitude_gain: float = 1.0) -> None:
+                 altitude_gain: float = 1.0, env: object = None) -> None:
+        super().__init__(env)
         if not speed_mps >= 0:
             raise ConfigError(f"StraightPilot.speed_mps: expected >= 0, got {speed_mps}")
         self.speed_mps = float(speed_mps)
@@ -74,16 +86,10 @@ class StraightPilot:
         self.weave_hz = float(weave_hz)
         self.altitude_gain = float(altitude_gain)
 
-    def reset(self) -> None:
-        """Nothing to forget."""
-
     def process(self, frame: Frame | None, telemetry: Telemetry | None = None, *,
-                observation: Observation | None = None) -> PilotOutput:
-        if observation is None:
-            raise ConfigError("StraightPilot.process: needs observation= (the simulator's observation)")
-        pos, goal = _position(observation), _goal(observation)
-        t = observation.telemetry.timestamp_s if math.isfinite(observation.telemetry.timestamp_s) else 0.0
-        yaw_err = _heading_error_rad(observation, goal - pos)
+                rotation: np.ndarray | None = None, goal_bearing_deg: float | None = None) -> PilotOutput:
+        pos, heading, goal, t = self._pose()
+        yaw_err = _heading_error_rad(heading, goal - pos)
         yaw_rate = math.degrees(yaw_err) * 1.5 + self.weave_dps * math.sin(2 * math.pi * self.weave_hz * t)
         climb = self.altitude_gain * (goal[2] - pos[2])
         label = CommandLabel.FORWARD if self.speed_mps > 0 else CommandLabel.HOVER
@@ -91,7 +97,7 @@ class StraightPilot:
                                    reason="straight"))
 
 
-class OraclePilot:
+class OraclePilot(PrivilegedPilot):
     """Avoid obstacles with the simulator's exact geometry (privileged; see the module notes).
 
     Parameters
@@ -108,29 +114,15 @@ class OraclePilot:
         Speed of evasive moves when something is about to hit the drone.
     """
 
-    wants_observation = True
     CANDIDATES_DEG = (0.0, -12.0, 12.0, -25.0, 25.0, -40.0, 40.0, -60.0, 60.0, -85.0, 85.0)
 
     def __init__(self, env: object = None, *, speed_mps: float = 1.2, horizon_s: float = 4.0,
                  margin_m: float = 0.35, escape_speed_mps: float = 2.5) -> None:
-        self.env = None
-        if env is not None:
-            self.bind(env)
+        super().__init__(env)
         self.speed_mps = float(speed_mps)
         self.horizon_s = float(horizon_s)
         self.margin_m = float(margin_m)
         self.escape_speed_mps = float(escape_speed_mps)
-
-    def bind(self, env: object) -> None:
-        """Fly this environment (the closed-loop runner calls it with the episode's env)."""
-        from flowavoid.sim.env import SimEnv
-
-        if not isinstance(env, SimEnv):
-            raise ConfigError(f"OraclePilot: expected a SimEnv, got {type(env).__name__}")
-        self.env = env
-
-    def reset(self) -> None:
-        """Nothing to forget."""
 
     def _time_free(self, pos: np.ndarray, velocity: np.ndarray) -> float:
         """Seconds until the drone (inflated by the margin) would touch anything, flying
@@ -156,10 +148,8 @@ class OraclePilot:
         return float(times.min())
 
     def process(self, frame: Frame | None, telemetry: Telemetry | None = None, *,
-                observation: Observation | None = None) -> PilotOutput:
-        if observation is None:
-            raise ConfigError("OraclePilot.process: needs observation= (the simulator's observation)")
-        pos, goal = _position(observation), _goal(observation)
+                rotation: np.ndarray | None = None, goal_bearing_deg: float | None = None) -> PilotOutput:
+        pos, heading, goal, _t = self._pose()
         to_goal = goal - pos
         to_goal[2] = 0.0
         base = math.atan2(to_goal[1], to_goal[0])
@@ -189,8 +179,6 @@ class OraclePilot:
                     if free > escape_free + 1e-6:
                         escape, escape_free = np.array([0.0, 0.0, vz]), free
             if escape_free > best_free:
-                tel = observation.telemetry
-                heading = -math.radians(tel.yaw_deg) if math.isfinite(tel.yaw_deg) else 0.0
                 fwd = float(escape[0] * math.cos(heading) + escape[1] * math.sin(heading))
                 lat = float(escape[0] * math.sin(heading) - escape[1] * math.cos(heading))
                 vz = float(escape[2]) if escape[2] else climb
@@ -199,11 +187,9 @@ class OraclePilot:
                                            reason="oracle: escape"), {"free_s": min(escape_free, self.horizon_s)})
         ang = base - math.radians(best)
         world = np.array([math.cos(ang), math.sin(ang)])
-        tel = observation.telemetry
-        heading = -math.radians(tel.yaw_deg) if math.isfinite(tel.yaw_deg) else 0.0
         fwd = self.speed_mps * float(world[0] * math.cos(heading) + world[1] * math.sin(heading))
         lat = self.speed_mps * float(world[0] * math.sin(heading) - world[1] * math.cos(heading))
-        yaw_rate = math.degrees(_heading_error_rad(observation, np.array([world[0], world[1], 0.0]))) * 1.2
+        yaw_rate = math.degrees(_heading_error_rad(heading, np.array([world[0], world[1], 0.0]))) * 1.2
         label = CommandLabel.FORWARD if best == 0 else (CommandLabel.RIGHT if best > 0 else CommandLabel.LEFT)
         return PilotOutput(Command(forward_mps=fwd, lateral_mps=lat, vertical_mps=climb, yaw_rate_dps=yaw_rate,
                                    label=label, reason=f"oracle: {best:+.0f} deg"),
@@ -216,11 +202,11 @@ PILOTS = ("straight", "weave", "hover", "oracle")
 def make_pilot(name: str, env: object = None, *, speed_mps: float = 1.0) -> StraightPilot | OraclePilot:
     """A pilot by name: ``straight``, ``weave`` (straight with a yaw weave), ``hover`` or ``oracle``."""
     if name == "straight":
-        return StraightPilot(speed_mps)
+        return StraightPilot(speed_mps, env=env)
     if name == "weave":
-        return StraightPilot(speed_mps, weave_dps=25.0, weave_hz=0.25)
+        return StraightPilot(speed_mps, weave_dps=25.0, weave_hz=0.25, env=env)
     if name == "hover":
-        return StraightPilot(0.0)
+        return StraightPilot(0.0, env=env)
     if name == "oracle":
         return OraclePilot(env, speed_mps=speed_mps)
     raise ConfigError(f"pilot: expected one of {', '.join(PILOTS)}, got {name!r}", key="pilot")

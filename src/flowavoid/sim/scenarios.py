@@ -12,6 +12,11 @@ Scenarios are pluggable like every other role::
 
 Built-ins: ``forest``, ``crossing``, ``thrown_ball``, ``kite``, ``wall_gap``, ``park`` for
 benchmarks, and ``open``, ``pole``, ``wall`` for tests (category ``"test"``).
+
+Every scenario has a ``difficulty`` setting: level 2 (the default) is the scenario as it was
+first tuned; 1 is easier and 3 harder (denser trees, narrower gaps, faster or more moving
+objects, aimed closer: each scenario's class says how).  The difficulty each world really has
+is measured on its spec by :func:`flowavoid.sim.difficulty.world_difficulty`.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ class Scenario(Configurable):
         nominal_speed_mps: float = Field(1.0, gt=0.0, le=5.0,
                                          description="Drone speed the moving objects are timed for")
         goal_radius_m: float = Field(4.0, gt=0.0, description="Lateral tolerance when crossing the goal line")
+        difficulty: int = Field(2, ge=1, le=3, description="Difficulty level: 1 easy, 2 default, 3 hard")
 
     def build(self, seed: int = 0) -> SceneSpec:
         """The scene for ``seed`` (deterministic)."""
@@ -72,6 +78,10 @@ class Scenario(Configurable):
     def _objects(self, rng: np.random.Generator) -> list[ObjectSpec]: ...
 
     # -- helpers shared by the scenarios -----------------------------------------------------
+    def _level(self, easy: float, default: float, hard: float) -> float:
+        """The value for this scenario's difficulty level (level 2 is the scenario as it always was)."""
+        return (easy, default, hard)[self.settings.difficulty - 1]
+
     def _arrival_s(self, x_m: float) -> float:
         """When a drone flying the course at the nominal speed reaches ``x_m``."""
         return x_m / self.settings.nominal_speed_mps
@@ -304,11 +314,15 @@ class Forest(Scenario):
         min_gap_m: float = Field(2.2, gt=0.5, description="Minimum distance between trunks")
 
     def _objects(self, rng: np.random.Generator) -> list[ObjectSpec]:
+        # Levels: 55 % / 100 % / 145 % of the trees, one fewer / more on the line, wider / closer spacing.
         s = self.settings
         length = s.course_length_m
-        on_line = [(float(rng.uniform(4.0, length - 2.0)), float(rng.uniform(-0.25, 0.25))) for _ in range(s.n_on_line)]
-        on_line = [p for i, p in enumerate(on_line) if all(math.dist(p, q) >= s.min_gap_m for q in on_line[:i])]
-        others = _scatter(rng, s.n_trees, (3.0, length + 4.0), (-s.half_width_m, s.half_width_m), s.min_gap_m,
+        n_trees = int(round(s.n_trees * self._level(0.55, 1.0, 1.45)))
+        n_on_line = max(0, s.n_on_line + int(self._level(-1, 0, 1)))
+        min_gap = s.min_gap_m * self._level(1.2, 1.0, 0.85)
+        on_line = [(float(rng.uniform(4.0, length - 2.0)), float(rng.uniform(-0.25, 0.25))) for _ in range(n_on_line)]
+        on_line = [p for i, p in enumerate(on_line) if all(math.dist(p, q) >= min_gap for q in on_line[:i])]
+        others = _scatter(rng, n_trees, (3.0, length + 4.0), (-s.half_width_m, s.half_width_m), min_gap,
                           avoid=on_line + [(0.0, 0.0), (1.5, 0.0)])
         return [tree(f"tree_{i}", x, y, rng) for i, (x, y) in enumerate(on_line + others)]
 
@@ -323,10 +337,12 @@ class WallGap(Scenario):
         max_offset_m: float = Field(2.5, ge=0.0, description="Largest lateral offset of the gap from the line")
 
     def _objects(self, rng: np.random.Generator) -> list[ObjectSpec]:
+        # Levels: the gap 1.5x / 1x / 0.75x as wide, offset at most 0.6x / 1x / 1.4x as far.
         s = self.settings
         x = float(rng.uniform(0.4, 0.6) * s.course_length_m)
-        gap_y = float(rng.uniform(-s.max_offset_m, s.max_offset_m))
-        gap = float(rng.uniform(0.85, 1.15) * s.gap_m)
+        offset = s.max_offset_m * self._level(0.6, 1.0, 1.4)
+        gap_y = float(rng.uniform(-offset, offset))
+        gap = float(rng.uniform(0.85, 1.15) * s.gap_m * self._level(1.5, 1.0, 0.75))
         objs = [wall_segment("wall_left", x, gap_y + gap / 2, 12.0), wall_segment("wall_right", x, -12.0, gap_y - gap / 2)]
         for i, (cx, cy) in enumerate(_scatter(rng, 3, (3.0, x - 2.0), (-4.0, 4.0), 2.0, avoid=[(0.0, 0.0)])):
             objs.append(crate(f"crate_{i}", cx, cy, float(rng.uniform(0.5, 1.0)), float(rng.uniform(0, math.pi))))
@@ -338,28 +354,37 @@ class Crossing(Scenario):
     summary = "people and a dog crossing the course, one person walking towards the drone"
 
     def _objects(self, rng: np.random.Generator) -> list[ObjectSpec]:
+        # Levels: everyone 0.7x / 1x / 1.3x as fast; level 3 adds a third walker crossing.
         length = self.settings.course_length_m
+        k = self._level(0.7, 1.0, 1.3)
         objs: list[ObjectSpec] = []
         for i in range(2):
             xc = float(rng.uniform(0.3, 0.7) * length)
-            speed = _crosser_speed(rng, 1.1, 1.7)
+            speed = _crosser_speed(rng, 1.1, 1.7) * k
             side = 1.0 if rng.random() < 0.5 else -1.0
             meet = self._arrival_s(xc) + float(rng.uniform(-1.0, 1.0))
             traj = Linear((xc, 0.0, 0.0), (0.0, -side * speed, 0.0), t_ref_s=meet, bob_m=0.03, bob_hz=speed / 0.75)
             objs.append(person(f"person_{i}", traj, rng, speed_mps=speed))
         xd = float(rng.uniform(0.4, 0.8) * length)
-        speed = _crosser_speed(rng, 3.0, 5.5)
+        speed = _crosser_speed(rng, 3.0, 5.5) * k
         side = 1.0 if rng.random() < 0.5 else -1.0
         meet = self._arrival_s(xd) + float(rng.uniform(-0.5, 0.5))
         objs.append(dog("dog_0", Linear((xd, 0.0, 0.0), (0.0, -side * speed, 0.0), t_ref_s=meet), rng, speed_mps=speed))
         # Someone walking down the course towards the drone, slightly off the line.
-        speed = _crosser_speed(rng, 1.0, 1.5)
+        speed = _crosser_speed(rng, 1.0, 1.5) * k
         y = float(rng.uniform(-0.6, 0.6))
         objs.append(person("person_2", Linear((length + 2.0, y, 0.0), (-speed, 0.0, 0.0), t_ref_s=0.0, bob_m=0.03,
                                               bob_hz=speed / 0.75), rng, speed_mps=speed))
         for i, (x, y) in enumerate(_scatter(rng, 4, (4.0, length), (-7.0, 7.0), 3.0, avoid=[(0.0, 0.0)])):
             if abs(y) > 2.5:
                 objs.append(tree(f"tree_{i}", x, y, rng))
+        if self.settings.difficulty == 3:
+            xc = float(rng.uniform(0.3, 0.7) * length)
+            speed = _crosser_speed(rng, 1.1, 1.7) * k
+            side = 1.0 if rng.random() < 0.5 else -1.0
+            meet = self._arrival_s(xc) + float(rng.uniform(-0.5, 0.5))
+            traj = Linear((xc, 0.0, 0.0), (0.0, -side * speed, 0.0), t_ref_s=meet, bob_m=0.03, bob_hz=speed / 0.75)
+            objs.append(person("person_3", traj, rng, speed_mps=speed))
         return objs
 
 
@@ -371,13 +396,15 @@ class ThrownBall(Scenario):
         n_throws: int = Field(3, ge=1, le=10, description="Balls thrown during the flight")
 
     def _objects(self, rng: np.random.Generator) -> list[ObjectSpec]:
+        # Levels: one throw fewer / as set / two more, aimed 1.5x / 1x / 0.5x as wide of the drone.
         s = self.settings
         length = s.course_length_m
+        aim = self._level(1.5, 1.0, 0.5)
         objs: list[ObjectSpec] = []
-        for i in range(s.n_throws):
+        for i in range(max(1, s.n_throws + int(self._level(-1, 0, 2)))):
             xc = float(rng.uniform(0.2, 0.8) * length)
-            t_meet = self._arrival_s(xc) + float(rng.uniform(-0.4, 0.4))
-            target = (xc, float(rng.uniform(-0.4, 0.4)), START_HEIGHT_M + float(rng.uniform(-0.3, 0.3)))
+            t_meet = self._arrival_s(xc) + float(rng.uniform(-0.4, 0.4)) * aim
+            target = (xc, float(rng.uniform(-0.4, 0.4)) * aim, START_HEIGHT_M + float(rng.uniform(-0.3, 0.3)) * aim)
             if rng.random() < 0.5:  # from the side, across the path
                 side = 1.0 if rng.random() < 0.5 else -1.0
                 origin = (xc + float(rng.uniform(-2.0, 2.0)), side * float(rng.uniform(5.0, 8.0)), 1.6)
@@ -405,18 +432,22 @@ class KiteScenario(Scenario):
     summary = "a kite drifting low over the course, with its flyer and a few poles"
 
     def _objects(self, rng: np.random.Generator) -> list[ObjectSpec]:
+        # Levels: 2 / 4 / 7 poles, the kites sweep 0.7x / 1x / 1.3x as far sideways.
         length = self.settings.course_length_m
+        sweep = self._level(0.7, 1.0, 1.3)
         objs: list[ObjectSpec] = []
         for i in range(2):
             xc = float(rng.uniform(0.3, 0.8) * length)
             center = (xc, float(rng.uniform(-1.0, 1.0)), float(rng.uniform(1.6, 2.4)))
-            drift = Drift(center, (float(rng.uniform(0.3, 0.8)), float(rng.uniform(1.5, 2.5)), float(rng.uniform(0.3, 0.6))),
+            drift = Drift(center, (float(rng.uniform(0.3, 0.8)), float(rng.uniform(1.5, 2.5)) * sweep,
+                                   float(rng.uniform(0.3, 0.6))),
                           (float(rng.uniform(0.05, 0.1)), float(rng.uniform(0.08, 0.18)), float(rng.uniform(0.1, 0.2))),
                           tuple(float(v) for v in rng.uniform(0, 2 * math.pi, 3)), yaw_rad=0.0, rock_deg=15.0)
             objs.append(kite(f"kite_{i}", drift))
             objs.append(person(f"flyer_{i}", Static((xc + float(rng.uniform(8.0, 12.0)), center[1] + float(rng.uniform(-3, 3)), 0.0),
                                                     math.pi), rng, speed_mps=0.0))
-        for i, (x, y) in enumerate(_scatter(rng, 4, (4.0, length), (-5.0, 5.0), 3.0, avoid=[(0.0, 0.0)])):
+        n_poles = int(self._level(2, 4, 7))
+        for i, (x, y) in enumerate(_scatter(rng, n_poles, (4.0, length), (-5.0, 5.0), 3.0, avoid=[(0.0, 0.0)])):
             objs.append(pole(f"pole_{i}", x, y, radius_m=float(rng.uniform(0.06, 0.12))))
         return objs
 
@@ -426,7 +457,10 @@ class Park(Scenario):
     summary = "a park: trees, benches, lamp posts, a walker, a running dog, a thrown ball and a kite"
 
     def _objects(self, rng: np.random.Generator) -> list[ObjectSpec]:
+        # Levels: the tree on the line up to 1.2 m / 0.3 m / 0.3 m off it, the walker and the dog
+        # 0.7x / 1x / 1.3x as fast; level 3 adds a second tree near the line.
         length = self.settings.course_length_m
+        k = self._level(0.7, 1.0, 1.3)
         objs: list[ObjectSpec] = []
         spots = _scatter(rng, 10, (3.0, length + 3.0), (-8.0, 8.0), 2.5, avoid=[(0.0, 0.0)])
         for i, (x, y) in enumerate(spots[:6]):
@@ -437,10 +471,10 @@ class Park(Scenario):
             objs.append(pole(f"lamp_{i}", x, y, radius_m=0.07, height_m=3.8))
         # One obstacle near the line so that flying straight is not free.
         x_line = float(rng.uniform(0.35, 0.6) * length)
-        objs.append(tree("tree_line", x_line, float(rng.uniform(-0.3, 0.3)), rng))
+        objs.append(tree("tree_line", x_line, float(rng.uniform(-0.3, 0.3)) * self._level(4.0, 1.0, 1.0), rng))
         # A walker crossing.
         xc = float(rng.uniform(0.2, 0.8) * length)
-        speed = _crosser_speed(rng, 1.1, 1.6)
+        speed = _crosser_speed(rng, 1.1, 1.6) * k
         side = 1.0 if rng.random() < 0.5 else -1.0
         objs.append(person("person_0", Linear((xc, 0.0, 0.0), (0.0, -side * speed, 0.0),
                                               t_ref_s=self._arrival_s(xc) + float(rng.uniform(-1, 1)), bob_m=0.03,
@@ -448,7 +482,7 @@ class Park(Scenario):
         # A dog running a loop across the course.
         cx, cy = float(rng.uniform(0.3, 0.7) * length), float(rng.uniform(-2.0, 2.0))
         loop = [(cx + 3.0, cy - 5.0, 0.0), (cx - 2.0, cy + 5.0, 0.0), (cx + 5.0, cy + 6.0, 0.0), (cx + 1.0, cy - 6.0, 0.0)]
-        speed = _crosser_speed(rng, 3.0, 5.0)
+        speed = _crosser_speed(rng, 3.0, 5.0) * k
         objs.append(dog("dog_0", Waypoints(loop, speed, t_start_s=float(rng.uniform(0.0, 2.0)), loop=True), rng,
                         speed_mps=speed))
         # A ball thrown across the path.
@@ -463,4 +497,6 @@ class Park(Scenario):
         center = (float(rng.uniform(0.6, 0.9) * length), float(rng.uniform(-2.0, 2.0)), float(rng.uniform(2.5, 3.5)))
         objs.append(kite("kite_0", Drift(center, (0.5, 2.0, 0.8), (0.07, 0.12, 0.15),
                                          tuple(float(v) for v in rng.uniform(0, 2 * math.pi, 3)), rock_deg=12.0)))
+        if self.settings.difficulty == 3:
+            objs.append(tree("tree_line_2", float(rng.uniform(0.65, 0.85) * length), float(rng.uniform(-0.5, 0.5)), rng))
         return objs

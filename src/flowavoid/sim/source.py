@@ -72,17 +72,17 @@ class SimSource(FrameSource):
             for i in range(s.frames):
                 if self._closed:
                     return
-                self.truth = obs.info["truth"]
-                self.flow_truth = obs.info["flow_truth"]
-                self.last_info = {k: v for k, v in obs.info.items() if k not in ("truth", "flow_truth")}
+                self.truth = env.truth()
+                self.flow_truth = env.flow_truth()
+                self.last_info = env.episode_info()
                 yield obs.frame.index, obs.frame.timestamp_s, obs.frame.image, "bgr"
                 if i == s.frames - 1:
                     return
-                result = env.step(pilot.process(obs.frame, obs.telemetry, observation=obs).command)
+                result = env.step(pilot.process(obs.frame, obs.telemetry).command)
                 obs = result.observation
                 if result.terminated or result.truncated:
-                    self.truth = obs.info["truth"]
-                    self.flow_truth = obs.info["flow_truth"]
+                    self.truth = env.truth()
+                    self.flow_truth = env.flow_truth()
                     self.last_info = result.info
                     yield obs.frame.index, obs.frame.timestamp_s, obs.frame.image, "bgr"
                     return
