@@ -206,8 +206,10 @@ def _detect_tables(runs: list[dict[str, Any]], metric: str) -> list[str]:
         flow = "(none: image only)" if r.get("flow") is None else r["flow"]
         cells = [r["label"], flow, r.get("detector", "?"), _num(s.get(metric))]
         cells += [_spread_text(s), _num(s.get("J_all_frames"))] if metric == "J" else []
-        cells += [_num(s.get("precision")), _num(s.get("recall")), _num(s.get("empty_frame_false_alarm")),
-                  _num(s.get("fps"), 1)]
+        empty = _num(s.get("empty_frame_false_alarm"))
+        if isinstance(s.get("frames_without_object"), int):
+            empty += f" of {s['frames_without_object']}"
+        cells += [_num(s.get("precision")), _num(s.get("recall")), empty, _num(s.get("fps"), 1)]
         body.append(cells)
     lines = _table(header, body, ["l", "l", "l"] + ["r"] * (len(header) - 3)) + [""]
     obj_header = ["pipeline", "fragmentation median", "fragmentation p90", "ID switches per object per 100 frames",
@@ -248,6 +250,26 @@ DETECT_NOTES = ("J: region similarity (mask IoU) over the frames whose ground tr
                 "frames it is visible; IDF1: identities matched to objects once per sequence (Ristani et al. "
                 "2016); first track: frames from an object's first frame to its first confirmed track. Without a "
                 "tracker every detection is a new identity.")
+
+
+LEARNED_DATASETS = (("davis", "DAVIS sample (moving camera)", "J"), ("cdnet_highway", "CDnet highway (static camera)", "F"),
+                    ("sim_validation", "Simulator validation seeds", "J"))
+
+
+def _learned_section(doc: dict[str, Any]) -> list[str]:
+    """The learned segmenter against the residual detector (``benchmarks/bench_learned.py``)."""
+    res = doc.get("result") or {}
+    lines = [f"## {doc.get('title', 'Learned motion segmenter')}", ""] + _provenance(doc)
+    for key, title, metric in LEARNED_DATASETS:
+        runs = (res.get(key) or {}).get("runs") or []
+        if runs:
+            lines += [f"### {title}", ""] + _detect_tables(runs, metric) + _per_sequence_table(runs, metric)
+    rt = res.get("runtimes_ms") or {}
+    if rt:
+        lines += ["Network inference (128 x 96 input), median ms in one process:", ""]
+        lines += _table(["runtime", "median ms"], [[k, _ms(v.get("median_ms")) if "median_ms" in v else
+                                                   _cell(v.get("error", "-"))] for k, v in rt.items()]) + [""]
+    return lines + _failures(doc)
 
 
 def _detect_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) -> list[str]:
@@ -748,6 +770,8 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
                   "per second on this machine (decoding excluded).", ""]
         for doc in by_kind["detect"]:
             lines += _detect_section(doc, img_dir, out, plots)
+    for doc in by_kind.get("learned", []):
+        lines += _learned_section(doc)
     if by_kind.get("bench"):
         lines += ["## End-to-end pipeline speed", ""]
         for doc in by_kind["bench"]:

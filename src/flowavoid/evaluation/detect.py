@@ -242,6 +242,7 @@ def _summary(scores: list[_SequenceScore], fmt: str) -> dict[str, Any]:
         "recall": _round(boxes.recall),
         "sequences": len(scores),
         "sequences_without_object": [s.seq.name for s in scores if s.row()["no_object"]],
+        "frames_without_object": empty,
         "empty_frame_false_alarm": _round(sum(s.empty_alarms for s in scores) / empty) if empty else None,
         **fragments.as_dict(),
         **_pooled_identity([s.identity for s in scores if s.identity is not None], fmt),
