@@ -33,6 +33,8 @@ from flowavoid.evaluation.metrics import (
     recall,
     ttc_relative_error,
 )
+from flowavoid.evaluation.objects import FragmentationScore, IdentityScore, fragmentation_counts, object_boxes
+from flowavoid.evaluation.stats import rate, spread, wilson_interval
 
 __all__ = [
     "DATA_ENV_VAR",
@@ -64,4 +66,11 @@ __all__ = [
     "precision",
     "recall",
     "ttc_relative_error",
+    "FragmentationScore",
+    "IdentityScore",
+    "fragmentation_counts",
+    "object_boxes",
+    "rate",
+    "spread",
+    "wilson_interval",
 ]
