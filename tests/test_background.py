@@ -171,3 +171,75 @@ def test_the_pipeline_skips_flow_for_a_background_subtractor(monkeypatch):
     truth = scene.render(last.source_index)[1]
     ys, xs = np.nonzero(truth)
     np.testing.assert_array_equal(last.detections.xyxy[0], [xs.min(), ys.min(), xs.max(), ys.max()])
+
+
+# ------------------------------------------------------------------------------ SuBSENSE-style model
+def test_subsense_one_detection_covering_the_moving_object():
+    from flowavoid.detection.background import AdaptiveConsensusDetector
+
+    results = _run(AdaptiveConsensusDetector(), StaticScene(), EMPTY_FRAMES + 32)
+    ious = []
+    for t, (dets, truth) in enumerate(results):
+        if t <= 20:
+            continue  # warm-up
+        if not truth.any():
+            assert len(dets) == 0, f"frame {t}: detections on an empty static scene"
+            continue
+        assert len(dets) == 1, f"frame {t}: expected one detection, got {len(dets)}"
+        ious.append((dets.masks[0] & truth).sum() / (dets.masks[0] | truth).sum())
+        assert dets.kinds == ("moving",)
+    assert min(ious) > 0.8 and np.mean(ious) > 0.88
+
+
+def test_lbsp_and_hamming_know_the_answer():
+    from flowavoid.detection.background import LBSP_OFFSETS, hamming16, lbsp
+
+    flat = np.full((9, 9), 100, np.uint8)
+    assert np.all(lbsp(flat, flat, 0.3) == 0xFFFF)  # a uniform patch: every neighbour is similar
+    bump = flat.copy()
+    bump[4, 6] = 200  # neighbour (+2, 0) of the centre (4, 4)
+    d = lbsp(bump, bump, 0.3)
+    k = LBSP_OFFSETS.index((2, 0))
+    assert d[4, 4] == 0xFFFF & ~(1 << k)
+    assert hamming16(d[4:5, 4:5], flat[4:5, 4:5].astype(np.uint16) * 0 + 0xFFFF)[0, 0] == 1
+    assert hamming16(np.array([0xFFFF], np.uint16), np.array([0], np.uint16))[0] == 16
+
+
+@pytest.mark.slow
+def test_subsense_feedback_raises_thresholds_where_the_background_is_dynamic():
+    """Left half still, right half flickering (water-like): the right half's thresholds rise and its
+    false foreground falls as the model adapts; the still half stays at the base threshold."""
+    from flowavoid.detection.background import AdaptiveConsensusDetector
+
+    rng = np.random.default_rng(5)
+    base = textured_image(H, W, seed=9)
+    det = AdaptiveConsensusDetector(median_px=0, open_kernel_px=0, close_kernel_px=0)
+    early, late = [], []
+    for t in range(100):
+        img = base.astype(np.int16)
+        img[:, W // 2:] += rng.integers(-28, 29, (H, W - W // 2, 1))  # brightness flicker per pixel
+        fg = det.segment(np.clip(img, 0, 255).astype(np.uint8))
+        frac = fg[:, W // 2 + 4:].mean()
+        (early if 5 <= t < 25 else late if t >= 80 else []).append(frac)
+    r = det._r
+    assert r[:, W // 2 + 4:].mean() > 1.15 * r[:, : W // 2 - 4].mean()
+    assert np.mean(late) < 0.8 * np.mean(early)
+    assert fg[:, : W // 2 - 4].mean() < 0.01
+
+
+def test_subsense_registered_and_resets():
+    from flowavoid.detection.background import AdaptiveConsensusDetector
+
+    assert DETECTORS.get("subsense") is AdaptiveConsensusDetector
+    assert AdaptiveConsensusDetector.needs == "image"
+    det = AdaptiveConsensusDetector(warmup_frames=2)
+    scene = StaticScene()
+    frames = [scene.render(t)[0] for t in range(4)]
+    for t in range(3):
+        det.update(DetectorInput(Frame(frames[t]), Frame(frames[t + 1]), CAM))
+    assert det.frames_seen == 3 and not det.debug["warming_up"]
+    with pytest.raises(ShapeError, match="reset"):
+        det.update(DetectorInput(Frame(frames[0][:60, :80].copy()), Frame(frames[1]), CAM))
+    det.reset()
+    assert det.frames_seen == 0
+    det.update(DetectorInput(Frame(frames[0][:60, :80].copy()), Frame(frames[0][:60, :80].copy()), CameraModel(80, 60)))

@@ -1,4 +1,5 @@
-"""Static-camera references: OpenCV's MOG2 and KNN background subtractors as detectors.
+"""Static-camera detectors: OpenCV's MOG2 and KNN background subtractors, and a SuBSENSE-style
+sample-consensus model with per-pixel adaptive thresholds (``subsense``, at the end).
 
 These detectors look at the images alone (``needs = "image"``: the pipeline then skips the flow
 stage).  They learn a per-pixel model of the background over the last ``history`` frames and
@@ -29,8 +30,8 @@ from flowavoid.errors import ShapeError
 from flowavoid.settings import Settings
 from flowavoid.types import Detections
 
-__all__ = ["BackgroundSubtractorDetector", "MOG2Detector", "KNNDetector", "foreground_to_detections",
-           "FOREGROUND_VALUE", "SHADOW_VALUE"]
+__all__ = ["BackgroundSubtractorDetector", "MOG2Detector", "KNNDetector", "AdaptiveConsensusDetector",
+           "foreground_to_detections", "lbsp", "hamming16", "FOREGROUND_VALUE", "SHADOW_VALUE"]
 
 #: What OpenCV's subtractors write for foreground and for shadow pixels.
 FOREGROUND_VALUE = 255
@@ -190,3 +191,208 @@ class KNNDetector(BackgroundSubtractorDetector):
         s = self.settings
         return cv2.createBackgroundSubtractorKNN(history=s.history, dist2Threshold=s.dist2_threshold,
                                                  detectShadows=s.detect_shadows)
+
+
+# --------------------------------------------------------------------------------------------
+# SuBSENSE-style sample consensus with adaptive per-pixel thresholds and feedback
+# --------------------------------------------------------------------------------------------
+
+#: The 16 LBSP neighbours in a 5 x 5 window (St-Charles & Bilodeau 2014, figure 1).
+LBSP_OFFSETS = ((-2, -2), (0, -2), (2, -2), (-1, -1), (0, -1), (1, -1), (-2, 0), (-1, 0),
+                (1, 0), (2, 0), (-1, 1), (0, 1), (1, 1), (-2, 2), (0, 2), (2, 2))
+
+
+def lbsp(gray: np.ndarray, reference: np.ndarray, relative_threshold: float) -> np.ndarray:
+    """Local binary similarity patterns, ``(H, W)`` uint16.
+
+    Bit ``k`` is set where neighbour ``k`` of ``gray`` differs from ``reference`` (the centre
+    intensity: the same image for intra-LBSP, a background sample for inter-LBSP) by at most
+    ``relative_threshold * reference``.  Texture, not colour: a uniform region gives all bits set.
+    """
+    import cv2
+
+    g = gray.astype(np.float32)
+    ref = reference.astype(np.float32)
+    tol = relative_threshold * ref + 1.0
+    padded = cv2.copyMakeBorder(g, 2, 2, 2, 2, cv2.BORDER_REPLICATE)
+    h, w = g.shape
+    out = np.zeros((h, w), np.uint16)
+    for k, (dx, dy) in enumerate(LBSP_OFFSETS):
+        neighbour = padded[2 + dy:2 + dy + h, 2 + dx:2 + dx + w]
+        out |= (np.abs(neighbour - ref) <= tol).astype(np.uint16) << np.uint16(k)
+    return out
+
+
+_POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], np.uint8)
+
+
+def hamming16(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Bits that differ between two uint16 arrays (uint8, 0..16)."""
+    x = np.bitwise_xor(a, b)
+    return _POPCOUNT8[x & 0xFF] + _POPCOUNT8[x >> 8]
+
+
+@DETECTORS.register("subsense", aliases=("adaptive",))
+class AdaptiveConsensusDetector(Detector):
+    """Sample-consensus background model with per-pixel adaptive thresholds and feedback.
+
+    After SuBSENSE (St-Charles, Bilodeau & Bergevin, IEEE TIP 2015): each pixel keeps ``samples``
+    past observations (colour + an LBSP texture descriptor); it is background when at least
+    ``min_matches`` samples lie within its distance threshold in colour (L1) *and* texture
+    (Hamming).  Feedback per pixel: ``d_min``, a moving average of the smallest normalised
+    distance (how dynamic the background is there), and ``v``, which grows where the
+    segmentation blinks; the threshold factor ``R`` rises towards ``(1 + 2 d_min)^2`` by
+    ``v * r_step`` and falls by ``r_step / v`` otherwise, and the update interval ``T`` (a
+    background pixel replaces one random sample with probability ``1 / T``, and spreads to a
+    neighbour) rises under foreground and falls in background, by ``1 / (v d_min)`` and
+    ``v / d_min``.  The defaults are the paper's (fewer samples); none was tuned on CDnet.
+    Static camera only; ``needs = "image"``.
+    """
+
+    summary = "SuBSENSE-style colour + LBSP sample consensus, per-pixel adaptive thresholds and feedback (static camera)"
+    needs: ClassVar[str] = "image"
+
+    class Settings(_BackgroundSettings):
+        samples: int = Field(20, ge=2, le=64, description="background samples kept per pixel")
+        min_matches: int = Field(2, ge=1, description="samples that must match for background")
+        color_threshold: float = Field(30.0, gt=0, description="base colour distance (L1 over BGR, gray levels)")
+        lbsp_threshold: int = Field(3, ge=0, le=16, description="base texture distance (LBSP Hamming bits)")
+        lbsp_relative: float = Field(0.3, gt=0, le=1, description="LBSP similarity: neighbour within this fraction of the centre")
+        r_step: float = Field(0.01, gt=0, description="threshold-factor step of the feedback")
+        t_lower: float = Field(2.0, ge=1, description="fastest update interval (frames)")
+        t_upper: float = Field(256.0, ge=1, description="slowest update interval (frames)")
+        median_px: int = Field(9, ge=0, le=31, description="median filter of the raw segmentation (odd; 0 = none)")
+        seed: int = Field(0, ge=0, description="seed of the random sample updates")
+        open_kernel_px: int = Field(3, ge=0, le=31, description="side of the square opening that removes speckle; 0 = none")
+        close_kernel_px: int = Field(5, ge=0, le=31, description="side of the square closing that joins fragments; 0 = none")
+        warmup_frames: int = Field(20, ge=0, description="frames learnt before anything is reported")
+
+    def __init__(self, settings: Any = None, **overrides: Any) -> None:
+        super().__init__(settings, **overrides)
+        self.debug: dict[str, Any] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        self._colors: np.ndarray | None = None   # (N, H, W, 3) int16
+        self._lbsp: np.ndarray | None = None     # (N, H, W) uint16
+        self._r: np.ndarray | None = None
+        self._t: np.ndarray | None = None
+        self._v: np.ndarray | None = None
+        self._d_min: np.ndarray | None = None
+        self._last_fg: np.ndarray | None = None
+        self._rng = np.random.default_rng(self.settings.seed)
+        self.frames_seen = 0
+        self.debug = {}
+
+    def _init_model(self, image: np.ndarray, gray: np.ndarray) -> None:
+        """Every sample from the first frame, jittered by a pixel (the spatial prior of ViBe)."""
+        import cv2
+
+        s = self.settings
+        h, w = gray.shape
+        desc = lbsp(gray, gray, s.lbsp_relative)
+        pad_c = cv2.copyMakeBorder(image, 1, 1, 1, 1, cv2.BORDER_REPLICATE).astype(np.int16)
+        pad_d = cv2.copyMakeBorder(desc, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
+        self._colors = np.empty((s.samples, h, w, 3), np.int16)
+        self._lbsp = np.empty((s.samples, h, w), np.uint16)
+        for n in range(s.samples):
+            dx, dy = (int(v) for v in self._rng.integers(0, 3, 2)) if n else (1, 1)
+            self._colors[n] = pad_c[dy:dy + h, dx:dx + w]
+            self._lbsp[n] = pad_d[dy:dy + h, dx:dx + w]
+        self._r = np.ones((h, w), np.float32)
+        self._t = np.full((h, w), s.t_lower, np.float32)
+        self._v = np.ones((h, w), np.float32)
+        self._d_min = np.zeros((h, w), np.float32)
+        self._last_fg = np.zeros((h, w), bool)
+
+    def _distances(self, image: np.ndarray, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-sample colour (L1, gray levels) and texture (Hamming bits) distances, ``(N, H, W)`` each."""
+        assert self._colors is not None and self._lbsp is not None
+        color = np.abs(self._colors - image.astype(np.int16)[None]).sum(axis=3, dtype=np.int16)
+        return color, hamming16(self._lbsp, desc[None])
+
+    def segment(self, image: np.ndarray) -> np.ndarray:
+        """Learn from ``image`` ((H, W, 3) uint8 BGR) and return its raw ``(H, W)`` bool foreground."""
+        import cv2
+
+        s = self.settings
+        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        if self._colors is None:
+            self._init_model(image, gray)
+        assert self._colors is not None and self._r is not None and self._d_min is not None
+        if self._colors.shape[1:3] != gray.shape:
+            raise ShapeError(f"{self.registry_name}: frame is {gray.shape[1]}x{gray.shape[0]} but the background "
+                             f"model was learnt at {self._colors.shape[2]}x{self._colors.shape[1]}; call reset() first")
+        desc = lbsp(gray, gray, s.lbsp_relative)
+        color, texture = self._distances(image, desc)
+        color_thr = self._r * np.float32(s.color_threshold)
+        texture_thr = np.exp2(np.rint(self._r)) + np.float32(s.lbsp_threshold)
+        matches = np.count_nonzero((color <= color_thr[None]) & (texture <= texture_thr[None]), axis=0)
+        fg = matches < s.min_matches
+        norm = np.minimum(1.0, 0.5 * (color / np.float32(3 * 255 * 0.25) + texture / np.float32(16.0)))
+        self._feedback(fg, norm.min(axis=0).astype(np.float32))
+        self._update_samples(~fg, image, desc)
+        self.frames_seen += 1
+        return fg
+
+    def _feedback(self, fg: np.ndarray, d_now: np.ndarray) -> None:
+        """The per-pixel feedback: d_min, blinking v, threshold factor R, update interval T."""
+        s = self.settings
+        assert self._r is not None and self._t is not None and self._v is not None and self._d_min is not None
+        alpha = np.float32(1.0 / min(self.frames_seen + 1, 100))
+        self._d_min += alpha * (d_now - self._d_min)
+        blink = fg ^ self._last_fg if self._last_fg is not None else np.zeros_like(fg)
+        self._v = np.maximum(1.0, self._v + np.where(blink, 1.0, -0.1)).astype(np.float32)
+        grow = self._r < (1.0 + 2.0 * self._d_min) ** 2
+        self._r = np.maximum(1.0, np.where(grow, self._r + self._v * s.r_step, self._r - s.r_step / self._v))
+        self._r = self._r.astype(np.float32)
+        d = np.maximum(self._d_min, 1e-3)
+        self._t = np.clip(np.where(fg, self._t + 1.0 / (self._v * d), self._t - self._v / d), s.t_lower, s.t_upper)
+        self._t = self._t.astype(np.float32)
+        self._last_fg = fg
+
+    def _update_samples(self, background: np.ndarray, image: np.ndarray, desc: np.ndarray) -> None:
+        """Each background pixel replaces a random sample with probability 1/T, here and at a neighbour."""
+        assert self._colors is not None and self._lbsp is not None and self._t is not None
+        h, w = background.shape
+        chosen = background & (self._rng.random((h, w)) * self._t < 1.0)
+        ys, xs = np.nonzero(chosen)
+        if not len(ys):
+            return
+        n = self._rng.integers(0, self._colors.shape[0], len(ys))
+        self._colors[n, ys, xs] = image[ys, xs]
+        self._lbsp[n, ys, xs] = desc[ys, xs]
+        # Spatial diffusion (ViBe): the same observation also becomes a neighbour's sample.
+        ny = np.clip(ys + self._rng.integers(-1, 2, len(ys)), 0, h - 1)
+        nx = np.clip(xs + self._rng.integers(-1, 2, len(xs)), 0, w - 1)
+        n2 = self._rng.integers(0, self._colors.shape[0], len(ys))
+        self._colors[n2, ny, nx] = image[ys, xs]
+        self._lbsp[n2, ny, nx] = desc[ys, xs]
+
+    def foreground(self, image: np.ndarray) -> np.ndarray:
+        """Learn from ``image`` and return the post-processed ``(H, W)`` bool foreground."""
+        import cv2
+
+        s = self.settings
+        fg = self.segment(image).astype(np.uint8) * 255
+        if s.median_px >= 3:
+            fg = cv2.medianBlur(fg, s.median_px | 1)
+        if s.open_kernel_px > 0:
+            fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((s.open_kernel_px, s.open_kernel_px), np.uint8))
+        if s.close_kernel_px > 0:
+            fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, np.ones((s.close_kernel_px, s.close_kernel_px), np.uint8))
+        return fg > 0
+
+    def update(self, inp: DetectorInput) -> Detections:
+        """Detections in ``inp.frame`` (the earlier frame of the pair, which is what is learnt from)."""
+        s = self.settings
+        fg = self.foreground(inp.frame.image)
+        h, w = fg.shape
+        warming = self.frames_seen <= s.warmup_frames
+        self.debug = {"foreground_frac": float(np.count_nonzero(fg)) / float(h * w), "warming_up": warming,
+                      "mean_threshold_factor": float(self._r.mean()) if self._r is not None else 1.0}
+        if warming:
+            return Detections.empty((h, w))
+        flow = inp.flow.flow if inp.flow is not None else None
+        return foreground_to_detections(fg, min_area_px=s.min_area_frac * h * w, connectivity=s.connectivity,
+                                        flow=flow)
