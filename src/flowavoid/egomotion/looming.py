@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pydantic import Field
@@ -70,11 +71,14 @@ class AffineFlowFit:
     @property
     def fixed_point(self) -> tuple[float, float] | None:
         """Where the fitted flow is zero (the FOE of an approach), or None when ``A`` is singular."""
-        try:
-            p = self.centre - np.linalg.solve(self.A, self.b)
-        except np.linalg.LinAlgError:
+        (a, b), (c, d) = (float(v) for v in self.A[0]), (float(v) for v in self.A[1])
+        det = float(a * d - b * c)
+        if abs(det) < 1e-12:
             return None
-        return (float(p[0]), float(p[1])) if np.all(np.isfinite(p)) else None
+        bx, by = float(self.b[0]), float(self.b[1])
+        x = float(self.centre[0]) - (d * bx - b * by) / det
+        y = float(self.centre[1]) - (a * by - c * bx) / det
+        return (x, y) if math.isfinite(x) and math.isfinite(y) else None
 
     def predict(self, points: np.ndarray) -> np.ndarray:
         """Fitted flow at ``(N, 2)`` points, ``(N, 2)`` float64."""
@@ -112,30 +116,54 @@ def fit_affine_flow(points: np.ndarray, flows: np.ndarray, *, weights: np.ndarra
     p = np.asarray(points, np.float64)
     f = np.asarray(flows, np.float64)
     n = len(p)
-    if n < 6 or np.ptp(p[:, 0]) < 1e-6 or np.ptp(p[:, 1]) < 1e-6:
+    lo, hi = (p.min(axis=0), p.max(axis=0)) if n else (np.zeros(2), np.zeros(2))
+    if n < 6 or hi[0] - lo[0] < 1e-6 or hi[1] - lo[1] < 1e-6:
         return None
     prior = np.ones(n) if weights is None else np.clip(np.asarray(weights, np.float64), 0.0, None)
+    used = prior > 0
+    n_used = int(np.count_nonzero(used))
+    if n_used < 6:
+        return None
     centre = p.mean(axis=0)
-    X = np.column_stack([np.ones(n), p - centre])
-    w = prior.copy()
+    X = np.empty((n, 3))
+    X[:, 0] = 1.0
+    X[:, 1:] = p - centre
+    w = prior
     coef = np.zeros((3, 2))
     sigma = 0.0
     for _ in range(iterations + 1):
-        sw = np.sqrt(w)[:, None]
-        coef, *_ = np.linalg.lstsq(X * sw, f * sw, rcond=None)
-        r = np.linalg.norm(f - X @ coef, axis=1)
+        # Normal equations of the weighted fit (3 x 3, inverted in closed form): the per-frame
+        # cost is a few passes over the cells, not a general solver's overhead.
+        Xw = X * w[:, None]
+        inv = _inverse3(Xw.T @ X)
+        if inv is None:
+            return None
+        coef = inv @ (Xw.T @ f)
+        e = f - X @ coef
+        r = np.sqrt(np.einsum("ij,ij->i", e, e))
         # The median length of a 2-D Gaussian residual is 1.1774 sigma (Rayleigh).
-        sigma = float(np.median(r[prior > 0])) / 1.1774 + 1e-6 if np.any(prior > 0) else 1e-6
+        ru = r[used] if n_used < n else r
+        sigma = float(np.partition(ru, n_used // 2)[n_used // 2]) / 1.1774 + 1e-6
         w = prior * np.minimum(1.0, huber_k * sigma / np.maximum(r, 1e-12))
-    XtWX = (X * w[:, None]).T @ X
-    try:
-        cov = np.linalg.inv(XtWX)
-    except np.linalg.LinAlgError:
+    cov = _inverse3((X * w[:, None]).T @ X)
+    if cov is None:
         return None
     se = sigma * math.sqrt(max(0.0, cov[1, 1] + cov[2, 2]))
     inliers = r <= max(3.0 * sigma, 0.25)
     return AffineFlowFit(A=coef[1:].T.copy(), b=coef[0].copy(), centre=centre, sigma_px=sigma,
                          divergence_se=se, inliers=inliers)
+
+
+def _inverse3(m: np.ndarray) -> np.ndarray | None:
+    """Inverse of a symmetric 3 x 3 matrix by cofactors, or None when it is (nearly) singular."""
+    a, b, c = m[0, 0], m[0, 1], m[0, 2]
+    d, e, f = m[1, 1], m[1, 2], m[2, 2]
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * c00 + b * c01 + c * c02
+    if not abs(det) > 1e-12 * max(1.0, abs(a * d * f)):
+        return None
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) / det
 
 
 def corridor_box(camera: CameraModel, half_width_deg: float, half_height_deg: float) -> tuple[float, float, float, float]:
@@ -158,7 +186,7 @@ class LoomingEstimator(Configurable):
     """Frame-wide time to contact from the flow's expansion (module docstring); stateless."""
 
     class Settings(Settings):
-        cells_across: int = Field(40, ge=8, le=200, description="coarse grid: this many cells across the width")
+        cells_across: int = Field(32, ge=8, le=200, description="coarse grid: this many cells across the width")
         looming_ttc_s: float = Field(2.5, gt=0, le=30, description="a looming detection when the time to contact is below this")
         min_confidence: float = Field(0.6, ge=0, le=1, description="... and its confidence at least this")
         t_scale: float = Field(6.0, gt=0, description="divergence / standard error at which the confidence reaches 0.39 (neighbouring flow errors are correlated: the fit's own error is optimistic)")
@@ -172,6 +200,14 @@ class LoomingEstimator(Configurable):
         corridor_half_width_deg: float = Field(18.0, gt=0, le=90, description="flight corridor searched for expanding regions, horizontal half-angle")
         corridor_half_height_deg: float = Field(15.0, gt=0, le=90, description="... vertical half-angle")
 
+    def __init__(self, settings: Any = None, **overrides: Any) -> None:
+        super().__init__(settings, **overrides)
+        self._cells: tuple[tuple[int, int, int, int], np.ndarray] | None = None  # cell centres per size
+        self._corridor: tuple[Any, np.ndarray] | None = None  # corridor cells per grid
+
+    def reset(self) -> None:
+        """Nothing carries over between frames (the cell-centre memo is only a cache)."""
+
     def estimate(self, flow: FlowField | None, camera: CameraModel, *, dt_s: float, ego: EgoMotion | None = None,
                  rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> Looming:
         """The frame-wide looming of one flow field (``dt_s`` seconds between its frames)."""
@@ -183,7 +219,7 @@ class LoomingEstimator(Configurable):
         usable = wts > 0
         if int(usable.sum()) < self.settings.min_cells:
             return Looming.invalid(f"too few usable flow cells ({int(usable.sum())})")
-        result, explained = self._frame_wide(pts, vec, wts, grid, camera, dt_s)
+        result = self._frame_wide(pts, vec, wts, grid, camera, dt_s)
         if result.source != "frame":
             region = self._region(pts, vec, wts, grid, camera, dt_s, result.divergence_per_frame)
             if region is not None and region.ttc_s < result.ttc_s and region.confidence >= self.settings.min_confidence:
@@ -206,10 +242,10 @@ class LoomingEstimator(Configurable):
         gh = max(3, int(round(gw * h / w)))
         coarse = cv2.resize(flow.flow, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float64)
         cw, ch = w / gw, h / gh
-        xs = (np.arange(gw) + 0.5) * cw - 0.5
-        ys = (np.arange(gh) + 0.5) * ch - 0.5
-        gx, gy = np.meshgrid(xs, ys)
-        pts = np.column_stack([gx.ravel(), gy.ravel()])
+        if self._cells is None or self._cells[0] != (gh, gw, h, w):
+            gx, gy = np.meshgrid((np.arange(gw) + 0.5) * cw - 0.5, (np.arange(gh) + 0.5) * ch - 0.5)
+            self._cells = ((gh, gw, h, w), np.column_stack([gx.ravel(), gy.ravel()]))
+        pts = self._cells[1]
         vec = coarse.reshape(-1, 2)
         H_rot = None
         if rotation is not None:
@@ -228,6 +264,16 @@ class LoomingEstimator(Configurable):
         vec = np.nan_to_num(vec)
         return pts, vec, wts, (gh, gw, cw, ch)
 
+    def _in_corridor(self, pts: np.ndarray, grid: tuple[int, int, float, float], camera: CameraModel) -> np.ndarray:
+        """Which cells (flat bool) lie in the flight corridor (remembered per grid and camera)."""
+        key = (grid, camera.hfov_deg)
+        if self._corridor is None or self._corridor[0] != key:
+            s = self.settings
+            cam = camera.scaled(int(round(grid[1] * grid[2])), int(round(grid[0] * grid[3])))
+            x0, y0, x1, y1 = corridor_box(cam, s.corridor_half_width_deg, s.corridor_half_height_deg)
+            self._corridor = (key, (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1))
+        return self._corridor[1]
+
     def _confidence(self, fit: AffineFlowFit, inlier_frac: float) -> float:
         t = fit.divergence / max(fit.divergence_se, 1e-9)
         if t <= 0:
@@ -239,13 +285,13 @@ class LoomingEstimator(Configurable):
         """A :class:`Looming` from a fit over the cells ``sel`` (its region is their box)."""
         gh, gw, cw, ch = grid
         tau = fit.ttc_frames
-        extent = float(np.max(np.linalg.norm(pts[sel] - pts[sel].mean(axis=0), axis=1))) if sel.any() else 0.0
+        q = pts[sel]
+        extent = float(np.sqrt(((q - q.mean(axis=0)) ** 2).sum(axis=1).max())) if len(q) else 0.0
         if math.isfinite(tau) and fit.divergence / 2.0 * extent < self.settings.min_flow_px:
             tau = math.inf  # expansion too slow to time within the region
         conf = self._confidence(fit, inlier_frac) if math.isfinite(tau) else 0.0
         region = None
-        if sel.any():
-            q = pts[sel]
+        if len(q):
             region = (max(0.0, float(q[:, 0].min() - cw / 2 + 0.5)), max(0.0, float(q[:, 1].min() - ch / 2 + 0.5)),
                       min(gw * cw - 1.0, float(q[:, 0].max() + cw / 2 - 0.5)), min(gh * ch - 1.0, float(q[:, 1].max() + ch / 2 - 0.5)))
         ttc_s = tau * dt_s
@@ -256,29 +302,29 @@ class LoomingEstimator(Configurable):
                        foe=fit.fixed_point, source=source if math.isfinite(ttc_s) else "")
 
     def _frame_wide(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
-                    camera: CameraModel, dt_s: float) -> tuple[Looming, np.ndarray]:
-        """The corridor's expansion, and which cells (flat bool) it explains."""
+                    camera: CameraModel, dt_s: float) -> Looming:
+        """The corridor's expansion; its region, when it looms, is every cell it explains."""
         s = self.settings
-        x0, y0, x1, y1 = corridor_box(camera.scaled(int(round(grid[1] * grid[2])), int(round(grid[0] * grid[3]))),
-                                      s.corridor_half_width_deg, s.corridor_half_height_deg)
-        inside = (pts[:, 0] >= x0) & (pts[:, 0] <= x1) & (pts[:, 1] >= y0) & (pts[:, 1] <= y1) & (wts > 0)
+        inside = self._in_corridor(pts, grid, camera) & (wts > 0)
         if int(inside.sum()) < s.min_cells:
             inside = wts > 0
         fit = fit_affine_flow(pts[inside], vec[inside], weights=wts[inside])
         if fit is None:
-            return Looming.invalid("degenerate flow cells"), np.zeros(len(pts), bool)
+            return Looming.invalid("degenerate flow cells")
         inlier_frac = float(np.average(fit.inliers, weights=wts[inside]))
-        # The region the expansion explains, over the whole frame (a wall wider than the corridor).
-        r = np.linalg.norm(vec - fit.predict(pts), axis=1)
-        explained = (r <= max(3.0 * fit.sigma_px, 0.25)) & (wts > 0)
-        sel = _component_through(explained, grid, np.flatnonzero(inside)) if inlier_frac >= s.frame_inlier_frac else inside
+        sel = inside
+        if inlier_frac >= s.frame_inlier_frac and fit.ttc_frames * dt_s < s.looming_ttc_s:
+            # The region the expansion explains, over the whole frame (a wall wider than the corridor).
+            e = vec - fit.predict(pts)
+            explained = (np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) <= max(3.0 * fit.sigma_px, 0.25)) & (wts > 0)
+            sel = _component_through(explained, grid, np.flatnonzero(inside))
         out = self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "frame", "frame-wide")
         if out.source == "frame" and (inlier_frac < s.frame_inlier_frac or out.ttc_s >= s.looming_ttc_s
                                       or out.confidence < s.min_confidence):
             from dataclasses import replace
 
             out = replace(out, source="")  # an estimate, not a frame-wide looming
-        return out, explained
+        return out
 
     def _region(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
                 camera: CameraModel, dt_s: float, frame_divergence: float) -> Looming | None:
@@ -292,15 +338,16 @@ class LoomingEstimator(Configurable):
 
         s = self.settings
         gh, gw, cw, ch = grid
-        f = vec.reshape(gh, gw, 2).astype(np.float32)
-        f = cv2.blur(f, (3, 3))
-        div = np.gradient(f[..., 0], axis=1) / cw + np.gradient(f[..., 1], axis=0) / ch
+        f = cv2.blur(vec.reshape(gh, gw, 2).astype(np.float32), (3, 3))
+        # Central differences (one-sided at the border), in 1/frame.
+        div = np.zeros((gh, gw), np.float32)
+        div[:, 1:-1] = (f[:, 2:, 0] - f[:, :-2, 0]) / (2.0 * cw)
+        div[1:-1, :] += (f[2:, :, 1] - f[:-2, :, 1]) / (2.0 * ch)
         limit_frames = s.looming_ttc_s / dt_s
         expanding = (div > 2.0 / limit_frames) & (wts.reshape(gh, gw) > 0)
-        x0, y0, x1, y1 = corridor_box(camera.scaled(int(round(gw * cw)), int(round(gh * ch))),
-                                      s.corridor_half_width_deg, s.corridor_half_height_deg)
-        px, py = pts[:, 0].reshape(gh, gw), pts[:, 1].reshape(gh, gw)
-        in_corridor = (px >= x0) & (px <= x1) & (py >= y0) & (py <= y1)
+        if np.count_nonzero(expanding) < max(6, s.region_min_frac * gh * gw):
+            return None  # the common case: nothing expands fast enough anywhere
+        in_corridor = self._in_corridor(pts, grid, camera).reshape(gh, gw)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(expanding.astype(np.uint8), connectivity=4)
         best, best_area = 0, 0
         for i in range(1, n):
