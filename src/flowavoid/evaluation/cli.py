@@ -14,6 +14,7 @@ SourceError...), which the main CLI prints as one line with exit code 2.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Any, Optional
 
@@ -111,7 +112,7 @@ def detect_command(
     overrides = build_overrides(flow=flow, detector=detector, max_width=max_width, sets=sets)
     cfg = make_pipeline(config, pipeline, overrides).config  # built once here: config errors before any data is read
     result = evaluate_detection(path, format, config=cfg, every=every, sequences=parse_names(sequences, "--sequences"),
-                                max_frames=max_frames)
+                                max_frames=max_frames, progress=sys.stderr.isatty())  # a bar on a terminal only
     from flowavoid.detection.base import DETECTORS
 
     image_only = getattr(DETECTORS.get(cfg.detection.name), "needs", "dense") == "image"

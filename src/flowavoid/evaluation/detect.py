@@ -107,25 +107,30 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
         pipeline = Pipeline(config)
     name = getattr(getattr(pipeline, "config", None), "name", None) or getattr(pipeline, "name", None)
     scores = []
-    for seq in dataset:
-        score = _SequenceScore(seq, fmt, gt_min_area_frac)
-        timing: dict[str, float] = {}
-        scored = 0
-        for fed in feed_sequence(pipeline, seq, max_frames=max_frames, vehicle_state=vehicle_state, timing=timing):
-            idx = fed.result.source_index
-            if idx not in score.evaluated:
-                continue
-            scored += 1
-            if (scored - 1) % every == 0:
-                score.add(idx, fed.result)
-        score.finish(timing)
-        scores.append(score)
-        if progress:
-            from rich.console import Console
+    from flowavoid.runner import ProgressBar
 
-            row = score.row()
-            Console(stderr=True).print(f"{seq.name}: " + ", ".join(f"{k} {v}" for k, v in row.items()
-                                                                 if k in ("J", "F", "precision", "recall", "fps")))
+    total = sum(len(seq) if max_frames is None else min(len(seq), max_frames) for seq in dataset)
+    with ProgressBar(progress, total, f"eval detect ({fmt})") as advance:
+        for seq in dataset:
+            score = _SequenceScore(seq, fmt, gt_min_area_frac)
+            timing: dict[str, float] = {}
+            scored = 0
+            for fed in feed_sequence(pipeline, seq, max_frames=max_frames, vehicle_state=vehicle_state, timing=timing):
+                advance(1)
+                idx = fed.result.source_index
+                if idx not in score.evaluated:
+                    continue
+                scored += 1
+                if (scored - 1) % every == 0:
+                    score.add(idx, fed.result)
+            score.finish(timing)
+            scores.append(score)
+            if progress:
+                from rich.console import Console
+
+                row = score.row()
+                Console(stderr=True).print(f"{seq.name}: " + ", ".join(f"{k} {v}" for k, v in row.items()
+                                                                     if k in ("J", "F", "precision", "recall", "fps")))
     return {"rows": [s.row() for s in scores], "summary": _summary(scores, fmt), "pipeline": name, "format": fmt}
 
 
