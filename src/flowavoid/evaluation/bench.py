@@ -241,16 +241,20 @@ def bench(source: str | Path | None = None, size: tuple[int, int] | str = (640, 
                 got = _one_pass(built[label], open_clip, wh, min(frames, WARMUP_FRAMES + 1), None)
                 if got < 2:
                     raise SourceError(f"{source or 'demo clip'}: gave {got} frame(s); benchmarking needs at least 2")
-            for round_index in range(repeats):
-                order = labels if round_index % 2 == 0 else labels[::-1]
-                for label in order:
-                    t0 = time.perf_counter()
-                    n = _one_pass(built[label], open_clip, wh, frames, samples[label])
-                    if progress:
-                        from rich.console import Console
+            from flowavoid.runner import ProgressBar
 
-                        Console(stderr=True).print(f"round {round_index + 1}/{repeats} {label}: {n} frames in "
-                                                   f"{time.perf_counter() - t0:.1f} s")
+            with ProgressBar(progress, repeats * len(labels), "bench") as advance:
+                for round_index in range(repeats):
+                    order = labels if round_index % 2 == 0 else labels[::-1]
+                    for label in order:
+                        t0 = time.perf_counter()
+                        n = _one_pass(built[label], open_clip, wh, frames, samples[label])
+                        advance(1)
+                        if progress:
+                            from rich.console import Console
+
+                            Console(stderr=True).print(f"round {round_index + 1}/{repeats} {label}: {n} frames in "
+                                                       f"{time.perf_counter() - t0:.1f} s")
     finally:
         cv2.setNumThreads(saved_threads)
     from flowavoid.runner import summarise_timings

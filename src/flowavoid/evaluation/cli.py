@@ -198,7 +198,7 @@ def bench_command(
     from flowavoid.evaluation.bench import BENCH_STAGES, bench, parse_size, write_json
 
     wh = parse_size(size)
-    result = bench(source, wh, frames, pipelines, repeats, threads=threads)
+    result = bench(source, wh, frames, pipelines, repeats, threads=threads, progress=sys.stderr.isatty())
     table = Table(title=f"pipeline speed at {wh[0]}x{wh[1]} on {source or 'the demo clip (H.264)'}, "
                         f"{frames} frames x {repeats} rounds, {threads} thread(s)")
     table.add_column("pipeline")
