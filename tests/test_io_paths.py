@@ -127,8 +127,10 @@ def test_run_overwrite_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert json.loads(summary.read_text())["frames_read"] == 4
 
 
-def test_run_writes_the_summary_when_interrupted(tmp_path: Path) -> None:
-    """SIGTERM (and Ctrl-C, the same path) during a run still leaves a summary saying so."""
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "status", "why"), [(signal.SIGTERM, 143, "stopped"), (signal.SIGINT, 130, "interrupted")])
+def test_run_writes_the_summary_when_interrupted(tmp_path: Path, sig: int, status: int, why: str) -> None:
+    """SIGTERM and Ctrl-C during a run still leave a summary saying so."""
     summary, events = tmp_path / "s.json", tmp_path / "e.jsonl"
     code = ("import sys; from flowavoid.cli import main; "
             f"sys.exit(main(['run', 'demo', '--summary', {str(summary)!r}, '--events', {str(events)!r}, '--quiet']))")
@@ -140,11 +142,11 @@ def test_run_writes_the_summary_when_interrupted(tmp_path: Path) -> None:
                 break
             time.sleep(0.05)
         assert proc.poll() is None, "the run ended before it could be stopped"
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 143
+    assert proc.returncode == status
     data = json.loads(summary.read_text())
-    assert data["error"].startswith("stopped") and data["frames_read"] >= 2
+    assert data["error"].startswith(why) and data["frames_read"] >= 2

@@ -86,8 +86,11 @@ def _input_paths(inputs: Iterable[str | Path | None]) -> list[Path]:
         if spec is None or (isinstance(spec, str) and "://" in spec):
             continue
         p = Path(spec).expanduser()
-        if p.exists():
-            out.append(p)
+        try:
+            if p.exists():
+                out.append(p)
+        except (OSError, ValueError):  # a name too long or with a NUL byte is no file: the reader says so
+            continue
     return out
 
 
