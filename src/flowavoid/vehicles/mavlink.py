@@ -26,6 +26,13 @@ The adapter speaks MAVLink 2 through pymavlink (an optional extra: ``pip install
   Armed, ``reset`` switches to OFFBOARD (PX4, after pre-streaming setpoints) or GUIDED
   (ArduPilot), arms with COMMAND_LONG and climbs to ``takeoff_altitude_m``.
 
+Trust (:mod:`flowavoid.vehicles.mavlink_guard`): the adapter locks onto the first autopilot
+heard (or ``target_system`` / ``target_component``): its system and component ids and, on UDP,
+its address, so heartbeats and telemetry from anyone else are ignored and replies never go
+elsewhere; ATTITUDE and LOCAL_POSITION_NED with NaN or infinite values are rejected (counted in
+``info["rejected_messages"]``); with ``signing_key`` every message is MAVLink 2 signed and
+unsigned or badly signed ones are rejected.
+
 No video: observations have no frame unless a frame source is given (``source=``).
 """
 
@@ -45,6 +52,7 @@ from flowavoid.errors import MissingDependencyError, ShapeError, VehicleError, V
 from flowavoid.settings import Settings
 from flowavoid.types import Command, CommandLabel, Telemetry
 from flowavoid.vehicles.base import VEHICLES, FrameFeed, Observation, StepResult, Vehicle
+from flowavoid.vehicles.mavlink_guard import UdpPeerLock, finite_message, signing_key_bytes
 
 log = logging.getLogger(__name__)
 
@@ -172,6 +180,8 @@ class _LinkState:
         self.telemetry_s = math.nan
         self.acks: dict[int, tuple[int, float]] = {}
         self.messages = 0
+        #: Messages dropped: corrupt, badly signed (with signing on), or with non-finite values.
+        self.rejected = 0
 
 
 @VEHICLES.register("mavlink")
@@ -231,6 +241,9 @@ class MavlinkVehicle(Vehicle):
         stop_action: Literal["land", "kill"] = Field(
             "land", description="STOP label: land now, or kill = force disarm (falls out of the sky)")
         land_on_close: bool = Field(True, description="Armed close() commands a landing")
+        signing_key: str | None = Field(
+            None, description="MAVLink 2 signing secret: 64 hex digits, or env:NAME to read them from the environment "
+                              "(None: no signing). Set the same key on the autopilot (SETUP_SIGNING)")
 
     def __init__(self, settings: Any = None, *, source: Any = None, **overrides: Any) -> None:
         super().__init__(settings, **overrides)
@@ -238,6 +251,8 @@ class MavlinkVehicle(Vehicle):
             raise ShapeError(f"MavlinkVehicle: expected source to be a FrameSource or an iterable of Frames, "
                              f"got {type(source).__name__}")
         _import_pymavlink()  # fail early and clearly without the extra
+        self._signing_key = None if self.settings.signing_key is None else signing_key_bytes(self.settings.signing_key)
+        self._peer_lock: UdpPeerLock | None = None
         self.source = source
         self._conn: Any = None
         self._mavlink: Any = None
@@ -391,6 +406,10 @@ class MavlinkVehicle(Vehicle):
         _, self._mavlink = _import_pymavlink()
         self._conn = open_mavlink(s.connection, source_system=s.source_system,
                                   source_component=s.source_component, baud=s.baud)
+        self._peer_lock = UdpPeerLock.install(self._conn)
+        if self._signing_key is not None:
+            # Outgoing messages are signed; incoming ones without a valid signature are rejected.
+            self._conn.setup_signing(self._signing_key, sign_outgoing=True)
         self._stop.clear()
         self._boot_s = time.monotonic()
         for target, name in ((self._rx_loop, "rx"), (self._tx_loop, "tx")):
@@ -415,6 +434,8 @@ class MavlinkVehicle(Vehicle):
             return False
         if msg.type in (m.MAV_TYPE_GCS, m.MAV_TYPE_ONBOARD_CONTROLLER):
             return False
+        if self._target != (0, 0) and msg.get_srcComponent() != self._target[1]:
+            return False  # locked onto one autopilot: its system and component ids
         wanted = self.settings.target_system or self._target[0]
         return not wanted or msg.get_srcSystem() == wanted
 
@@ -435,7 +456,9 @@ class MavlinkVehicle(Vehicle):
             if msg is None:
                 continue
             kind = msg.get_type()
-            if kind == "BAD_DATA":
+            if kind == "BAD_DATA" or not finite_message(msg):
+                with self._lock:
+                    self._link.rejected += 1  # corrupt, badly signed, or carrying NaN / infinite values
                 continue
             now = time.monotonic()
             with self._lock:
@@ -447,6 +470,8 @@ class MavlinkVehicle(Vehicle):
                     if self._target == (0, 0):
                         self._target = (self.settings.target_system or msg.get_srcSystem(),
                                         self.settings.target_component or msg.get_srcComponent())
+                    if self._peer_lock is not None and self._peer_lock.address is None:
+                        self._peer_lock.lock()  # its address too: other senders are dropped
                     link.heartbeat = msg
                     link.heartbeat_s = now
                     link.armed = bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -680,5 +705,8 @@ class MavlinkVehicle(Vehicle):
                 "target_system": self._target[0],
                 "autopilot": self.settings.autopilot,
                 "armed_adapter": self.armed,
+                "rejected_messages": self._link.rejected,
+                "foreign_datagrams": 0 if self._peer_lock is None else self._peer_lock.foreign_datagrams,
+                "signing": self._signing_key is not None,
             }
         return Observation(self._feed.frame, telemetry, self._feed.age_s(now), info)

@@ -80,6 +80,8 @@ class MavlinkPeer:
         Answer COMMAND_LONG (False: never, to test ack timeouts).
     deny:
         MAV_CMD ids to refuse with MAV_RESULT_DENIED.
+    signing_key:
+        A 32-byte MAVLink 2 signing secret: sign everything sent, accept only signed messages.
     """
 
     def __init__(self, *, host: str = "127.0.0.1", port: int = 0, autopilot: Literal["px4", "ardupilot"] = "px4",
@@ -88,7 +90,7 @@ class MavlinkPeer:
                  position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  velocity_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  relative_alt_m: float | None = None, battery_pct: int = 80, ack: bool = True,
-                 deny: tuple[int, ...] = (), climb_rate_mps: float = 2.0) -> None:
+                 deny: tuple[int, ...] = (), climb_rate_mps: float = 2.0, signing_key: bytes | None = None) -> None:
         try:
             loopback = ipaddress.ip_address(host).is_loopback
         except ValueError:
@@ -110,6 +112,7 @@ class MavlinkPeer:
         self.ack = ack
         self.deny = set(deny)
         self.climb_rate_mps = climb_rate_mps
+        self.signing_key = signing_key
         self.silent = False
         self.custom_mode = (_px4_custom_mode(PX4_POSCTL_MAIN_MODE) if autopilot == "px4" else ARDUCOPTER_LOITER_MODE)
         self.landed = True
@@ -146,6 +149,8 @@ class MavlinkPeer:
         self._mavlink = ardupilotmega
         self._conn = open_mavlink(f"udpin:{self.host}:{self._port}", source_system=self.system_id,
                                   source_component=self.component_id)
+        if self.signing_key is not None:
+            self._conn.setup_signing(self.signing_key, sign_outgoing=True)
         self._stop.clear()
         self._boot_s = time.monotonic()
         for target, name in ((self._rx_loop, "rx"), (self._tx_loop, "tx")):
