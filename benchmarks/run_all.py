@@ -30,6 +30,9 @@ Benchmarks (file in the results folder):
   every benchmark scenario (``flowavoid sim run --scenario all``);
 * ``tradeoff_davis.json``: J and fps on DAVIS for flow backend x processing width
   (``flowavoid eval detect --set flow.name=... --set preprocess.max_width=...``).
+* ``learned.json``: the learned segmenter (``--detector learned``) against the residual detector
+  on DAVIS, CDnet highway and simulator validation seeds, and its inference runtimes
+  (``benchmarks/bench_learned.py``);
 
 Each file holds ``{"benchmark", "kind", "title", "split", "split_detail", "git_commit", "git_dirty",
 "commands", "suite_command", "date", "machine", "quick", "settings", "result", "failures"}``:
@@ -67,7 +70,7 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 if str(REPO_ROOT / "src") not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(REPO_ROOT / "src"))
 
-BENCHMARKS = ("flow", "detect", "bench", "speed", "sim_export", "sim_speed", "closed_loop", "tradeoff")
+BENCHMARKS = ("flow", "detect", "bench", "speed", "sim_export", "sim_speed", "closed_loop", "tradeoff", "learned")
 SPEED_SIZES = ((320, 240), (640, 480))
 
 #: The baseline at the default preset's processing width (``flowavoid bench`` takes config files).
@@ -694,6 +697,13 @@ def run_tradeoff(suite: Suite) -> None:
                 **_split_kw(sequences_split("davis", sorted({q for r in rows for q in r["per_sequence"]}) or ["davis"])))
 
 
+def run_learned(suite: Suite) -> None:
+    """``learned.json``: the learned segmenter against the residual detector (``bench_learned.py``)."""
+    from bench_learned import run_learned as run
+
+    run(suite)
+
+
 def main(argv: list[str] | None = None) -> int:
     from flowavoid.evaluation.data import data_root
 
@@ -728,7 +738,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     steps = {"flow": run_flow, "detect": run_detect, "bench": run_bench, "speed": run_speed,
              "sim_export": run_sim_export, "sim_speed": run_sim_speed, "closed_loop": run_closed_loop,
-             "tradeoff": run_tradeoff}
+             "tradeoff": run_tradeoff, "learned": run_learned}
     for name in BENCHMARKS:
         if name in only:
             steps[name](suite)
