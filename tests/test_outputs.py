@@ -112,3 +112,29 @@ def test_setting_text_formats():
     assert setting_text("path", PydanticUndefined) == "path (required)"
     assert setting_text("signs", (1.0, -1.0)) == "signs = (1.0, -1.0)"
     assert plain_text("uses :func:`time.monotonic` and ``run demo``") == "uses monotonic and run demo"
+
+
+def test_flight_recording_keeps_the_frames_time_base(tmp_path):
+    """raw.mp4 carries each frame's own timestamp (a 15 fps source replays at 15 fps, not record_fps)."""
+    from flight_helpers import make_pipeline
+
+    from flowavoid.avoidance.supervisor import SafetySupervisor
+    from flowavoid.fly import fly
+    from flowavoid.frames.base import SOURCES
+    from flowavoid.vehicles.dryrun import DryRunVehicle
+
+    vehicle = DryRunVehicle(source=SOURCES.create("demo", frames=12, width=160, height=120, fps=15.0),
+                            takeoff_height_m=0.5, land_speed_mps=3.0)
+    stamps = []
+
+    def on_step(step):
+        if step.new_frame and step.frame is not None:
+            stamps.append(step.frame.timestamp_s)
+
+    fly(vehicle, make_pipeline(), SafetySupervisor(), record_dir=tmp_path, control_rate_hz=None,
+        handle_signals=False, on_step=on_step, record_fps=30.0)
+    src = VideoSource(path=str(tmp_path / "raw.mp4"))
+    got = [f.timestamp_s for f in src]
+    assert len(got) == len(stamps) >= 5
+    assert got == pytest.approx([t - stamps[0] for t in stamps], abs=2e-3)
+    assert src.fps == pytest.approx(1.0 / np.median(np.diff(stamps)), rel=0.05)

@@ -160,7 +160,7 @@ class _Recorder:
             log.warning("flight recording: frame size changed from %s to %s; resizing to the first",
                         self._size, (frame.width, frame.height))
             image = cv2.resize(image, self._size, interpolation=cv2.INTER_AREA)
-        self._video.write(image)
+        self._video.write(image, timestamp_s=frame.timestamp_s)  # the flight's own time base
         self.frames_written += 1
 
     def write_json(self, name: str, data: dict[str, Any]) -> None:
@@ -336,6 +336,9 @@ class FlightLoop:
         })
 
     def _start(self) -> tuple[Observation, float]:
+        from flowavoid.warmup import warm_up
+
+        warm_up(self.pipeline)  # lazy imports and first allocations before the first frame, not at step 1
         self.pipeline.reset()
         self.supervisor.reset(armed=self.armed)
         log.info("fly: resetting %s (%s)", self.name, "ARMED" if self.armed else "dry run: motors off")
@@ -617,6 +620,9 @@ def _gs_state(summary: FlightSummary, status: str, step: int, t_s: float, frame:
     from flowavoid.io.events import to_jsonable
 
     threats = [] if result is None else [t.to_json() for t in result.threats]
+    looming = getattr(result, "looming", None)
+    near_field = {"looming": None if looming is None else looming.to_json(),
+                  "corridor_occupancy": None if result is None else getattr(result, "corridor_occupancy", None)}
     return to_jsonable({
         "flight": {"status": status, "vehicle": name, "armed": armed, "step": step, "t_s": round(t_s, 3),
                    "frames_processed": summary.frames_processed, "end_reason": summary.end_reason},
@@ -625,6 +631,7 @@ def _gs_state(summary: FlightSummary, status: str, step: int, t_s: float, frame:
         "planner": None if supervised.original is None else supervised.original.to_json(),
         "supervisor": supervised.to_json(),
         "threats": threats,
+        "near_field": near_field,
         "telemetry": telemetry.to_json(),
         "estop": estop.to_json(),
     })
