@@ -150,3 +150,24 @@ def test_run_writes_an_mcap_log(tmp_path):
     with open(path, "rb") as f:
         topics = [c.topic for _, c, _ in make_reader(f).iter_messages()]
     assert topics.count("/camera/image") == 3  # 4 frames: 3 pairs
+
+
+@pytest.mark.slow
+def test_fly_writes_an_mcap_log_with_the_commands_sent(tmp_path):
+    pytest.importorskip("mcap", reason="the mcap extra is not installed")
+    from mcap.reader import make_reader
+    from typer.testing import CliRunner
+
+    from flowavoid.cli.app import app
+
+    path = tmp_path / "flight.mcap"
+    res = CliRunner().invoke(app, ["fly", "dryrun", "--max-time", "0.5", "--rate", "60", "--no-groundstation",
+                                   "--mcap", str(path)])
+    assert res.exit_code == 0, res.output
+    labels = []
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages():
+            if channel.topic == "/flowavoid/command":
+                labels.append(json.loads(message.data)["label"])
+    # the supervised commands, landing included (the planner never says LAND on its own)
+    assert len(labels) >= 5 and "LAND" in labels

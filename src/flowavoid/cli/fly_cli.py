@@ -22,6 +22,8 @@ from flowavoid.errors import ConfigError
 __all__ = ["fly_command", "build_vehicle", "VEHICLE_CHOICES"]
 
 VEHICLE_CHOICES = ("dryrun", "tello", "mavlink", "sim")
+#: What a flight writes in its --record folder (an earlier flight's are kept unless --overwrite).
+FLIGHT_FILES = ("raw.mp4", "events.jsonl", "commands.jsonl", "flight.json", "summary.json")
 #: Demo frames generated for a dry run without --max-time (30 s at 30 steps per second).
 DEMO_FRAMES = 900
 DEMO_FPS = 30.0
@@ -116,14 +118,23 @@ def fly_command(
     goal_bearing: Optional[float] = typer.Option(None, "--goal-bearing", help="head this many degrees right of the nose when clear"),
     goal: Optional[str] = typer.Option(None, "--goal", help="head for X,Y metres from take-off (x forward / north, y right / east); needs a vehicle that reports its position"),
     rate: float = typer.Option(30.0, "--rate", min=1.0, max=200.0, help="control loop rate, Hz"),
+    rerun: Optional[str] = typer.Option(None, "--rerun", help="Rerun log of the flight: FILE.rrd, or 'viewer' "
+                                                               "(needs flowavoid[rerun])"),
+    mcap: Optional[Path] = typer.Option(None, "--mcap", help="MCAP log of the flight, Foxglove schemas "
+                                                             "(needs flowavoid[mcap])"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier flight's files in the --record folder"),
 ) -> None:
     """Fly a vehicle with the pipeline under the safety supervisor (a dry run unless --arm)."""
     from flowavoid.avoidance.supervisor import SafetySupervisor
     from flowavoid.cli.common import build_overrides, make_pipeline
-    from flowavoid.fly import fly, goal_bearing_toward, watch_keyboard
+    from flowavoid.fly import FlightLoop, FlightOptions, goal_bearing_toward, watch_keyboard
 
     if goal is not None and goal_bearing is not None:
         raise ConfigError("--goal and --goal-bearing: expected one of them, got both")
+    if record is not None:
+        from flowavoid.io.paths import check_output_dir
+
+        check_output_dir(record, what="--record", inputs=[config, source], overwrite=overwrite, names=FLIGHT_FILES)
     heading: Any = goal_bearing
     if goal is not None:
         try:
@@ -153,6 +164,10 @@ def fly_command(
             console.print("not confirmed: nothing was sent")
             raise typer.Exit(1)
     groundstation = None
+    loop: Any = None
+    from flowavoid.logs.base import LogGroup, open_log
+
+    logs = LogGroup([open_log(t) for t in (rerun, mcap) if t is not None])
     try:
         if not no_groundstation:
             from flowavoid.groundstation import GroundStation
@@ -162,16 +177,26 @@ def fly_command(
         if sys.stdin.isatty():
             watch_keyboard(supervisor.estop)
             console.print("press Enter here (or Ctrl-C) for an emergency landing")
-        summary = fly(drone, pipe, supervisor, record_dir=record, groundstation=groundstation, max_time_s=max_time,
-                      goal_bearing_deg=heading, control_rate_hz=rate)
+        options = FlightOptions(record_dir=record, groundstation=groundstation, max_time_s=max_time,
+                                goal_bearing_deg=heading, control_rate_hz=rate,
+                                # the logs get each processed frame with the command actually sent
+                                on_step=lambda step: logs.log(step.result, step.supervised.command))
+        loop = FlightLoop(drone, pipe, supervisor, options)
+        loop.run()
     finally:
+        logs.close()
         if groundstation is not None:
             groundstation.close()
         frames = getattr(drone, "source", None)
         if frames is not None and callable(getattr(frames, "close", None)):
             frames.close()
-    console.print(f"flight ended: {summary.end_reason} ({summary.steps} steps, {summary.frames_processed} frames, "
-                  f"{summary.duration_s:.1f} s)")
+        if loop is not None:  # on every exit path (a second Ctrl-C, an error): what flew, before the error line
+            _print_summary(loop.summary, record)
+
+
+def _print_summary(summary: Any, record: Path | None) -> None:
+    console.print(f"flight ended: {summary.end_reason or 'interrupted'} ({summary.steps} steps, "
+                  f"{summary.frames_processed} frames, {summary.duration_s:.1f} s)")
     if summary.commands:
         console.print("commands sent: " + ", ".join(f"{k} {v}" for k, v in sorted(summary.commands.items())))
     if summary.interventions:

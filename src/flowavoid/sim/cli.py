@@ -76,12 +76,16 @@ def export(
     width: int = typer.Option(320, "--width", min=16, max=4096, help="image width"),
     height: int = typer.Option(240, "--height", min=16, max=4096, help="image height"),
     hfov: float = typer.Option(82.6, "--hfov", help="horizontal field of view, degrees"),
+    sensors: str = typer.Option("ideal", "--sensors", help="sensor profile the frames go through: ideal, tello"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier export in --out"),
 ) -> None:
     """Write frames, exact .flo flow, occlusions, masks, depth and truth.jsonl for each seed."""
+    from flowavoid.io.paths import check_output_dir
     from flowavoid.sim.export import export_dataset
     from flowavoid.sim.scenarios import parse_seeds
 
     seed_list = parse_seeds(seeds)
+    check_output_dir(out, overwrite=overwrite, names=["manifest.json"])  # an earlier export is kept
     console = _console()
     manifest = export_dataset(
         scenario, seed_list, out, frames=frames, pilot=pilot, speed_mps=speed, fps=fps, width=width,
