@@ -129,3 +129,15 @@ def test_compare_renders_side_by_side(tmp_path, capsys):
 
     frames = list(VideoSource(path=str(out)))
     assert len(frames) == 3 and frames[0].width > 320  # input + two backends tiled
+
+
+def test_demo_keeps_an_earlier_demo_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "summary.json").write_text("earlier")
+    code, _, err = run(capsys, "demo", "--out", str(out), "--seconds", "2", "--quiet")
+    assert code == 2 and "--overwrite" in err and len(err.strip().splitlines()) == 1
+    assert (out / "summary.json").read_text() == "earlier"
+    (tmp_path / "file").write_text("x")
+    code, _, err = run(capsys, "demo", "--out", str(tmp_path / "file"), "--quiet")
+    assert code == 2 and "expected a folder" in err

@@ -36,6 +36,9 @@ _PIPELINE = typer.Option(None, "--pipeline", help="built-in preset to start from
 _MAXW = typer.Option(None, "--max-width", help="process frames at most this wide (0 = native)")
 _SET = typer.Option(None, "--set", help="any config field, e.g. --set flow.params.finest_scale=1 (repeatable)")
 _VIEW = typer.Option("frame", "--view", help="background of the annotated video: frame, hsv or color")
+#: The files ``flowavoid demo`` writes in its folder (an earlier demo's are kept unless --overwrite).
+DEMO_OUTPUTS = ("annotated.mp4", "events.jsonl", "summary.json", "raw.mp4", "commands.jsonl", "flight.json",
+                "plot.png", "snapshot.png")
 _OVERWRITE = typer.Option(False, "--overwrite", help="replace output files that already exist (never symlinks or devices)")
 
 __all__ = ["app", "build_overrides", "make_pipeline"]
@@ -127,12 +130,15 @@ def demo(
     pipeline: str = typer.Option("default", "--pipeline", help="preset: default or baseline"),
     view: str = _VIEW,
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+    overwrite: bool = _OVERWRITE,
 ) -> None:
     """Fly the pipeline in a simulated park (generated in code: no download, no data folder)."""
     from flowavoid.demo import run_demo
+    from flowavoid.io.paths import check_output_dir
 
     _check_view(view)
     seconds = check_finite(seconds, "--seconds")
+    check_output_dir(out, overwrite=overwrite, names=DEMO_OUTPUTS)
     result = run_demo(out, max_time_s=seconds, scenario=scenario, seed=seed, pipeline=pipeline, view=view,
                       progress=not quiet)
     info = result.get("vehicle_info", {})
