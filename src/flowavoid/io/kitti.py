@@ -22,7 +22,7 @@ import numpy as np
 
 from flowavoid.errors import FormatError, ShapeError
 from flowavoid.io.base import DATASET_FORMATS, DatasetFormat, FlowDataset, FlowPairRef
-from flowavoid.io.util import check_image_header, list_files, read_bytes
+from flowavoid.io.util import check_image_header, decode_image, list_files, read_bytes
 
 __all__ = ["read_kitti_flow", "write_kitti_flow", "KittiFlowDataset", "KITTI_FLOW_SCALE", "KITTI_MAX_FLOW_PX"]
 
@@ -53,7 +53,7 @@ def read_kitti_flow(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     p = Path(path)
     data = read_bytes(p)
     check_image_header(p, data)
-    raw = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    raw = decode_image(data, cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise FormatError(f"{p}: cannot decode as a PNG ({data.size} bytes); expected a KITTI flow PNG")
     if raw.ndim != 3 or raw.shape[2] != 3 or raw.dtype != np.uint16:

@@ -27,7 +27,7 @@ from flowavoid.errors import FormatError, SourceError
 
 __all__ = [
     "MAX_IMAGE_PIXELS", "MAX_FILE_BYTES", "natural_key", "read_bytes", "image_header_size",
-    "check_image_header", "read_image", "png_is_palette", "read_label_image", "read_binary_mask",
+    "check_image_header", "decode_image", "read_image", "png_is_palette", "read_label_image", "read_binary_mask",
     "check_shape", "require_dir", "list_files", "subdirs",
 ]
 
@@ -128,6 +128,18 @@ def read_bytes(path: str | Path, *, max_bytes: int = MAX_FILE_BYTES) -> np.ndarr
         raise FormatError(f"{p}: cannot read ({exc.strerror or exc})") from None
 
 
+def decode_image(data: np.ndarray, flags: int) -> np.ndarray | None:
+    """``cv2.imdecode`` that answers None for bytes it cannot decode (it raises on some malformed headers)."""
+    import cv2
+
+    if not data.size:
+        return None
+    try:
+        return cv2.imdecode(data, flags)
+    except cv2.error:
+        return None
+
+
 def read_image(path: str | Path) -> np.ndarray:
     """Decode an image file as ``(H, W, 3)`` uint8 BGR (gray and 16-bit inputs are converted).
 
@@ -141,7 +153,7 @@ def read_image(path: str | Path) -> np.ndarray:
     p = Path(path)
     data = read_bytes(p)
     check_image_header(p, data)
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    image = decode_image(data, cv2.IMREAD_COLOR)
     if image is None:
         raise FormatError(f"{p}: cannot decode as an image ({data.size} bytes); expected a PNG/JPEG/BMP file")
     return image
@@ -180,7 +192,7 @@ def read_label_image(path: str | Path) -> np.ndarray:
 
         with Image.open(p) as im:
             return np.array(im, dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    image = decode_image(data, cv2.IMREAD_UNCHANGED)
     if image is None:
         raise FormatError(f"{p}: cannot decode as an image ({data.size} bytes); expected a label PNG")
     if image.ndim == 3:
