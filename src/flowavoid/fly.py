@@ -165,11 +165,10 @@ class _Recorder:
 
     def write_json(self, name: str, data: dict[str, Any]) -> None:
         from flowavoid.io.events import to_jsonable
+        from flowavoid.io.paths import atomic_write_text
 
-        path = self.folder / name
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(to_jsonable(data), indent=2) + "\n")
-        tmp.replace(path)
+        # Atomic (readers never see half a file) and never through a symlink or a special file.
+        atomic_write_text(self.folder / name, json.dumps(to_jsonable(data), indent=2) + "\n")
 
 
 def _describe(obj: Any) -> Any:
@@ -290,6 +289,7 @@ class FlightLoop:
         self._landing_since: float | None = None
         self._land_request: str | None = None
         self._flight_start = math.nan
+        self._reset_done = False
 
     # ------------------------------------------------------------------ the whole flight
     def run(self) -> FlightSummary:
@@ -344,6 +344,7 @@ class FlightLoop:
         log.info("fly: resetting %s (%s)", self.name, "ARMED" if self.armed else "dry run: motors off")
         obs = self.vehicle.reset(seed=self.options.seed)
         self._flight_start = self.clock()  # flight time counts from the end of the take-off
+        self._reset_done = True
         self.status = "flying"
         return obs, self._flight_start
 
@@ -502,7 +503,7 @@ class FlightLoop:
     # ------------------------------------------------------------------ how it ends
     def _on_timeout(self, exc: VehicleTimeoutError) -> None:
         self.summary.error = f"{type(exc).__name__}: {exc}"
-        if not self.vehicle.is_ready:
+        if not self._reset_done:
             self.summary.end_reason = "the vehicle did not answer while connecting"
             log.error("fly: %s", exc)
             return
@@ -514,7 +515,7 @@ class FlightLoop:
             log.error("fly: the LAND after the timeout failed too: %s", land_exc)
 
     def _timeout_error(self, exc: VehicleTimeoutError) -> VehicleTimeoutError:
-        if self.status == "starting":
+        if not self._reset_done:
             return VehicleTimeoutError(f"no flight: {exc}")
         return VehicleTimeoutError(
             f"flight aborted: {exc}. LAND was sent (if the link still worked) and the vehicle was closed; "
