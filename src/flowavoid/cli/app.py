@@ -129,6 +129,8 @@ def demo(
     seed: int = typer.Option(0, "--seed", min=0, help="scenario seed"),
     pipeline: str = typer.Option("default", "--pipeline", help="preset: default or baseline"),
     view: str = _VIEW,
+    out_width: Optional[int] = typer.Option(None, "--out-width", min=64, max=7680,
+                                            help="width of annotated.mp4 (default: the camera's own size)"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
     overwrite: bool = _OVERWRITE,
 ) -> None:
@@ -140,7 +142,7 @@ def demo(
     seconds = check_finite(seconds, "--seconds")
     check_output_dir(out, overwrite=overwrite, names=DEMO_OUTPUTS)
     result = run_demo(out, max_time_s=seconds, scenario=scenario, seed=seed, pipeline=pipeline, view=view,
-                      progress=not quiet)
+                      progress=not quiet, out_width=out_width)
     info = result.get("vehicle_info", {})
     console.print(f"[bold]{result['pipeline']}[/bold] flew {scenario} (seed {seed}) for "
                   f"{info.get('time_s', 0.0):.1f} s: progress {info.get('progress', 0.0):.0%}, "
