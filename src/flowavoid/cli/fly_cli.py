@@ -127,21 +127,13 @@ def fly_command(
     """Fly a vehicle with the pipeline under the safety supervisor (a dry run unless --arm)."""
     from flowavoid.avoidance.supervisor import SafetySupervisor
     from flowavoid.cli.common import build_overrides, make_pipeline
-    from flowavoid.fly import FlightLoop, FlightOptions, goal_bearing_toward, watch_keyboard
-
     if goal is not None and goal_bearing is not None:
         raise ConfigError("--goal and --goal-bearing: expected one of them, got both")
     if record is not None:
         from flowavoid.io.paths import check_output_dir
 
         check_output_dir(record, what="--record", inputs=[config, source], overwrite=overwrite, names=FLIGHT_FILES)
-    heading: Any = goal_bearing
-    if goal is not None:
-        try:
-            gx, gy = (float(v) for v in goal.split(","))
-        except ValueError:
-            raise ConfigError(f"--goal: expected X,Y in metres, e.g. 20,0, got {goal!r}", key="goal") from None
-        heading = goal_bearing_toward((gx, gy))
+    heading = _heading(goal, goal_bearing)
     pipe = make_pipeline(config, pipeline, build_overrides(planner=planner, sets=sets))
     cfg = pipe.config
     if cfg.planner.name in ("threat", "default") and cfg.tracking.name == "none":
@@ -157,22 +149,25 @@ def fly_command(
     for note in notes:
         console.print(f"[yellow]note:[/] {note}")
     if armed and not yes:
-        if not sys.stdin.isatty():
-            raise ConfigError("--arm without a terminal to confirm on: add --yes to confirm that the vehicle may fly")
-        answer = typer.prompt("Type ARM to take off")
-        if answer.strip() != "ARM":
-            console.print("not confirmed: nothing was sent")
-            raise typer.Exit(1)
-    groundstation = None
-    loop: Any = None
+        _confirm_arm()
+    _run_flight(drone, pipe, supervisor, record=record, heading=heading, max_time=max_time, rate=rate,
+                groundstation_port=None if no_groundstation else port, logs=(rerun, mcap))
+
+
+def _run_flight(drone: Any, pipe: Any, supervisor: Any, *, record: Path | None, heading: Any, max_time: float | None,
+                rate: float, groundstation_port: int | None, logs: tuple[Any, ...]) -> None:
+    """Start the ground station and the logs, fly, and print the summary whichever way the flight ends."""
+    from flowavoid.fly import FlightLoop, FlightOptions, watch_keyboard
     from flowavoid.logs.base import LogGroup, open_log
 
-    logs = LogGroup([open_log(t) for t in (rerun, mcap) if t is not None])
+    groundstation = None
+    loop: Any = None
+    log_group = LogGroup([open_log(t) for t in logs if t is not None])
     try:
-        if not no_groundstation:
+        if groundstation_port is not None:
             from flowavoid.groundstation import GroundStation
 
-            groundstation = GroundStation(port=port).start()
+            groundstation = GroundStation(port=groundstation_port).start()
             console.print(f"ground station: [bold]{groundstation.url}[/bold]  (open it in a browser)")
         if sys.stdin.isatty():
             watch_keyboard(supervisor.estop)
@@ -180,11 +175,11 @@ def fly_command(
         options = FlightOptions(record_dir=record, groundstation=groundstation, max_time_s=max_time,
                                 goal_bearing_deg=heading, control_rate_hz=rate,
                                 # the logs get each processed frame with the command actually sent
-                                on_step=lambda step: logs.log(step.result, step.supervised.command))
+                                on_step=lambda step: log_group.log(step.result, step.supervised.command))
         loop = FlightLoop(drone, pipe, supervisor, options)
         loop.run()
     finally:
-        logs.close()
+        log_group.close()
         if groundstation is not None:
             groundstation.close()
         frames = getattr(drone, "source", None)
@@ -192,6 +187,29 @@ def fly_command(
             frames.close()
         if loop is not None:  # on every exit path (a second Ctrl-C, an error): what flew, before the error line
             _print_summary(loop.summary, record)
+
+
+def _heading(goal: str | None, goal_bearing: float | None) -> Any:
+    """``goal_bearing_deg`` for the flight: the --goal-bearing number, or a function toward --goal X,Y."""
+    from flowavoid.fly import goal_bearing_toward
+
+    if goal is None:
+        return goal_bearing
+    try:
+        gx, gy = (float(v) for v in goal.split(","))
+    except ValueError:
+        raise ConfigError(f"--goal: expected X,Y in metres, e.g. 20,0, got {goal!r}", key="goal") from None
+    return goal_bearing_toward((gx, gy))
+
+
+def _confirm_arm() -> None:
+    """The typed confirmation an armed flight needs (raises typer.Exit(1) when refused)."""
+    if not sys.stdin.isatty():
+        raise ConfigError("--arm without a terminal to confirm on: add --yes to confirm that the vehicle may fly")
+    answer = typer.prompt("Type ARM to take off")
+    if answer.strip() != "ARM":
+        console.print("not confirmed: nothing was sent")
+        raise typer.Exit(1)
 
 
 def _print_summary(summary: Any, record: Path | None) -> None:
