@@ -171,3 +171,24 @@ def test_fly_writes_an_mcap_log_with_the_commands_sent(tmp_path):
                 labels.append(json.loads(message.data)["label"])
     # the supervised commands, landing included (the planner never says LAND on its own)
     assert len(labels) >= 5 and "LAND" in labels
+
+
+def test_eval_detect_logs_each_sequence_under_its_name(tmp_path):
+    pytest.importorskip("mcap", reason="the mcap extra is not installed")
+    from mcap.reader import make_reader
+    from test_eval_cli import _static_mask_dataset
+    from typer.testing import CliRunner
+
+    from flowavoid.evaluation.cli import eval_app
+
+    data = _static_mask_dataset(tmp_path / "masks")
+    path = tmp_path / "eval.mcap"
+    res = CliRunner().invoke(eval_app, ["detect", str(data), "--format", "folder", "--pipeline", "baseline",
+                                        "--flow", "farneback", "--detector", "knn", "--max-frames", "12",
+                                        "--mcap", str(path)])
+    assert res.exit_code == 0, res.output
+    with open(path, "rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages()]
+    assert set(topics) == {"/static/camera/image", "/static/camera/annotations", "/static/flowavoid/command",
+                           "/static/flowavoid/ttc"}
+    assert topics.count("/static/camera/image") == 11  # 12 frames: 11 results

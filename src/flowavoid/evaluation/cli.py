@@ -102,6 +102,10 @@ def detect_command(
     sequences: Optional[str] = typer.Option(None, "--sequences", help="comma-separated sequences (default: all)"),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=2, help="stop each sequence after N frames"),
     json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
+    rerun: Optional[str] = typer.Option(None, "--rerun", help="Rerun log, one entity tree per sequence: FILE.rrd "
+                                                               "or 'viewer' (needs flowavoid[rerun])"),
+    mcap: Optional[Path] = typer.Option(None, "--mcap", help="MCAP log, Foxglove schemas, topics per sequence "
+                                                             "(needs flowavoid[mcap])"),
 ) -> None:
     """Moving-object detection quality of the configured pipeline on sequences with masks."""
     from flowavoid.cli.common import build_overrides, make_pipeline
@@ -111,8 +115,13 @@ def detect_command(
 
     overrides = build_overrides(flow=flow, detector=detector, max_width=max_width, sets=sets)
     cfg = make_pipeline(config, pipeline, overrides).config  # built once here: config errors before any data is read
-    result = evaluate_detection(path, format, config=cfg, every=every, sequences=parse_names(sequences, "--sequences"),
-                                max_frames=max_frames, progress=sys.stderr.isatty())  # a bar on a terminal only
+    from flowavoid.logs.base import LogGroup, open_log
+
+    with LogGroup([open_log(t) for t in (rerun, mcap) if t is not None]) as logs:
+        result = evaluate_detection(path, format, config=cfg, every=every,
+                                    sequences=parse_names(sequences, "--sequences"), max_frames=max_frames,
+                                    progress=sys.stderr.isatty(),  # a bar on a terminal only
+                                    log=logs if logs.logs else None)
     from flowavoid.detection.base import DETECTORS
 
     image_only = getattr(DETECTORS.get(cfg.detection.name), "needs", "dense") == "image"

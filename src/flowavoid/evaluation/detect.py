@@ -54,7 +54,7 @@ IDENTITY_FORMATS = ("davis", "folder")
 def evaluate_detection(path: str | Path, format: str | None = None, *, config: PipelineConfig | None = None,
                        every: int = 1, sequences: Sequence[str] | None = None, max_frames: int | None = None,
                        gt_min_area_frac: float = 0.001, progress: bool = False,
-                       vehicle_state: bool = True, pipeline: Any = None) -> dict[str, Any]:
+                       vehicle_state: bool = True, pipeline: Any = None, log: Any = None) -> dict[str, Any]:
     """Run the configured pipeline on a mask data set and score it.
 
     Parameters
@@ -79,6 +79,9 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
         :func:`~flowavoid.evaluation.feed.feed_sequence`).
     pipeline:
         Instead of ``config``: an already built pipeline (``reset()`` and ``process(...)``).
+    log:
+        A :class:`flowavoid.logs.ResultLog` (Rerun, MCAP) that gets every frame's result, each
+        sequence under its own name.
 
     Returns
     -------
@@ -117,6 +120,8 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
             scored = 0
             for fed in feed_sequence(pipeline, seq, max_frames=max_frames, vehicle_state=vehicle_state, timing=timing):
                 advance(1)
+                if log is not None:  # a flowavoid.logs ResultLog: each sequence under its own name
+                    log.log(fed.result, scope=seq.name)
                 idx = fed.result.source_index
                 if idx not in score.evaluated:
                     continue

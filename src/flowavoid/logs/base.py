@@ -32,10 +32,13 @@ class LoggedFrame:
     foe: tuple[float, float] | None
     ttc_s: dict[int, float]
     command: dict[str, Any] | None
+    #: A name the entities / topics go under (an evaluation's sequence name), "" for none.
+    scope: str = ""
 
 
-def logged_frame(result: Any, command: Any = None) -> LoggedFrame:
-    """The :class:`LoggedFrame` of a pipeline ``FrameResult`` (``command``: the one sent, if not the planner's)."""
+def logged_frame(result: Any, command: Any = None, scope: str = "") -> LoggedFrame:
+    """The :class:`LoggedFrame` of a pipeline ``FrameResult`` (``command``: the one sent, if not the
+    planner's; ``scope``: a name to log under, e.g. an evaluation's sequence)."""
     from flowavoid.viz.labels import format_ttc
 
     frame = result.frame
@@ -67,17 +70,19 @@ def logged_frame(result: Any, command: Any = None) -> LoggedFrame:
     cmd = command if command is not None else result.command
     return LoggedFrame(index=int(frame.index), timestamp_s=float(frame.timestamp_s), image=frame.image, mask=mask,
                        boxes=np.array(boxes, np.float64).reshape(-1, 4), labels=tuple(labels), track_ids=tuple(ids),
-                       foe=foe, ttc_s=ttc, command=None if cmd is None else cmd.to_json())
+                       foe=foe, ttc_s=ttc, command=None if cmd is None else cmd.to_json(),
+                       scope="/".join(part for part in str(scope).replace("\\", "/").split("/") if part))
 
 
 class ResultLog:
     """Base of the log writers: ``log(result)`` per frame, then ``close()`` (or a ``with`` block)."""
 
-    def log(self, result: Any, command: Any = None) -> None:
-        """Record one pipeline result (``command``: the command actually sent, when known)."""
+    def log(self, result: Any, command: Any = None, scope: str = "") -> None:
+        """Record one pipeline result (``command``: the command actually sent, when known; ``scope``:
+        a name its entities / topics go under, such as an evaluation's sequence)."""
         if result is None:
             return
-        self.write(logged_frame(result, command))
+        self.write(logged_frame(result, command, scope))
 
     def write(self, item: LoggedFrame) -> None:
         raise NotImplementedError
@@ -118,10 +123,10 @@ class LogGroup(ResultLog):
     def __init__(self, logs: list[ResultLog]) -> None:
         self.logs = list(logs)
 
-    def log(self, result: Any, command: Any = None) -> None:
+    def log(self, result: Any, command: Any = None, scope: str = "") -> None:
         if result is None or not self.logs:
             return
-        item = logged_frame(result, command)
+        item = logged_frame(result, command, scope)
         for log in self.logs:
             log.write(item)
 

@@ -7,6 +7,8 @@ JSON-encoded channels that Foxglove opens as they are:
   loop), its label (``"#3 TTC 1.8 s"``) and the FOE (a circle);
 * ``/flowavoid/command`` the command sent; ``/flowavoid/ttc`` each track's time to contact.
 
+With a scope (an evaluation's sequence name) the topics go under it: ``/bear/camera/image``.
+
 Log time and publish time are the frame's timestamp (nanoseconds).
 """
 
@@ -100,17 +102,21 @@ class McapLog(ResultLog):
         self._file = open(path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = writer_cls(self._file)
         self._writer.start(profile="", library="flowavoid")
-        schema_ids = {name: self._writer.register_schema(name=name, encoding="jsonschema",
-                                                         data=json.dumps(schema).encode())
-                      for name, schema in FOXGLOVE_SCHEMAS.items()}
-        self._channels = {topic: self._writer.register_channel(topic=topic, message_encoding="json",
-                                                               schema_id=schema_ids[schema])
-                          for topic, schema in _CHANNELS.items()}
+        self._schema_ids = {name: self._writer.register_schema(name=name, encoding="jsonschema",
+                                                               data=json.dumps(schema).encode())
+                            for name, schema in FOXGLOVE_SCHEMAS.items()}
+        self._channels: dict[str, int] = {}
         self.frames_logged = 0
         self._closed = False
 
-    def _add(self, topic: str, message: dict[str, Any], t_ns: int) -> None:
-        self._writer.add_message(channel_id=self._channels[topic], log_time=t_ns, publish_time=t_ns,
+    def _add(self, topic: str, message: dict[str, Any], t_ns: int, scope: str = "") -> None:
+        name = f"/{scope}{topic}" if scope else topic
+        channel = self._channels.get(name)
+        if channel is None:  # registered on first use: one set of topics per scope
+            channel = self._writer.register_channel(topic=name, message_encoding="json",
+                                                    schema_id=self._schema_ids[_CHANNELS[topic]])
+            self._channels[name] = channel
+        self._writer.add_message(channel_id=channel, log_time=t_ns, publish_time=t_ns,
                                  data=json.dumps(message).encode(), sequence=self.frames_logged)
 
     def write(self, item: LoggedFrame) -> None:
@@ -120,12 +126,12 @@ class McapLog(ResultLog):
         ok, jpeg = cv2.imencode(".jpg", item.image, [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if ok:
             self._add("/camera/image", {"timestamp": _stamp(item.timestamp_s), "frame_id": "camera", "format": "jpeg",
-                                        "data": base64.b64encode(jpeg.tobytes()).decode("ascii")}, t_ns)
-        self._add("/camera/annotations", annotations(item), t_ns)
+                                        "data": base64.b64encode(jpeg.tobytes()).decode("ascii")}, t_ns, item.scope)
+        self._add("/camera/annotations", annotations(item), t_ns, item.scope)
         if item.command is not None:
-            self._add("/flowavoid/command", {"timestamp": _stamp(item.timestamp_s), **item.command}, t_ns)
+            self._add("/flowavoid/command", {"timestamp": _stamp(item.timestamp_s), **item.command}, t_ns, item.scope)
         self._add("/flowavoid/ttc", {"timestamp": _stamp(item.timestamp_s),
-                                     "ttc_s": {str(k): v for k, v in item.ttc_s.items()}}, t_ns)
+                                     "ttc_s": {str(k): v for k, v in item.ttc_s.items()}}, t_ns, item.scope)
         self.frames_logged += 1
 
     def close(self) -> None:
