@@ -45,7 +45,7 @@ from typing import Any
 from pydantic import Field, model_validator
 
 from flowavoid.avoidance.base import PLANNERS, Planner, PlannerInput
-from flowavoid.settings import Settings
+from flowavoid.settings import Settings, tunable
 from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Threat
 
 __all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit", "looming_threat"]
@@ -163,21 +163,21 @@ class ThreatPlanner(Planner):
 
     class Settings(Settings):
         cruise_speed_mps: float = Field(1.0, ge=0, le=10, description="forward speed when the corridor is clear")
-        escape_forward_speed_mps: float = Field(0.5, ge=0, le=10, description="forward speed while escaping with the way ahead clear; it falls to 0 as the forward cost reaches blocked_cost")
+        escape_forward_speed_mps: float = tunable(0.5, low=0.2, high=0.8, ge=0, le=10, description="forward speed while escaping with the way ahead clear; it falls to 0 as the forward cost reaches blocked_cost")
         escape_lateral_speed_mps: float = Field(0.5, ge=0, le=10, description="sideways speed of a left/right escape")
         escape_vertical_speed_mps: float = Field(0.4, ge=0, le=10, description="climb/descent speed of an up/down escape")
-        escape_yaw_rate_dps: float = Field(15.0, ge=0, le=360, description="yaw rate toward a left/right escape")
+        escape_yaw_rate_dps: float = tunable(15.0, low=5.0, high=30.0, ge=0, le=360, description="yaw rate toward a left/right escape")
         goal_yaw_gain_dps_per_deg: float = Field(1.0, ge=0, le=20, description="yaw rate per degree of goal bearing when clear")
         max_goal_yaw_rate_dps: float = Field(30.0, ge=0, le=360, description="largest yaw rate toward the goal")
         ttc_horizon_s: float = Field(4.0, gt=0, le=60, description="times to contact beyond this are not urgent")
-        brake_ttc_s: float = Field(0.8, ge=0, le=60, description="brake when a threat in the corridor is closer than this")
+        brake_ttc_s: float = tunable(0.8, low=0.4, high=1.5, ge=0, le=60, description="brake when a threat in the corridor is closer than this")
         unknown_ttc_urgency: float = Field(0.15, ge=0, le=1, description="urgency of a threat in the corridor with unknown time to contact")
         escape_angle_deg: float = Field(25.0, gt=0, le=90, description="angle from the optical axis at which each escape direction is evaluated")
         proximity_sigma_deg: float = Field(15.0, gt=0, le=90, description="angular width of a threat's influence on a direction")
-        clear_cost: float = Field(0.1, ge=0, description="forward cost below which the corridor is clear")
-        blocked_cost: float = Field(0.6, gt=0, description="an escape costing at least this is blocked; all blocked: brake")
+        clear_cost: float = tunable(0.1, low=0.05, high=0.3, ge=0, description="forward cost below which the corridor is clear")
+        blocked_cost: float = tunable(0.6, low=0.4, high=0.9, gt=0, description="an escape costing at least this is blocked; all blocked: brake")
         switch_margin: float = Field(0.2, ge=0, description="another escape must be cheaper by this to replace the current one")
-        min_hold_s: float = Field(0.6, ge=0, le=10, description="an escape is kept at least this long (unless it becomes blocked)")
+        min_hold_s: float = tunable(0.6, low=0.2, high=1.5, ge=0, le=10, description="an escape is kept at least this long (unless it becomes blocked)")
         vertical_escapes: bool = Field(True, description="consider up and down as escapes")
         vertical_penalty: float = Field(0.05, ge=0, description="cost added to up/down so that lateral escapes win ties")
         min_escape_height_m: float = Field(0.5, ge=0, description="no down escape below this height (when telemetry knows it)")

@@ -287,6 +287,7 @@ class ResidualDetector(Detector):
         self._moving_frames = 0
         self._offsets = _FoeOffsets()
         self._grids = _PixelGrid()
+        self._motion_pts: tuple[tuple[int, int], np.ndarray] | None = None
         self.debug: dict = {}
 
     def reset(self) -> None:
@@ -367,7 +368,7 @@ class ResidualDetector(Detector):
             prob = np.maximum(prob, s.temporal_decay * carried)
         labels, stats = self._components(prob > 0.5, h, w)
         if s.fill_holes and len(stats):
-            labels = _fill_holes(labels)
+            labels = _fill_holes(labels, stats)
         if s.color and len(stats):
             prob = self._complete(inp.frame.image, prob, labels, stats, score, thr, h, w)
             labels, stats = self._components(prob > 0.5, h, w)
@@ -422,7 +423,10 @@ class ResidualDetector(Detector):
 
         s = self.settings
         img = inp.frame.image.astype(np.float32)
-        static = ego is not None and ego.valid and _max_corner_motion(ego, w, h) < s.background_static_px * self._px
+        if self._motion_pts is None or self._motion_pts[0] != (w, h):
+            self._motion_pts = ((w, h), _motion_grid(w, h))
+        static = ego is not None and ego.valid and \
+            _max_corner_motion(ego, w, h, self._motion_pts[1]) < s.background_static_px * self._px
         # One noisy ego-motion estimate must not throw the model away: it goes after a few
         # consecutive moving frames (and is not used during them).
         self._moving_frames = 0 if static else self._moving_frames + 1
@@ -528,11 +532,14 @@ class ResidualDetector(Detector):
             return Detections.empty((h, w))
         boxes, scores, masks, flows = [], [], [], []
         for i, (x, y, bw, bh, _) in enumerate(stats, start=1):
-            m = labels == i
+            box = (slice(y, y + bh), slice(x, x + bw))  # a component lies within its box
+            inside = labels[box] == i
+            m = np.zeros((h, w), bool)
+            m[box] = inside
             boxes.append([x, y, x + bw - 1, y + bh - 1])
-            scores.append(float(np.clip(np.mean(score[m]) / (2.0 * thr), 0.0, 1.0)))
+            scores.append(float(np.clip(np.mean(score[box][inside]) / (2.0 * thr), 0.0, 1.0)))
             masks.append(m)
-            flows.append(residual[m].mean(axis=0) if residual is not None else (0.0, 0.0))
+            flows.append(residual[box][inside].mean(axis=0) if residual is not None else (0.0, 0.0))
         return Detections(np.array(boxes, np.float32), np.array(scores, np.float32), np.stack(masks),
                           np.array(flows, np.float32))
 
@@ -673,7 +680,10 @@ def expansion_ttc_frames(flow: np.ndarray, mask: np.ndarray, *, max_samples: int
         return float("inf")
     X = np.column_stack([xs - xs.mean(), ys - ys.mean(), np.ones(len(xs))]).astype(np.float64)
     f = flow[ys, xs].astype(np.float64)
-    coef, *_ = np.linalg.lstsq(X, f, rcond=None)
+    try:  # least squares by the (3 x 3) normal equations: far cheaper than an SVD per detection
+        coef = np.linalg.solve(X.T @ X, X.T @ f)
+    except np.linalg.LinAlgError:
+        return float("inf")
     div = float(coef[0, 0] + coef[1, 1])
     return 2.0 / div if div > 1e-4 else float("inf")
 
@@ -801,21 +811,28 @@ def _illumination_change(img: np.ndarray, bg: np.ndarray, g: np.ndarray, gb: np.
     return (darker | lighter) & same_color & texture_kept
 
 
-def _max_corner_motion(ego: EgoMotion, w: int, h: int) -> float:
+def _max_corner_motion(ego: EgoMotion, w: int, h: int, pts: np.ndarray | None = None) -> float:
     """How far the ego-motion moves the image, in pixels: the median over a coarse grid.
 
     (The median, not the corners: a homography fitted to a static scene extrapolates its
-    noise to the corners.)  ``inf`` for a translating camera with an FOE.
+    noise to the corners.)  ``inf`` for a translating camera with an FOE.  ``pts`` is
+    :func:`_motion_grid` ``(w, h)``, when the caller keeps it.
     """
     if ego.matrix is None:
         return 0.0
     if ego.model == "essential" and ego.foe is not None:
         return float("inf")
-    xs, ys = np.meshgrid(np.linspace(0, w - 1, 8), np.linspace(0, h - 1, 6))
-    pts = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)])
+    if pts is None:
+        pts = _motion_grid(w, h)
     moved = ego.matrix @ pts
     moved = moved[:2] / moved[2]
     return float(np.median(np.hypot(*(moved - pts[:2]))))
+
+
+def _motion_grid(w: int, h: int) -> np.ndarray:
+    """``(3, 48)`` homogeneous points on an 8 x 6 grid spanning a ``w x h`` image."""
+    xs, ys = np.meshgrid(np.linspace(0, w - 1, 8), np.linspace(0, h - 1, 6))
+    return np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)])
 
 
 def _fill_binary_holes(mask: np.ndarray) -> np.ndarray:
@@ -828,17 +845,27 @@ def _fill_binary_holes(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def _fill_holes(labels: np.ndarray) -> np.ndarray:
-    """Fill the holes of every labelled component (outer contours filled with their label)."""
+def _fill_holes(labels: np.ndarray, stats: np.ndarray | None = None) -> np.ndarray:
+    """Fill the holes of every labelled component (outer contours filled with their label).
+
+    With ``stats`` (row ``k - 1`` holds label ``k``'s ``x, y, w, h``) each component is filled
+    within its own box grown by a pixel: the same result for a fraction of the work.
+    """
     import cv2
 
     out = labels.copy()
+    hh, ww = labels.shape
     for i in range(1, int(labels.max()) + 1):
-        m = (labels == i).astype(np.uint8)
+        y0, y1, x0, x1 = 0, hh, 0, ww
+        if stats is not None and i - 1 < len(stats):
+            x, y, bw, bh = (int(v) for v in stats[i - 1][:4])
+            y0, y1, x0, x1 = max(0, y - 1), min(hh, y + bh + 1), max(0, x - 1), min(ww, x + bw + 1)
+        m = (labels[y0:y1, x0:x1] == i).astype(np.uint8)
         contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         filled = np.zeros_like(m)
         cv2.drawContours(filled, contours, -1, 1, -1)
-        out[(filled > 0) & (out == 0)] = i
+        view = out[y0:y1, x0:x1]
+        view[(filled > 0) & (view == 0)] = i
     return out
 
 

@@ -260,8 +260,9 @@ class LoomingEstimator(Configurable):
         wts = np.ones(len(pts))
         if flow.confidence is not None:
             wts = cv2.resize(flow.confidence, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float64).ravel()
-        wts = np.where(np.all(np.isfinite(vec), axis=1), wts, 0.0)
-        vec = np.nan_to_num(vec)
+        if not np.isfinite(vec).all():
+            wts = np.where(np.isfinite(vec).all(axis=1), wts, 0.0)
+            vec = np.nan_to_num(vec)
         return pts, vec, wts, (gh, gw, cw, ch)
 
     def _in_corridor(self, pts: np.ndarray, grid: tuple[int, int, float, float], camera: CameraModel) -> np.ndarray:
@@ -311,7 +312,7 @@ class LoomingEstimator(Configurable):
         fit = fit_affine_flow(pts[inside], vec[inside], weights=wts[inside])
         if fit is None:
             return Looming.invalid("degenerate flow cells")
-        inlier_frac = float(np.average(fit.inliers, weights=wts[inside]))
+        inlier_frac = _weighted_mean(fit.inliers, wts[inside])
         sel = inside
         if inlier_frac >= s.frame_inlier_frac and fit.ttc_frames * dt_s < s.looming_ttc_s:
             # The region the expansion explains, over the whole frame (a wall wider than the corridor).
@@ -360,7 +361,7 @@ class LoomingEstimator(Configurable):
         fit = fit_affine_flow(pts[sel], vec[sel], weights=wts[sel])
         if fit is None:
             return None
-        inlier_frac = float(np.average(fit.inliers, weights=wts[sel]))
+        inlier_frac = _weighted_mean(fit.inliers, wts[sel])
         out = self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "region", "expanding region")
         if out.source != "region" or out.ttc_s >= s.looming_ttc_s or out.region is None or out.foe is None:
             return None
@@ -378,6 +379,11 @@ class LoomingEstimator(Configurable):
         if not (rx0 - mx <= out.foe[0] <= rx1 + mx and ry0 - my <= out.foe[1] <= ry1 + my):
             return None
         return out
+
+
+def _weighted_mean(flags: np.ndarray, weights: np.ndarray) -> float:
+    total = float(weights.sum())
+    return float(np.dot(flags, weights)) / total if total > 0 else 0.0
 
 
 def _component_through(cells: np.ndarray, grid: tuple[int, int, float, float], seeds: np.ndarray) -> np.ndarray:

@@ -82,6 +82,12 @@ function render(state) {
     $("estop").classList.add("sent");
   }
 
+  const near = state.near_field || {};
+  const loom = near.looming || {};
+  setText("looming", loom.valid ? `${fmtTTC(loom.ttc_s)} ${loom.source || ""}` : "-");
+  setText("corridor", near.corridor_occupancy === null || near.corridor_occupancy === undefined
+    ? "-" : `${Math.round(100 * near.corridor_occupancy)} %`);
+
   const threats = state.threats || [];
   setText("threat-count", threats.length);
   const body = $("threats").tBodies[0];

@@ -45,7 +45,7 @@ from flowavoid.viz.draw import (
     tracks_inplace,
 )
 from flowavoid.viz.flowcolor import color_wheel_legend, flow_to_color, flow_to_hsv, with_legend
-from flowavoid.viz.hud import command_inplace, command_panel_rect, label_text, roi_steering_inplace
+from flowavoid.viz.hud import command_inplace, command_panel_rect, label_text, near_field_text, roi_steering_inplace
 from flowavoid.viz.labels import PlacedLabel, Rect, draw_labels_inplace, layout_labels
 
 __all__ = ["Annotator", "LAYERS", "DEFAULT_LAYERS", "ResultView"]
@@ -83,6 +83,7 @@ class ResultView:
     balance: tuple[float | None, float | None] | None = None
     debug: dict[str, Any] | None = None
     frame_size: tuple[int, int] | None = None
+    near_field: str = ""  # frame-wide looming and corridor occupancy, for the HUD
 
     @classmethod
     def of(cls, result: Any) -> ResultView:
@@ -105,7 +106,8 @@ class ResultView:
                    ego=get("ego", EgoMotion), detections=get("detections", Detections),
                    tracks=tuple(check_tracks(get("tracks"))), threats=threats, command=get("command", Command),
                    roi=None if roi is None else as_box(roi, "result.roi"), balance=_balance(get("balance")),
-                   debug=debug if isinstance(debug, dict) else None, frame_size=size)
+                   debug=debug if isinstance(debug, dict) else None, frame_size=size,
+                   near_field=near_field_text(get("looming"), get("corridor_occupancy")))
 
     def scaled(self, width: int, height: int) -> ResultView:
         """This view with every coordinate (boxes, points, trails, FOE, masks) in a ``width x height`` image."""
@@ -305,7 +307,8 @@ class Annotator(Configurable):
             if foe is not None:
                 rects.append(foe_rect(foe, size, radius_px=_FOE_RADIUS_PX))
         if "command" in self.layers and view.command is not None:
-            rects.append(command_panel_rect(size, view.command, corner=self.settings.command_corner))
+            rects.append(command_panel_rect(size, view.command, corner=self.settings.command_corner,
+                                            extra=view.near_field))
         return rects
 
     def annotate(self, frame_image: Any, result: Any) -> np.ndarray:
@@ -343,7 +346,7 @@ class Annotator(Configurable):
                         thickness=2)
         if "command" in self.layers and view.command is not None:
             command_inplace(canvas, view.command, corner=self.settings.command_corner, max_reason_chars=48,
-                            font_scale=None)
+                            font_scale=None, extra=view.near_field)
         self.last_labels, self.last_keep_clear = placed, keep_clear
         return canvas
 

@@ -160,10 +160,32 @@ def _truncate(text: str, max_chars: int) -> str:
 COMPACT_HUD_BELOW_PX = 300
 
 
-def _command_lines(command: Command, max_reason_chars: int, compact: bool = False) -> list[tuple[str, Color, float]]:
+def near_field_text(looming: Any, corridor_occupancy: float | None) -> str:
+    """One HUD line: the frame-wide time to contact (issue 10) and how much of the corridor is covered.
+
+    >>> from flowavoid.types import Looming
+    >>> near_field_text(Looming(ttc_s=1.25, confidence=0.9, valid=True, source="frame"), 0.62)
+    'loom 1.2 s frame | corridor 62%'
+    >>> near_field_text(None, None)
+    ''
+    """
+    parts = []
+    ttc = getattr(looming, "ttc_s", None)
+    if looming is not None and getattr(looming, "valid", False):
+        timed = ttc is not None and np.isfinite(ttc)
+        parts.append(f"loom {ttc:.1f} s {getattr(looming, 'source', '') or '-'}" if timed else "loom -")
+    if corridor_occupancy is not None:
+        parts.append(f"corridor {100.0 * float(corridor_occupancy):.0f}%")
+    return " | ".join(parts)
+
+
+def _command_lines(command: Command, max_reason_chars: int, compact: bool = False,
+                   extra: str = "") -> list[tuple[str, Color, float]]:
     label = command.label.value
     white = (255, 255, 255)
     lines: list[tuple[str, Color, float]] = [(label, LABEL_COLORS.get(label, white), 1.3 if compact else 1.5)]
+    if extra:
+        lines.append((extra, (120, 220, 255), 1.0))
     if compact:
         lines.append((f"fwd {command.forward_mps:+.2f} lat {command.lateral_mps:+.2f} m/s", white, 1.0))
         extra = [f"vert {command.vertical_mps:+.2f}" if command.vertical_mps else "",
@@ -180,9 +202,9 @@ def _command_lines(command: Command, max_reason_chars: int, compact: bool = Fals
 
 
 def _panel(w: int, h: int, command: Command, corner: str, max_reason_chars: int,
-           font_scale: float | None) -> tuple[tuple[int, int, int, int], list[tuple[str, Color, float]], list, float, int]:
+           font_scale: float | None, extra: str = "") -> tuple[tuple[int, int, int, int], list[tuple[str, Color, float]], list, float, int]:
     base = label_font_scale(w, h) if font_scale is None else font_scale
-    lines = _command_lines(command, max_reason_chars, compact=h < COMPACT_HUD_BELOW_PX)
+    lines = _command_lines(command, max_reason_chars, compact=h < COMPACT_HUD_BELOW_PX, extra=extra)
     pad = max(3, int(round(6 * base / 0.5)))
     sizes = [text_size(text, base * rel, 2 if rel > 1 else 1) for text, _, rel in lines]
     panel_w = max(s[0] for s in sizes) + 2 * pad
@@ -194,18 +216,22 @@ def _panel(w: int, h: int, command: Command, corner: str, max_reason_chars: int,
 
 
 def command_panel_rect(frame_size: tuple[int, int], command: Command, *, corner: str = "tl",
-                       max_reason_chars: int = 48, font_scale: float | None = None) -> tuple[int, int, int, int]:
+                       max_reason_chars: int = 48, font_scale: float | None = None,
+                       extra: str = "") -> tuple[int, int, int, int]:
     """``(x0, y0, x1, y1)`` the command panel of :func:`draw_command` covers, clipped to the frame."""
     w, h = int(frame_size[0]), int(frame_size[1])
-    (x0, y0, x1, y1), *_ = _panel(w, h, command, corner, max_reason_chars, font_scale)
+    (x0, y0, x1, y1), *_ = _panel(w, h, command, corner, max_reason_chars, font_scale, extra)
     return (max(0, x0), max(0, y0), min(w, x1), min(h, y1))
 
 
 def command_inplace(canvas: np.ndarray, command: Command, *, corner: str, max_reason_chars: int,
-                    font_scale: float | None) -> np.ndarray:
-    """The command panel into ``canvas`` (modified); see :func:`draw_command`."""
+                    font_scale: float | None, extra: str = "") -> np.ndarray:
+    """The command panel into ``canvas`` (modified); see :func:`draw_command`.
+
+    ``extra`` is one more line under the label (:func:`near_field_text`).
+    """
     h, w = canvas.shape[:2]
-    (px0, py0, px1, py1), lines, sizes, base, pad = _panel(w, h, command, corner, max_reason_chars, font_scale)
+    (px0, py0, px1, py1), lines, sizes, base, pad = _panel(w, h, command, corner, max_reason_chars, font_scale, extra)
     # darken the panel area (clipped to the image) so the text reads on any background
     cx0, cy0 = max(0, px0), max(0, py0)
     cx1, cy1 = min(w, px1), min(h, py1)
