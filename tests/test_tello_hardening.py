@@ -174,3 +174,23 @@ def test_a_corrupt_picture_is_dropped_until_the_next_key_frame():
         sock.close()
     assert verdicts == [True, True, False, False, True, True]
     assert rx.corrupt_frames == 2
+
+
+def test_sockets_bind_to_the_interface_that_routes_to_the_tello():
+    from flowavoid.errors import VehicleError
+    from flowavoid.vehicles.tello import TelloVehicle
+    from flowavoid.vehicles.tello.link import route_interface
+
+    assert route_interface("127.0.0.1") == "127.0.0.1"
+    assert TelloVehicle().settings.local_host == "auto"  # not 0.0.0.0: no other interface hears it
+    with pytest.raises(VehicleError, match="no network route"):
+        route_interface("255.255.255.255")  # no unicast route (EACCES): the message names the Wi-Fi
+
+
+def test_an_auto_bound_vehicle_listens_on_the_loopback_only_when_the_tello_is_there():
+    with TelloEmulator(seed=0) as emu:
+        vehicle = SpyTello(host="127.0.0.1", command_port=emu.command_port, state_port=0, video_port=0,
+                           command_timeout_s=0.25, retries=1, video_timeout_s=4.0)
+        with vehicle:
+            vehicle.reset()
+            assert vehicle._link._state_sock.getsockname()[0] == "127.0.0.1"
