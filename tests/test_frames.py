@@ -577,3 +577,26 @@ def test_a_decompression_bomb_is_refused_from_its_header(tmp_path):
     ok, jpg = cv2.imencode(".jpg", np.zeros((30, 40, 3), np.uint8))
     ok2, bmp = cv2.imencode(".bmp", np.zeros((30, 40, 3), np.uint8))
     assert image_header_size(bytes(jpg)) == (40, 30) and image_header_size(bytes(bmp)) == (40, 30)
+
+
+def test_ctrl_c_stops_the_wait_for_a_stream(tmp_path):
+    """FFmpeg's wait swallows Ctrl-C; the source still stops within a round (0.5 s), not timeout_s."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = ("import sys, av; from flowavoid.frames.video import VideoSource\n"
+            "print('ready', flush=True)\n"
+            "try:\n    VideoSource(path='udp://127.0.0.1:9', timeout_s=60)\n"
+            "except KeyboardInterrupt:\n    sys.exit(42)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"  # imports done
+        time.sleep(1.0)  # now waiting in FFmpeg
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)  # far below timeout_s = 60
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 42

@@ -78,6 +78,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         print(f"error: {_one_line(format_validation_error('', exc))}", file=sys.stderr)
         return 2
+    if result == 130:  # typer turns Ctrl-C into a quiet exit status 130
+        print("interrupted", file=sys.stderr)
     return int(result) if isinstance(result, int) else 0
 
 

@@ -15,6 +15,8 @@ the flight. Concealed frames carry garbage motion, so they are skipped unless ``
 from __future__ import annotations
 
 import logging
+import signal
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -31,6 +33,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["VideoSource", "DEFAULT_FPS"]
 
+#: Length of one round of waiting for a stream to open (Ctrl-C is seen between rounds).
+OPEN_ROUND_S = 0.5
 #: Frame rate assumed when neither the container nor the settings give one.
 DEFAULT_FPS = 30.0
 
@@ -39,6 +43,30 @@ def _reason(exc: BaseException) -> str:
     """One line saying why FFmpeg (or the OS) refused, without the file name it repeats."""
     text = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
     return " ".join(str(text).split())
+
+
+class _SeenInterrupt:
+    """While active (main thread only), remember a SIGINT and pass it on to the previous handler."""
+
+    def __init__(self) -> None:
+        self.hit = False
+        self._previous: Any = None
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.hit = True
+        if callable(self._previous):
+            self._previous(signum, frame)
+
+    def __enter__(self) -> _SeenInterrupt:
+        try:
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        except ValueError:  # not the main thread: signals go elsewhere
+            self._previous = None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 @SOURCES.register("video")
@@ -84,13 +112,8 @@ class VideoSource(FrameSource):
 
         if isinstance(self.path, Path) and self.path.is_file() and self.path.stat().st_size == 0:
             raise SourceError(f"cannot open {self.path}: the file is empty")
-        timeout = float(self.settings.timeout_s)
         try:
-            container = av.open(str(self.path), mode="r", options=dict(self.settings.options),
-                                timeout=(timeout, timeout))
-        except av.error.ExitError:
-            raise SourceError(f"cannot open {self.path}: no data within {timeout:g} s (timeout_s); "
-                              "is anything sending to it?") from None
+            container = self._open_container(av)
         except (av.FFmpegError, OSError) as exc:
             hint = "; is it a video file?" if isinstance(exc, av.error.InvalidDataError) else ""
             raise SourceError(f"cannot open {self.path}: {_reason(exc)}{hint}") from None
@@ -135,6 +158,35 @@ class VideoSource(FrameSource):
         n = max(0, n - int(first))
         return n if self.settings.max_frames is None else min(n, self.settings.max_frames)
 
+    def _open_container(self, av: Any) -> Any:
+        """``av.open`` bounded by ``timeout_s``; a stream URL is tried in short rounds, so that
+        Ctrl-C (which FFmpeg's wait does not see) stops the wait within half a second."""
+        timeout = float(self.settings.timeout_s)
+        deadline = time.monotonic() + timeout
+        with _SeenInterrupt() as seen:
+            return self._open_rounds(av, timeout, deadline, seen)
+
+    def _open_rounds(self, av: Any, timeout: float, deadline: float, seen: _SeenInterrupt) -> Any:
+        while True:
+            remaining = deadline - time.monotonic()
+            attempt = min(remaining, OPEN_ROUND_S) if isinstance(self.path, str) else timeout
+            attempt = max(attempt, 0.01)
+            try:
+                container = av.open(str(self.path), mode="r", options=dict(self.settings.options),
+                                    timeout=(attempt, attempt))  # probing the stream reads too
+            except av.error.ExitError:
+                if seen.hit:  # PyAV ran our SIGINT handler inside FFmpeg's wait and swallowed its exception
+                    raise KeyboardInterrupt from None
+                if time.monotonic() >= deadline:
+                    raise av.error.ExitError(0, f"no data within {timeout:g} s (timeout_s); "
+                                                "is anything sending to it?") from None
+                continue
+            if attempt >= timeout:
+                return container
+            # Data flows: open again with the full read timeout (a pause may last timeout_s).
+            container.close()
+            return av.open(str(self.path), mode="r", options=dict(self.settings.options), timeout=(timeout, timeout))
+
     def _release(self) -> None:
         container, self._container, self._stream = self._container, None, None
         if container is not None:
@@ -143,6 +195,33 @@ class VideoSource(FrameSource):
     def close(self) -> None:
         self._release()
         super().close()
+
+    def _packets(self, container: Any, stream: Any, seen: _SeenInterrupt | None, failed: Any,
+                 position: Any) -> Iterator[Any]:
+        """The stream's packets. Damaged container data is reported and skipped (the demuxer
+        resynchronises or ends the stream); a stream silent for ``timeout_s`` ends with
+        :class:`SourceError`; a Ctrl-C that FFmpeg's wait swallowed is raised again."""
+        import av
+
+        packets = container.demux(stream)
+        while True:
+            try:
+                packet = next(packets)
+            except StopIteration:
+                return
+            except av.error.ExitError:
+                if seen is not None and seen.hit:
+                    raise KeyboardInterrupt from None
+                raise SourceError(f"{self.name}: no data for {self.settings.timeout_s:g} s after frame "
+                                  f"{position()} (timeout_s); the stream stopped") from None
+            except av.FFmpegError as exc:
+                log.warning("%s: cannot read a packet after frame %d (%s)", self.name, position(), _reason(exc))
+                failed(_reason(exc))
+                packets = container.demux(stream)
+                continue
+            if seen is not None and seen.hit:
+                raise KeyboardInterrupt
+            yield packet
 
     def _frames(self) -> Iterator[tuple[int, float, np.ndarray | None, str]]:
         import av
@@ -178,23 +257,12 @@ class VideoSource(FrameSource):
                     f"{position} ({why}); the file is damaged from there on"
                 )
 
+        # A live stream's reads wait inside FFmpeg, whose interrupt check swallows Ctrl-C: remember it.
+        seen = _SeenInterrupt().__enter__() if isinstance(self.path, str) else None
         try:
-            packets = container.demux(stream)
-            while stop is None or position < stop:
-                try:
-                    packet = next(packets)
-                except StopIteration:
+            for packet in self._packets(container, stream, seen, failed, lambda: position):  # noqa: B023 - the current position, on purpose
+                if stop is not None and position >= stop:
                     break
-                except av.error.ExitError:
-                    raise SourceError(f"{self.name}: no data for {self.settings.timeout_s:g} s after frame "
-                                      f"{position} (timeout_s); the stream stopped") from None
-                except av.FFmpegError as exc:
-                    # The demuxer lost its place (damaged container data). Report it and ask
-                    # for the next packet; it resynchronises or ends the stream.
-                    log.warning("%s: cannot read a packet after frame %d (%s)", self.name, position, _reason(exc))
-                    failed(_reason(exc))
-                    packets = container.demux(stream)
-                    continue
                 try:
                     decoded = packet.decode()
                 except av.FFmpegError as exc:
@@ -222,4 +290,6 @@ class VideoSource(FrameSource):
                         continue
                     yield index, timestamp(frame.pts, index), frame.to_ndarray(format="bgr24"), "bgr"
         finally:
+            if seen is not None:
+                seen.__exit__()
             self._release()
