@@ -121,7 +121,11 @@ class UdpLink:
             self._state_sock = self._bind(s.state_port)
             if s.video:
                 self._video_sock = self._bind(s.video_port, rcvbuf=VIDEO_SOCKET_BUFFER_BYTES)
-        self.command("command")
+        try:
+            self.command("command")
+        except VehicleTimeoutError as exc:
+            raise VehicleTimeoutError(f"{exc}: no reply from the drone; is it switched on and this computer on its "
+                                      f"Wi-Fi (TELLO-XXXXXX)?") from exc
         video_port = self.video_port if s.video else TELLO_VIDEO_PORT
         if (self.state_port, video_port) != (TELLO_STATE_PORT, TELLO_VIDEO_PORT):
             try:
