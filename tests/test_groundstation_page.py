@@ -47,8 +47,8 @@ def test_page_table_reads_like_the_video_labels(chromium):  # noqa: F811 - the f
         chromium.call("Emulation.setDeviceMetricsOverride", width=1280, height=900, deviceScaleFactor=1,
                       mobile=False)
         chromium.call("Page.navigate", url=gs.url)
-        rows = "Array.from(document.querySelectorAll('#threats tbody tr')).map(r => " \
-               "Array.from(r.cells).map(c => c.textContent))"
+        rows = ("Array.from(document.querySelectorAll('#threats tbody tr')).map(r => "
+                "Array.from(r.cells).map(c => c.textContent))")
         table = _wait(lambda: chromium.evaluate(rows), 10.0, "the threat table")
         _wait(lambda: chromium.evaluate("document.getElementById('view').naturalWidth") > 0, 10.0, "the picture")
         # the same id, bearing and TTC text as the video's label block, '-' for unknown (never inf)

@@ -86,7 +86,6 @@ def _write_ros1(path):
     with Writer(path) as writer:
         conns = {}
         for topic, msgtype, t, msg in _messages(get_typestore(Stores.ROS2_HUMBLE)):
-            ros1 = ts.types[msgtype]
             if topic not in conns:
                 conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
             writer.write(conns[topic], int(round(t * 1e9)), ts.serialize_ros1(_to_ros1(msg, ts), msgtype))

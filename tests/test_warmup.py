@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 
 from flowavoid.pipeline import Pipeline
 from flowavoid.testing import shift_image, textured_image

@@ -13,8 +13,6 @@ import logging
 import time
 from typing import Any
 
-import numpy as np
-
 log = logging.getLogger(__name__)
 
 __all__ = ["warm_up", "WARM_MODULES"]
