@@ -159,8 +159,9 @@ def run(
         if str(json_out) == "-":
             sys.stdout.write(text + "\n")
         else:
-            json_out.parent.mkdir(parents=True, exist_ok=True)
-            json_out.write_text(text + "\n", encoding="utf-8")
+            from flowavoid.io.paths import atomic_write_text
+
+            atomic_write_text(json_out, text + "\n")  # whole or not at all, never through a symlink
     if console is not None:
         from rich.table import Table
 
