@@ -282,3 +282,32 @@ def test_write_after_close(tmp_path):
     writer.close()  # idempotent
     with pytest.raises(ValueError, match="after close"):
         writer.write(smooth_frames(1)[0])
+
+
+@pytest.mark.slow
+def test_flight_recording_killed_mid_flight_stays_playable(tmp_path):
+    """`flowavoid fly --record` killed with SIGKILL: raw.mp4 still decodes up to its last whole second."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    record = tmp_path / "flight"
+    proc = subprocess.Popen([sys.executable, "-m", "flowavoid", "fly", "dryrun", "--record", str(record),
+                             "--no-groundstation", "--max-time", "60"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    raw = record / "raw.mp4"
+    try:
+        deadline = time.monotonic() + 40.0
+        # wait for two fragments (two 1 s key-frame intervals) to reach the disk
+        while time.monotonic() < deadline and proc.poll() is None:
+            if raw.exists() and raw.read_bytes().count(b"moof") >= 2:
+                break
+            time.sleep(0.2)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    assert raw.exists() and raw.read_bytes().count(b"moof") >= 2, "the flight did not record two seconds in time"
+    frames = list(VideoSource(path=str(raw)))
+    assert len(frames) >= 30
+    assert frames[1].timestamp_s > frames[0].timestamp_s
