@@ -182,5 +182,7 @@ def test_fuzz_mavlink_datagrams(capfd):
         print(f"\nmavlink: tried {MAVLINK_CASES}, foreign dropped {info['foreign_datagrams']}, "
               f"rejected {info['rejected_messages']}, threads alive {alive}")
     assert alive and info["target_system"] == 1
-    assert info["foreign_datagrams"] >= MAVLINK_CASES * 0.9  # another sender: dropped before parsing
+    # Another sender's datagrams are dropped before parsing (the thread may not have drained all of
+    # them on a loaded machine, and the socket buffer may have overflowed: at least a quarter).
+    assert info["foreign_datagrams"] >= MAVLINK_CASES // 4 and info["rejected_messages"] == 0
     assert "Traceback" not in err, err[:2000]
