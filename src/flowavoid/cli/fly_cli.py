@@ -111,6 +111,7 @@ def fly_command(
     host: Optional[str] = typer.Option(None, "--host", help="Tello IP address (default 192.168.10.1)"),
     connection: Optional[str] = typer.Option(None, "--connection", help="MAVLink connection, e.g. udpin:0.0.0.0:14550"),
     scenario: Optional[str] = typer.Option(None, "--scenario", help="simulator scenario"),
+    sensors: Optional[str] = typer.Option(None, "--sensors", help="simulator sensor profile: ideal (default) or tello"),
     vehicle_sets: Optional[list[str]] = typer.Option(None, "--vehicle-set", help="any vehicle setting KEY=VALUE (repeatable)"),
     port: int = typer.Option(8765, "--port", min=0, max=65535, help="ground-station port on 127.0.0.1 (0 = any free port)"),
     no_groundstation: bool = typer.Option(False, "--no-groundstation", help="do not start the ground-station web page"),
@@ -141,7 +142,8 @@ def fly_command(
                       "it will see no obstacle (choose a tracker, e.g. --set tracking.name=kalman)")
     supervisor = SafetySupervisor(cfg.supervisor.params)
     drone, notes = build_vehicle(vehicle, arm=arm, source=source, host=host, connection=connection,
-                                 scenario=scenario, options=_parse_vehicle_sets(vehicle_sets),
+                                 scenario=scenario,
+                                 options={**_parse_vehicle_sets(vehicle_sets), **({"sensors": sensors} if sensors else {})},
                                  # the dry run takes one frame per step: enough frames for the whole flight
                                  demo_frames=DEMO_FRAMES if max_time is None else int(math.ceil(max_time * rate * 1.5)) + 30)
     armed = bool(getattr(drone.settings, "arm", False)) and bool(getattr(drone, "real", False))

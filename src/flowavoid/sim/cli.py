@@ -27,7 +27,7 @@ sim_app = typer.Typer(
 
 #: Planner names that fly from the simulator's ground truth instead of the vision pipeline
 #: (references: what perfect perception achieves, or what flying blind costs).
-PRIVILEGED_PLANNERS = ("oracle", "straight", "hover")
+PRIVILEGED_PLANNERS = ("oracle", "straight", "hover")  # flowavoid.sim.pilots.PRIVILEGED_PILOTS
 
 
 def _console() -> Any:
@@ -89,9 +89,36 @@ def export(
     console = _console()
     manifest = export_dataset(
         scenario, seed_list, out, frames=frames, pilot=pilot, speed_mps=speed, fps=fps, width=width,
-        height=height, hfov_deg=hfov,
+        height=height, hfov_deg=hfov, sensors=_profiles(sensors)[0],
         on_sequence=lambda name, n: console.print(f"  {name}: {n} frames"))
     console.print(f"wrote {len(seed_list)} sequence(s); manifest: {manifest}")
+
+
+def _profiles(text: str) -> list[str]:
+    """Sensor profiles from ``"tello"`` or ``"ideal,tello"``; unknown names fail listing the valid ones."""
+    from flowavoid.sim.sensors import SENSOR_PROFILES
+
+    names = [t.strip() for t in str(text).split(",") if t.strip()]
+    bad = [n for n in names if n not in SENSOR_PROFILES]
+    if not names or bad:
+        raise ConfigError(f"--sensors: expected a comma list of {', '.join(SENSOR_PROFILES)}, got {text!r}",
+                          key="sensors")
+    return names
+
+
+def _levels(text: str) -> list[int]:
+    try:
+        levels = [int(t) for t in str(text).split(",") if t.strip()]
+    except ValueError:
+        levels = []
+    if not levels or any(v not in (1, 2, 3) for v in levels):
+        raise ConfigError(f"--difficulty: expected a comma list of 1, 2, 3, got {text!r}", key="difficulty")
+    return levels
+
+
+def _outcome(r: Any) -> str:
+    return {"goal": "[green]ok[/green]", "collision": "[red]collision[/red]", "landed": "[yellow]landed[/yellow]",
+            "error": "[red]ERROR[/red]"}.get(r.ended_by, "[yellow]timeout[/yellow]")
 
 
 def make_pipeline_factory(preset: str = "default", config: Path | None = None) -> Any:
@@ -102,26 +129,9 @@ def make_pipeline_factory(preset: str = "default", config: Path | None = None) -
     :data:`PRIVILEGED_PLANNERS` fly from ground truth (:mod:`flowavoid.sim.pilots`).
     """
 
-    def factory(planner: str) -> Any:
-        if planner in PRIVILEGED_PLANNERS:
-            from flowavoid.sim.pilots import make_pilot
+    from flowavoid.sim.executors import PipelineFactory
 
-            return make_pilot(planner)
-        try:
-            from flowavoid.pipeline import Pipeline
-        except ModuleNotFoundError as exc:
-            if exc.name not in ("flowavoid.pipeline", "flowavoid.config"):
-                raise
-            raise ConfigError(f"planner {planner!r} needs the vision pipeline (flowavoid.pipeline), which is not "
-                              f"part of this installation; use one of {', '.join(PRIVILEGED_PLANNERS)}") from None
-        if planner == "baseline":
-            return Pipeline.from_preset("baseline")
-        overrides = None if planner == "default" else {"planner": {"name": planner}}
-        if config is not None:
-            return Pipeline.from_file(str(config), overrides=overrides)
-        return Pipeline.from_preset(preset, overrides=overrides)
-
-    return factory
+    return PipelineFactory(preset, None if config is None else str(config))
 
 
 @sim_app.command("run")
@@ -139,6 +149,14 @@ def run(
     fps: float = typer.Option(15.0, "--fps", min=1.0, max=240.0, help="simulated camera frame rate"),
     video: Optional[Path] = typer.Option(None, "--video", help="record the first planner's episodes (.mp4)"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write rows and summary as JSON ('-' = stdout)"),
+    sensors: str = typer.Option("ideal", "--sensors", help="sensor profiles, comma list: ideal, tello"),
+    difficulty: str = typer.Option("2", "--difficulty", help="difficulty levels, comma list of 1 (easy), 2, 3 (hard)"),
+    workers: int = typer.Option(1, "--workers", min=1, max=256, help="episodes in this many processes"),
+    executor: str = typer.Option("process", "--executor", help="process (local workers) or ray"),
+    ray_address: Optional[str] = typer.Option(None, "--ray", help="Ray cluster address (implies --executor ray)"),
+    retries: int = typer.Option(1, "--retries", min=0, max=10, help="extra attempts for an episode whose run failed"),
+    failure_videos: Optional[Path] = typer.Option(None, "--failure-videos",
+                                                  help="write every failed episode as an annotated video here"),
 ) -> None:
     """Fly the full pipeline in closed loop; count collisions, clearance and progress per episode."""
     from flowavoid.sim.batch import run_batch
@@ -148,12 +166,15 @@ def run(
 
     def show(r: Any) -> None:
         if console is not None:
-            mark = "[green]ok[/green]" if r.success else ("[red]collision[/red]" if r.collided else "[yellow]timeout[/yellow]")
-            console.print(f"  {r.scenario:<12} seed {r.seed:<3} {r.planner:<10} {mark:<22} progress {r.progress:.2f} "
-                          f"min clearance {r.min_clearance_m:.2f} m  {r.time_s:.1f} s")
+            console.print(f"  {r.scenario:<12} d{r.difficulty} seed {r.seed:<4} {r.planner:<10} {r.sensors:<6} "
+                          f"{_outcome(r):<22} progress {r.progress:.2f} min clearance {r.min_clearance_m:.2f} m  "
+                          f"{r.time_s:.1f} s")
 
     report = run_batch(scenario, episodes, seed, make_pipeline_factory(preset, config), planners=planners,
-                       max_time_s=max_time, video_path=video, env_settings={"fps": fps}, on_episode=show)
+                       max_time_s=max_time, video_path=video, env_settings={"fps": fps}, on_episode=show,
+                       difficulties=_levels(difficulty), sensors=_profiles(sensors), workers=workers,
+                       executor="ray" if ray_address else executor, ray_address=ray_address, retries=retries,
+                       failure_video_dir=failure_videos)
     text = json.dumps(report, indent=2, allow_nan=False)
     if json_out is not None:
         if str(json_out) == "-":
@@ -170,5 +191,61 @@ def run(
             table.add_column(col)
         for name, s in report["summary"].items():
             table.add_row(name, str(s["episodes"]), f"{s['success_rate']:.0%}", f"{s['collision_rate']:.0%}",
-                          f"{s['mean_progress']:.2f}", f"{s['mean_min_clearance_m']:.2f}")
+                          _num(s["mean_progress"]), _num(s["mean_min_clearance_m"]))
         console.print(table)
+
+
+def _num(value: float | None, digits: int = 2) -> str:
+    return "-" if value is None else f"{value:.{digits}f}"
+
+
+@sim_app.command("bench")
+def bench(
+    protocol: str = typer.Option("quick", "--protocol", help="quick (development) or full (>= 300 episodes)"),
+    sensors: str = typer.Option("tello", "--sensors", help="sensor profiles, comma list: ideal, tello"),
+    planner: str = typer.Option("default", "--planner", help="planner of the default pipeline, or 'default'"),
+    baseline: bool = typer.Option(True, "--baseline/--no-baseline", help="also fly the study's baseline on the same worlds"),
+    preset: str = typer.Option("default", "--pipeline", help="pipeline preset the planner plugs into"),
+    config: Optional[Path] = typer.Option(None, "--config", help="pipeline TOML config instead of a preset"),
+    trials: Optional[int] = typer.Option(None, "--trials", min=1, max=1000, help="seeds per scenario and level (overrides the protocol's)"),
+    scenario: Optional[str] = typer.Option(None, "--scenario", help="only these scenarios (comma list)"),
+    workers: int = typer.Option(1, "--workers", min=1, max=256, help="episodes in this many processes"),
+    executor: str = typer.Option("process", "--executor", help="process (local workers) or ray"),
+    ray_address: Optional[str] = typer.Option(None, "--ray", help="Ray cluster address (implies --executor ray)"),
+    retries: int = typer.Option(1, "--retries", min=0, max=10, help="extra attempts for an episode whose run failed"),
+    failure_videos: Optional[Path] = typer.Option(None, "--failure-videos",
+                                                  help="write every failed episode as an annotated video here"),
+    json_out: Optional[Path] = typer.Option(None, "--json", help="write the protocol, rows and tables as JSON"),
+) -> None:
+    """The closed-loop benchmark protocol on validation seeds: success against difficulty, both planners."""
+    from flowavoid.sim.protocol import run_protocol
+
+    console = _console()
+    names = None if scenario is None else tuple(t.strip() for t in scenario.split(",") if t.strip())
+    planners = [planner] + (["baseline"] if baseline and planner != "baseline" else [])
+
+    def show(r: Any) -> None:
+        console.print(f"  {r.scenario:<12} d{r.difficulty} seed {r.seed:<4} {r.planner:<9} {r.sensors:<6} "
+                      f"{_outcome(r):<22} progress {_num(r.progress)}  {_num(r.time_s, 1)} s")
+
+    report = run_protocol(protocol, make_pipeline_factory(preset, config), planners=planners,
+                          sensors=_profiles(sensors), trials=trials, scenarios=names, workers=workers,
+                          executor="ray" if ray_address else executor, ray_address=ray_address, retries=retries,
+                          failure_video_dir=failure_videos, on_episode=show)
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        json_out.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    from rich.table import Table
+
+    table = Table(title=f"closed-loop benchmark ({report['protocol']['name']}, validation seeds, "
+                        f"{report['episodes']} episodes, {report['wall_s']:.0f} s)")
+    for col in ("sensors", "planner", "level", "episodes", "success [95 % CI]", "collisions", "progress",
+                "path optimality"):
+        table.add_column(col)
+    for row in report["summary"]["overall"] + report["summary"]["by_difficulty"]:
+        ok = row["success"]
+        table.add_row(row["sensors"], row["planner"], str(row.get("difficulty", "all")), str(row["episodes"]),
+                      f"{ok['rate']:.0%} [{ok['wilson_low']:.0%}, {ok['wilson_high']:.0%}]",
+                      str(row["collision"]["successes"]), _num(row["mean_progress"]),
+                      _num(row["mean_path_optimality"]))
+    console.print(table)

@@ -43,11 +43,17 @@ class PipelineFactory:
     config: str | None = None
 
     def __call__(self, planner: str) -> Any:
-        from flowavoid.sim.pilots import make_pilot
+        from flowavoid.sim.pilots import PRIVILEGED_PILOTS, make_pilot
 
-        if planner in ("oracle", "straight", "hover"):
+        if planner in PRIVILEGED_PILOTS:
             return make_pilot(planner)
-        from flowavoid.pipeline import Pipeline
+        try:
+            from flowavoid.pipeline import Pipeline
+        except ModuleNotFoundError as exc:
+            if exc.name not in ("flowavoid.pipeline", "flowavoid.config"):
+                raise
+            raise ConfigError(f"planner {planner!r} needs the vision pipeline (flowavoid.pipeline), which is not "
+                              f"part of this installation; use one of {', '.join(PRIVILEGED_PILOTS)}") from None
 
         if planner == "baseline":
             return Pipeline.from_preset("baseline")
@@ -153,7 +159,8 @@ def _execute_processes(specs: Sequence[EpisodeSpec], factory: Callable[[str], An
     it; those are then run one per pool, so that only the one that kills its worker uses up
     its attempts."""
     results: dict[int, EpisodeResult] = {}
-    attempts = dict.fromkeys(range(len(specs)), 0)
+    started = dict.fromkeys(range(len(specs)), 0)
+    charged = dict.fromkeys(range(len(specs)), 0)  # failures that are surely the episode's own
     pending, isolate = list(range(len(specs))), False
     while pending:
         again: list[int] = []
@@ -161,22 +168,24 @@ def _execute_processes(specs: Sequence[EpisodeSpec], factory: Callable[[str], An
         for batch in ([[i] for i in pending] if isolate else [pending]):
             done, raised, lost = _run_pool(batch, specs, factory, workers, videos)
             for i in batch:
-                # An episode lost in a shared pool may not be the one that killed it: no attempt used.
-                attempts[i] += 0 if (i in lost and len(batch) > 1) else 1
-            broke = broke or (bool(lost) and len(batch) > 1)
+                started[i] += 1
+            # An episode lost in a shared pool may not be the one that killed it: no retry used up.
+            shared = len(batch) > 1
+            broke = broke or (bool(lost) and shared)
             for i, result in done.items():
-                results[i] = _with_attempts(result, attempts[i])
+                results[i] = _with_attempts(result, started[i])
                 if on_episode is not None:
                     on_episode(results[i])
             for i, error in {**raised, **lost}.items():
-                log.warning("episode %s failed (attempt %d): %s", specs[i].label(), max(attempts[i], 1), error)
-                if attempts[i] <= retries:
+                charged[i] += 0 if (i in lost and shared) else 1
+                log.warning("episode %s failed (attempt %d): %s", specs[i].label(), started[i], error)
+                if charged[i] <= retries:
                     again.append(i)
                 else:
-                    results[i] = failed_result(specs[i], error, attempts[i])
+                    results[i] = failed_result(specs[i], error, started[i])
                     if on_episode is not None:
                         on_episode(results[i])
-        pending, isolate = sorted(again), broke
+        pending, isolate = sorted(again), isolate or broke  # once a pool broke, suspects run alone
     return [results[i] for i in range(len(specs))]
 
 

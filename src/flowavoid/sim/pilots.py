@@ -27,7 +27,8 @@ import numpy as np
 from flowavoid.errors import ConfigError
 from flowavoid.types import Command, CommandLabel, Frame, Telemetry
 
-__all__ = ["PilotOutput", "PrivilegedPilot", "StraightPilot", "OraclePilot", "PILOTS", "make_pilot"]
+__all__ = ["PilotOutput", "PrivilegedPilot", "StraightPilot", "OraclePilot", "PILOTS", "PRIVILEGED_PILOTS",
+           "make_pilot"]
 
 
 @dataclass(frozen=True)
@@ -197,6 +198,9 @@ class OraclePilot(PrivilegedPilot):
 
 
 PILOTS = ("straight", "weave", "hover", "oracle")
+#: Pilots that can stand in for a planner in closed-loop batches (references: what perfect
+#: perception achieves, or what flying blind costs).
+PRIVILEGED_PILOTS = ("oracle", "straight", "hover")
 
 
 def make_pilot(name: str, env: object = None, *, speed_mps: float = 1.0) -> StraightPilot | OraclePilot:
