@@ -194,3 +194,26 @@ def test_an_auto_bound_vehicle_listens_on_the_loopback_only_when_the_tello_is_th
         with vehicle:
             vehicle.reset()
             assert vehicle._link._state_sock.getsockname()[0] == "127.0.0.1"
+
+
+def test_the_stick_watchdog_hovers_when_the_loop_stalls():
+    """The Tello holds its last sticks: a loop that stops calling step() must not fly on at full forward."""
+    from flowavoid.types import Command, CommandLabel
+
+    with TelloEmulator(seed=0) as emu:
+        vehicle = SpyTello(host="127.0.0.1", command_port=emu.command_port, local_host="127.0.0.1", state_port=0,
+                           video_port=0, command_timeout_s=0.25, motion_timeout_s=0.5, retries=1, video_timeout_s=4.0,
+                           arm=True, stick_timeout_s=0.2)
+        with vehicle:
+            vehicle.reset()
+            vehicle.step(Command(forward_mps=1.0, label=CommandLabel.FORWARD))
+            sent_at = time.monotonic()
+            time.sleep(0.6)  # the loop stalls
+            rcs = [r for r in emu.received if r.text.startswith("rc ")]
+            assert rcs[-1].text == "rc 0 0 0 0", [r.text for r in rcs[-3:]]
+            forward = [r for r in rcs if r.text == "rc 0 100 0 0"]
+            hover = next(r for r in rcs if r.received_s > forward[-1].received_s)
+            assert hover.text == "rc 0 0 0 0" and hover.received_s - sent_at < 0.2 + 0.15
+            assert vehicle.step(Command.hover()).observation.info["watchdog_hovers"] == 1
+            vehicle.step(Command(forward_mps=1.0, label=CommandLabel.FORWARD))  # a new command: flying again
+            assert vehicle.step(Command.land()).terminated

@@ -15,6 +15,7 @@ from flowavoid.types import Command, CommandLabel, Telemetry
 from flowavoid.vehicles.base import VEHICLES, Observation, StepResult, Vehicle
 from flowavoid.vehicles.tello.adapter import DjitellopyLink
 from flowavoid.vehicles.tello.link import TelloLink, UdpLink
+from flowavoid.vehicles.tello.watchdog import StickWatchdog
 from flowavoid.vehicles.tello.protocol import (
     CM_PER_M,
     TELLO_AUTOLAND_S,
@@ -51,7 +52,8 @@ class TelloVehicle(Vehicle):
     and flying, only computed otherwise), ``last_rc_sent``, ``sent`` (the command text this call
     sent, ``"keepalive"`` or None), ``armed``, ``tof_m``, the receivers' counters
     (``frames_decoded``, ``corrupt_frames``, ``decode_errors``, ``state_packets``,
-    ``malformed_state_packets``, ``foreign_state_datagrams``, ``foreign_video_datagrams``) and, while
+    ``malformed_state_packets``, ``foreign_state_datagrams``, ``foreign_video_datagrams``),
+    ``watchdog_hovers`` (hovers the stick watchdog sent while the loop was late) and, while
     datagrams from another host keep coming, ``link_warning`` (the supervisor's ``link`` rule
     hovers on it).
     """
@@ -84,6 +86,9 @@ class TelloVehicle(Vehicle):
                                      description="Speed at rc stick 100 (roughly 1 m/s in SDK mode; calibrate)")
         max_yaw_rate_dps: float = Field(100.0, gt=0.0, le=1000.0,
                                         description="Yaw rate at rc stick 100 (roughly 100 deg/s; calibrate)")
+        stick_timeout_s: float = Field(
+            0.3, gt=0.0, le=5.0, description="Armed: send a hover (rc 0 0 0 0) when no new command came for this long "
+                                              "(the Tello holds its last sticks; a stalled loop must not fly on)")
         keepalive_interval_s: float = Field(5.0, gt=0.0, lt=TELLO_AUTOLAND_S,
                                             description="Send a keep-alive when nothing was sent for this long")
         velocity_signs: tuple[float, float, float] = Field(
@@ -103,6 +108,8 @@ class TelloVehicle(Vehicle):
         self._last_sent_s = -math.inf
         self._last_rc: tuple[int, int, int, int] | None = None  # None: no rc sent yet
         self._foreign_seen = 0
+        self._watchdog: StickWatchdog | None = None
+        self._hovers_done = 0
         self._foreign_at = -math.inf
 
     @classmethod
@@ -209,12 +216,14 @@ class TelloVehicle(Vehicle):
         rc = rc_from_command(command, max_speed_mps=s.max_speed_mps, max_yaw_rate_dps=s.max_yaw_rate_dps)
         if command.label is CommandLabel.LAND:
             terminated = True
+            self._unwatch()
             if self.armed and self._flying:
                 self._link.land()
                 self._flying = False
                 sent = "land"
         elif command.label is CommandLabel.STOP:
             terminated = True
+            self._unwatch()
             if self.armed and self._flying:
                 self._link.emergency()
                 self._flying = False
@@ -222,6 +231,7 @@ class TelloVehicle(Vehicle):
         elif self.armed and self._flying:
             self._link.rc(rc)
             self._last_rc = rc
+            self._watch(rc)
             sent = format_rc(rc)
         if sent is not None:
             self._last_sent_s = time.monotonic()
@@ -233,6 +243,7 @@ class TelloVehicle(Vehicle):
 
     def _close(self) -> None:
         errors: list[BaseException] = []
+        self._unwatch()
         try:
             if self._connected and self.armed and self._flying:
                 try:
@@ -255,6 +266,22 @@ class TelloVehicle(Vehicle):
 
     # ------------------------------------------------------------------ internals
 
+    def _watch(self, rc: tuple[int, int, int, int]) -> None:
+        """Tell the stick watchdog what was sent (started at the first rc of an armed flight)."""
+        if self._watchdog is None:
+            self._watchdog = StickWatchdog(self._link.rc, self.settings.stick_timeout_s)
+            self._watchdog.start()
+        self._watchdog.sent(rc)
+
+    def _unwatch(self) -> None:
+        if self._watchdog is not None:
+            self._watchdog.stop()
+            self._hovers_done += self._watchdog.hovers
+            self._watchdog = None
+
+    def _watchdog_hovers(self) -> int:
+        return self._hovers_done + (0 if self._watchdog is None else self._watchdog.hovers)
+
     def _check_link(self) -> None:
         _, received_s = self._link.state()
         age = time.monotonic() - received_s if math.isfinite(received_s) else math.inf
@@ -275,7 +302,8 @@ class TelloVehicle(Vehicle):
             state_age = max(0.0, now - state_s)
         frame, frame_s = self._link.newest_frame()
         frame_age = math.inf if frame is None else max(0.0, now - frame_s)
-        info: dict[str, Any] = {"state_age_s": state_age, "armed": self.armed, "last_rc_sent": self._last_rc}
+        info: dict[str, Any] = {"state_age_s": state_age, "armed": self.armed, "last_rc_sent": self._last_rc,
+                                "watchdog_hovers": self._watchdog_hovers()}
         if fields is not None and "tof" in fields:
             info["tof_m"] = fields["tof"] / CM_PER_M
         info.update(self._link.stats())
