@@ -264,8 +264,11 @@ class FlightLoop:
             raise TypeError(f"fly: expected a Vehicle, got {type(vehicle).__name__}")
         if not isinstance(supervisor, SafetySupervisor):
             raise TypeError(f"fly: expected a SafetySupervisor, got {type(supervisor).__name__}")
-        if not callable(getattr(pipeline, "process", None)):
-            raise TypeError(f"fly: expected a Pipeline (with process()), got {type(pipeline).__name__}")
+        from flowavoid.pipeline import FlightPipeline
+
+        if not isinstance(pipeline, FlightPipeline):
+            raise TypeError(f"fly: expected a pipeline with reset() and process(frame, telemetry, *, rotation, "
+                            f"goal_bearing_deg) (flowavoid.pipeline.FlightPipeline), got {type(pipeline).__name__}")
         self.options = (options or FlightOptions()).check()
         self.vehicle, self.pipeline, self.supervisor = vehicle, pipeline, supervisor
         if estop is not None:
