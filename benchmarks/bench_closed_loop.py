@@ -29,18 +29,45 @@ if str(HERE) not in sys.path:
 
 
 def fly(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None,
-        failure_videos: str | None, executor: str = "process") -> dict[str, Any]:
-    """Run the protocol; print one line per episode."""
+        failure_videos: str | None, executor: str = "process", partial: Path | None = None) -> dict[str, Any]:
+    """Run the protocol; print one line per episode (and append it to ``partial``, JSON lines)."""
+    import json
+
     from flowavoid.sim.executors import PipelineFactory
     from flowavoid.sim.protocol import run_protocol
 
     def show(r: Any) -> None:
         print(f"  {r.scenario:<12} d{r.difficulty} seed {r.seed:<5} {r.planner:<9} {r.sensors:<6} {r.ended_by:<9} "
               f"progress {r.progress:.2f}  {r.wall_s:.0f} s wall", flush=True)
+        if partial is not None:
+            with open(partial, "a", encoding="utf-8") as f:
+                f.write(json.dumps(r.to_json(), allow_nan=False) + "\n")
 
     return run_protocol(protocol, PipelineFactory("default"), planners=("default", "baseline"), sensors=sensors,
                         trials=trials, scenarios=scenarios, workers=workers, executor=executor,
                         failure_video_dir=failure_videos, on_episode=show)
+
+
+def from_partial(path: Path, protocol: str, sensors: list[str], trials: int | None,
+                 scenarios: list[str] | None, wall_s: float) -> dict[str, Any]:
+    """A report from the episodes a run finished (its JSON lines), when it was stopped early."""
+    import json
+    from dataclasses import replace
+
+    from flowavoid.sim.closed_loop import EpisodeResult
+    from flowavoid.sim.protocol import PROTOCOLS, protocol_summary
+
+    rows = [EpisodeResult.from_json(json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
+    p = PROTOCOLS[protocol]
+    if trials is not None:
+        p = replace(p, trials=trials)
+    if scenarios:
+        p = replace(p, scenarios=tuple(scenarios))
+    planned = len(p.specs(("default", "baseline"), sensors))
+    return {"protocol": {**p.to_json(), "planned_episodes": planned, "stopped_early": len(rows) < planned},
+            "planners": ["default", "baseline"], "sensors": sensors, "split": "validation", "episodes": len(rows),
+            "wall_s": wall_s, "executor": "process", "rows": [r.to_json() for r in rows],
+            "summary": protocol_summary(rows)}
 
 
 def _command(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None) -> str:
@@ -56,6 +83,7 @@ def _command(protocol: str, sensors: list[str], workers: int, trials: int | None
 def write(suite: Any, report: dict[str, Any], protocol: str, sensors: list[str], workers: int,
           trials: int | None, scenarios: list[str] | None) -> Path:
     settings = {"protocol": report["protocol"], "planners": report["planners"], "sensors": sensors,
+                "ran_on_commit": report.get("ran_on_commit"),
                 "workers": workers, "executor": report["executor"], "wall_s": report["wall_s"],
                 "episodes": report["episodes"], "source": "benchmarks/bench_closed_loop.py"}
     seeds = report["protocol"]["seeds"]
@@ -75,6 +103,13 @@ def run_closed_loop_protocol(suite: Any) -> None:
     write(suite, report, protocol, sensors, 2, None, None)
 
 
+def _head() -> str | None:
+    import subprocess
+
+    out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=HERE, capture_output=True, text=True, check=False)
+    return out.stdout.strip() or None
+
+
 def main(argv: list[str] | None = None) -> int:
     from run_all import Suite
 
@@ -86,11 +121,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default=None, help="comma list (default: every benchmark scenario)")
     parser.add_argument("--failure-videos", default=None, help="folder for the failed episodes' videos")
     parser.add_argument("--out", type=Path, default=HERE / "results")
+    parser.add_argument("--partial", type=Path, default=None, help="append each finished episode here (JSON lines)")
+    parser.add_argument("--from-partial", type=float, default=None, metavar="WALL_S",
+                        help="do not fly: write the results from --partial (a run stopped early after WALL_S s)")
+    parser.add_argument("--commit", default=None, help="the commit the episodes ran on (default: HEAD now)")
     args = parser.parse_args(argv)
     sensors = [s.strip() for s in args.sensors.split(",") if s.strip()]
     scenarios = [s.strip() for s in args.scenario.split(",")] if args.scenario else None
     suite = Suite(None, args.out, args.protocol == "quick", list(argv if argv is not None else sys.argv[1:]))
-    report = fly(args.protocol, sensors, args.workers, args.trials, scenarios, args.failure_videos)
+    if args.from_partial is not None:
+        report = from_partial(args.partial, args.protocol, sensors, args.trials, scenarios, args.from_partial)
+    else:
+        report = fly(args.protocol, sensors, args.workers, args.trials, scenarios, args.failure_videos,
+                     partial=args.partial)
+    report["ran_on_commit"] = args.commit or _head()
     write(suite, report, args.protocol, sensors, args.workers, args.trials, scenarios)
     print(f"{report['episodes']} episodes in {report['wall_s']:.0f} s with {args.workers} worker(s)", flush=True)
     return 0

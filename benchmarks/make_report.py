@@ -444,6 +444,51 @@ def _closed_loop_section(doc: dict[str, Any]) -> list[str]:
     return lines + _failures(doc)
 
 
+def _protocol_rows(rows: list[dict[str, Any]], keys: Sequence[str]) -> list[list[str]]:
+    return [[_cell(r.get(k, "-")) for k in keys] + [
+        str(r.get("episodes", "-")), _rate_text(r.get("success"), percent=True),
+        _rate_text(r.get("collision"), percent=True), str(r.get("timeouts", "-")),
+        _num(r.get("mean_progress"), 2), _num(r.get("mean_min_clearance_m"), 2), _num(r.get("mean_time_s"), 1),
+        _num(r.get("mean_path_optimality"), 2)] for r in rows]
+
+
+def _closed_loop_protocol_section(doc: dict[str, Any]) -> list[str]:
+    """``flowavoid sim bench`` (``benchmarks/bench_closed_loop.py``): success against difficulty."""
+    res = doc.get("result") or {}
+    summary = res.get("summary") or {}
+    st = doc.get("settings") or {}
+    proto = st.get("protocol") or {}
+    lines = [f"### {doc.get('title', 'Closed-loop benchmark protocol')}", ""] + _provenance(doc)
+    lines += [f"{st.get('episodes', '-')} episodes ({proto.get('name', '?')} protocol, {proto.get('trials', '?')} "
+              f"seed(s) per scenario and level{', stopped early' if proto.get('stopped_early') else ''}) in "
+              f"{_num(st.get('wall_s'), 0)} s wall with {st.get('workers', '?')} worker process(es) on a shared "
+              f"machine; ran on commit {str(st.get('ran_on_commit') or '?')[:10]}.", ""]
+    tail = ["episodes", "success [95 % CI]", "collision [95 % CI]", "timeouts", "progress", "min clearance (m)",
+            "time of successes (s)", "path optimality"]
+    for title, key, keys in (("Overall", "overall", ("sensors", "planner")),
+                             ("By difficulty level (1 easy, 2 default, 3 hard)", "by_difficulty",
+                              ("sensors", "planner", "difficulty")),
+                             ("By scenario and level", "by_scenario", ("sensors", "planner", "scenario", "difficulty"))):
+        rows = summary.get(key) or []
+        if rows:
+            lines += [f"{title}:", ""] + _table(list(keys) + tail, _protocol_rows(rows, keys)) + [""]
+    measures = summary.get("difficulty_measures") or []
+    if measures:
+        lines += ["Measured difficulty of the worlds flown (means over the seeds; `flowavoid.sim.difficulty`):", ""]
+        lines += _table(["scenario", "level", "worlds", "free gap (m)", "line blocked", "obstacles / 100 m2",
+                         "moving objects", "fastest mover (m/s)"],
+                        [[m["scenario"], str(m["difficulty"]), str(m["worlds"]), _num(m.get("gap_m"), 2),
+                          _num(m.get("line_blocked"), 2), _num(m.get("density_per_100m2"), 1),
+                          _num(m.get("moving"), 1), _num(m.get("max_speed_mps"), 1)] for m in measures]) + [""]
+    lines += ["Success: the goal reached without a collision. Path optimality: straight course length over the "
+              "distance flown (successes only). Sensor profiles (`flowavoid.sim.sensors`): `ideal` is the "
+              "renderer's frame and the exact state; `tello` adds 150 ms video latency with jitter, 5 % dropped "
+              "frames, H.264 at 150 kbit/s, motion blur, exposure drift, gyro noise and bias, velocity in whole "
+              "dm/s 100 ms old and no position (the goal bearing comes from dead reckoning). Brackets: 95 % "
+              "Wilson score intervals.", ""]
+    return lines + _failures(doc)
+
+
 def _tradeoff_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) -> list[str]:
     res = doc.get("result") or {}
     rows = res.get("rows") or []
@@ -791,6 +836,8 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
         for doc in by_kind["sim_speed"]:
             lines += _sim_speed_section(doc)
     lines += _sim_section(sims, by_kind.get("closed_loop"))
+    for doc in by_kind.get("closed_loop_protocol", []):
+        lines += _closed_loop_protocol_section(doc)
     if by_kind.get("tune") or by_kind.get("tune_check"):
         lines += ["## Tuning (benchmarks/tune.py)", "",
                   "How the default preset's tunable settings were chosen: a seeded search on simulator tuning "

@@ -33,6 +33,9 @@ Benchmarks (file in the results folder):
 * ``learned.json``: the learned segmenter (``--detector learned``) against the residual detector
   on DAVIS, CDnet highway and simulator validation seeds, and its inference runtimes
   (``benchmarks/bench_learned.py``);
+* ``closed_loop_protocol.json``: ``flowavoid sim bench``, the closed-loop protocol (benchmark
+  scenarios x 3 difficulty levels x validation seeds, default and baseline, sensor profiles tello
+  and ideal; ``benchmarks/bench_closed_loop.py``; the full protocol takes hours on 2 cores);
 
 Each file holds ``{"benchmark", "kind", "title", "split", "split_detail", "git_commit", "git_dirty",
 "commands", "suite_command", "date", "machine", "quick", "settings", "result", "failures"}``:
@@ -70,7 +73,8 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 if str(REPO_ROOT / "src") not in sys.path:  # run from a checkout without installing
     sys.path.insert(0, str(REPO_ROOT / "src"))
 
-BENCHMARKS = ("flow", "detect", "bench", "speed", "sim_export", "sim_speed", "closed_loop", "tradeoff", "learned")
+BENCHMARKS = ("flow", "detect", "bench", "speed", "sim_export", "sim_speed", "closed_loop", "tradeoff", "learned",
+              "closed_loop_protocol")
 SPEED_SIZES = ((320, 240), (640, 480))
 
 #: The baseline at the default preset's processing width (``flowavoid bench`` takes config files).
@@ -697,6 +701,13 @@ def run_tradeoff(suite: Suite) -> None:
                 **_split_kw(sequences_split("davis", sorted({q for r in rows for q in r["per_sequence"]}) or ["davis"])))
 
 
+def run_closed_loop_protocol(suite: Suite) -> None:
+    """``closed_loop_protocol.json``: ``flowavoid sim bench`` (``bench_closed_loop.py``; hours in full)."""
+    from bench_closed_loop import run_closed_loop_protocol as run
+
+    run(suite)
+
+
 def run_learned(suite: Suite) -> None:
     """``learned.json``: the learned segmenter against the residual detector (``bench_learned.py``)."""
     from bench_learned import run_learned as run
@@ -738,7 +749,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     steps = {"flow": run_flow, "detect": run_detect, "bench": run_bench, "speed": run_speed,
              "sim_export": run_sim_export, "sim_speed": run_sim_speed, "closed_loop": run_closed_loop,
-             "tradeoff": run_tradeoff, "learned": run_learned}
+             "tradeoff": run_tradeoff, "learned": run_learned, "closed_loop_protocol": run_closed_loop_protocol}
     for name in BENCHMARKS:
         if name in only:
             steps[name](suite)
