@@ -554,7 +554,9 @@ class ResidualDetector(Detector):
         changed = False
         for i in range(len(dets)):
             m = dets.masks[i]
-            ys, xs = np.nonzero(m)
+            bx0, by0, bx1, by1 = (int(v) for v in dets.xyxy[i])  # the mask lies within its box
+            ys, xs = np.nonzero(m[by0:by1 + 1, bx0:bx1 + 1])
+            ys, xs = ys + by0, xs + bx0
             parts = [m]
             if len(xs) >= 200:
                 step = max(1, len(xs) // 300)
@@ -646,7 +648,8 @@ class ResidualDetector(Detector):
                           ttc_s=np.array(self.debug["looming_ttc_s"], np.float32))
 
 
-def expansion_ttc_frames(flow: np.ndarray, mask: np.ndarray, *, max_samples: int = 400) -> float:
+def expansion_ttc_frames(flow: np.ndarray, mask: np.ndarray, *, max_samples: int = 400,
+                         box: np.ndarray | None = None) -> float:
     """Time to contact, in frames, from the expansion of ``flow`` over ``mask``.
 
     An approaching surface's image grows about its own centre: fitting ``flow ~ A x + b`` over the
@@ -669,7 +672,12 @@ def expansion_ttc_frames(flow: np.ndarray, mask: np.ndarray, *, max_samples: int
     >>> expansion_ttc_frames(-flow, np.ones((60, 80), bool))  # contracting: receding
     inf
     """
-    ys, xs = np.nonzero(mask)
+    if box is not None:  # the mask lies within this inclusive xyxy box: search only there
+        x0, y0 = max(0, int(box[0])), max(0, int(box[1]))
+        ys, xs = np.nonzero(mask[y0:int(box[3]) + 1, x0:int(box[2]) + 1])
+        ys, xs = ys + y0, xs + x0
+    else:
+        ys, xs = np.nonzero(mask)
     n = len(xs)
     if n < 12:
         return float("inf")
@@ -699,7 +707,7 @@ def _with_expansion_ttc(dets: Detections, flow: np.ndarray, inp: DetectorInput) 
     if dets.masks is not None:
         for i, kind in enumerate(dets.kinds):
             if kind == "moving":
-                ttc[i] = expansion_ttc_frames(flow, dets.masks[i]) * dt
+                ttc[i] = expansion_ttc_frames(flow, dets.masks[i], box=dets.xyxy[i]) * dt
     return replace(dets, ttc_s=ttc)
 
 

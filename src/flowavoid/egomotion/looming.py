@@ -86,7 +86,7 @@ class AffineFlowFit:
 
 
 def fit_affine_flow(points: np.ndarray, flows: np.ndarray, *, weights: np.ndarray | None = None,
-                    iterations: int = 3, huber_k: float = 2.0) -> AffineFlowFit | None:
+                    iterations: int = 2, huber_k: float = 2.0) -> AffineFlowFit | None:
     """Robust affine fit of flow vectors (iteratively reweighted least squares, Huber weights).
 
     Parameters
@@ -96,7 +96,8 @@ def fit_affine_flow(points: np.ndarray, flows: np.ndarray, *, weights: np.ndarra
     weights:
         Optional ``(N,)`` prior weights (the flow backend's confidence).
 
-    Returns None when the points do not span two dimensions.  Method: the affine
+    Huber-weighted refits, the last one without the residuals beyond 3 sigma.  Returns None
+    when the points do not span two dimensions.  Method: the affine
     (first-order) flow model and its divergence, Koenderink & van Doorn, "Invariant properties
     of the motion parallax field due to the movement of rigid bodies relative to an observer",
     Optica Acta 1975; Huber IRLS as in Holland & Welsch, 1977.
@@ -119,9 +120,12 @@ def fit_affine_flow(points: np.ndarray, flows: np.ndarray, *, weights: np.ndarra
     lo, hi = (p.min(axis=0), p.max(axis=0)) if n else (np.zeros(2), np.zeros(2))
     if n < 6 or hi[0] - lo[0] < 1e-6 or hi[1] - lo[1] < 1e-6:
         return None
-    prior = np.ones(n) if weights is None else np.clip(np.asarray(weights, np.float64), 0.0, None)
-    used = prior > 0
-    n_used = int(np.count_nonzero(used))
+    if weights is None:
+        prior, used, n_used = np.ones(n), None, n
+    else:
+        prior = np.clip(np.asarray(weights, np.float64), 0.0, None)
+        used = prior > 0
+        n_used = int(np.count_nonzero(used))
     if n_used < 6:
         return None
     centre = p.mean(axis=0)
@@ -131,7 +135,7 @@ def fit_affine_flow(points: np.ndarray, flows: np.ndarray, *, weights: np.ndarra
     w = prior
     coef = np.zeros((3, 2))
     sigma = 0.0
-    for _ in range(iterations + 1):
+    for it in range(iterations + 1):
         # Normal equations of the weighted fit (3 x 3, inverted in closed form): the per-frame
         # cost is a few passes over the cells, not a general solver's overhead.
         Xw = X * w[:, None]
@@ -142,9 +146,12 @@ def fit_affine_flow(points: np.ndarray, flows: np.ndarray, *, weights: np.ndarra
         e = f - X @ coef
         r = np.sqrt(np.einsum("ij,ij->i", e, e))
         # The median length of a 2-D Gaussian residual is 1.1774 sigma (Rayleigh).
-        ru = r[used] if n_used < n else r
+        ru = r[used] if used is not None and n_used < n else r
         sigma = float(np.partition(ru, n_used // 2)[n_used // 2]) / 1.1774 + 1e-6
-        w = prior * np.minimum(1.0, huber_k * sigma / np.maximum(r, 1e-12))
+        if it == iterations - 1:  # the last fit leaves gross outliers out altogether
+            w = prior * (r <= max(3.0 * sigma, 0.25))
+        else:
+            w = prior * np.minimum(1.0, huber_k * sigma / np.maximum(r, 1e-12))
     cov = _inverse3((X * w[:, None]).T @ X)
     if cov is None:
         return None
@@ -204,6 +211,7 @@ class LoomingEstimator(Configurable):
         super().__init__(settings, **overrides)
         self._cells: tuple[tuple[int, int, int, int], np.ndarray] | None = None  # cell centres per size
         self._corridor: tuple[Any, np.ndarray] | None = None  # corridor cells per grid
+        self._uniform = True  # this frame's cells all weigh the same
 
     def reset(self) -> None:
         """Nothing carries over between frames (the cell-centre memo is only a cache)."""
@@ -258,11 +266,13 @@ class LoomingEstimator(Configurable):
             hom = np.column_stack([pts, np.ones(len(pts))]) @ np.asarray(H_rot, np.float64).T
             vec = vec - (hom[:, :2] / hom[:, 2:3] - pts)
         wts = np.ones(len(pts))
+        self._uniform = flow.confidence is None  # every cell weighs the same (no backend confidence)
         if flow.confidence is not None:
             wts = cv2.resize(flow.confidence, (gw, gh), interpolation=cv2.INTER_AREA).astype(np.float64).ravel()
         if not np.isfinite(vec).all():
             wts = np.where(np.isfinite(vec).all(axis=1), wts, 0.0)
             vec = np.nan_to_num(vec)
+            self._uniform = False
         return pts, vec, wts, (gh, gw, cw, ch)
 
     def _in_corridor(self, pts: np.ndarray, grid: tuple[int, int, float, float], camera: CameraModel) -> np.ndarray:
@@ -282,25 +292,34 @@ class LoomingEstimator(Configurable):
         return float(np.clip((1.0 - math.exp(-0.5 * (t / self.settings.t_scale) ** 2)) * inlier_frac, 0.0, 1.0))
 
     def _looming_of(self, fit: AffineFlowFit, sel: np.ndarray, pts: np.ndarray, inlier_frac: float,
-                    dt_s: float, grid: tuple[int, int, float, float], source: str, why: str) -> Looming:
-        """A :class:`Looming` from a fit over the cells ``sel`` (its region is their box)."""
+                    dt_s: float, grid: tuple[int, int, float, float], source: str, why: str,
+                    min_inlier_frac: float = 0.0) -> Looming:
+        """A :class:`Looming` from a fit over the cells ``sel`` (its region is their box).
+
+        ``source`` is kept only when the result looms: timed, shorter than ``looming_ttc_s``, at
+        least ``min_confidence``, with at least ``min_inlier_frac`` of the cells explained.
+        """
+        s = self.settings
         gh, gw, cw, ch = grid
         tau = fit.ttc_frames
         q = pts[sel]
-        extent = float(np.sqrt(((q - q.mean(axis=0)) ** 2).sum(axis=1).max())) if len(q) else 0.0
-        if math.isfinite(tau) and fit.divergence / 2.0 * extent < self.settings.min_flow_px:
+        region, extent = None, 0.0
+        if len(q):
+            lo, hi = q.min(axis=0), q.max(axis=0)
+            extent = 0.5 * math.hypot(float(hi[0] - lo[0]), float(hi[1] - lo[1]))  # centre to corner
+            region = (max(0.0, float(lo[0]) - cw / 2 + 0.5), max(0.0, float(lo[1]) - ch / 2 + 0.5),
+                      min(gw * cw - 1.0, float(hi[0]) + cw / 2 - 0.5), min(gh * ch - 1.0, float(hi[1]) + ch / 2 - 0.5))
+        if math.isfinite(tau) and fit.divergence / 2.0 * extent < s.min_flow_px:
             tau = math.inf  # expansion too slow to time within the region
         conf = self._confidence(fit, inlier_frac) if math.isfinite(tau) else 0.0
-        region = None
-        if len(q):
-            region = (max(0.0, float(q[:, 0].min() - cw / 2 + 0.5)), max(0.0, float(q[:, 1].min() - ch / 2 + 0.5)),
-                      min(gw * cw - 1.0, float(q[:, 0].max() + cw / 2 - 0.5)), min(gh * ch - 1.0, float(q[:, 1].max() + ch / 2 - 0.5)))
         ttc_s = tau * dt_s
+        looms = (math.isfinite(ttc_s) and ttc_s < s.looming_ttc_s and conf >= s.min_confidence
+                 and inlier_frac >= min_inlier_frac)
         return Looming(ttc_s=ttc_s, confidence=conf, valid=True,
                        why=f"{why}: divergence {fit.divergence:+.4f}/frame (se {fit.divergence_se:.4f}), "
                            f"ttc {ttc_s:.2f} s" if math.isfinite(ttc_s) else f"{why}: not expanding",
-                       region=region, region_frac=float(sel.mean()), divergence_per_frame=fit.divergence,
-                       foe=fit.fixed_point, source=source if math.isfinite(ttc_s) else "")
+                       region=region, region_frac=float(np.count_nonzero(sel)) / len(sel),
+                       divergence_per_frame=fit.divergence, foe=fit.fixed_point, source=source if looms else "")
 
     def _frame_wide(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
                     camera: CameraModel, dt_s: float) -> Looming:
@@ -309,7 +328,7 @@ class LoomingEstimator(Configurable):
         inside = self._in_corridor(pts, grid, camera) & (wts > 0)
         if int(inside.sum()) < s.min_cells:
             inside = wts > 0
-        fit = fit_affine_flow(pts[inside], vec[inside], weights=wts[inside])
+        fit = fit_affine_flow(pts[inside], vec[inside], weights=None if self._uniform else wts[inside])
         if fit is None:
             return Looming.invalid("degenerate flow cells")
         inlier_frac = _weighted_mean(fit.inliers, wts[inside])
@@ -319,13 +338,8 @@ class LoomingEstimator(Configurable):
             e = vec - fit.predict(pts)
             explained = (np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) <= max(3.0 * fit.sigma_px, 0.25)) & (wts > 0)
             sel = _component_through(explained, grid, np.flatnonzero(inside))
-        out = self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "frame", "frame-wide")
-        if out.source == "frame" and (inlier_frac < s.frame_inlier_frac or out.ttc_s >= s.looming_ttc_s
-                                      or out.confidence < s.min_confidence):
-            from dataclasses import replace
-
-            out = replace(out, source="")  # an estimate, not a frame-wide looming
-        return out
+        return self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "frame", "frame-wide",
+                                min_inlier_frac=s.frame_inlier_frac)
 
     def _region(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
                 camera: CameraModel, dt_s: float, frame_divergence: float) -> Looming | None:
@@ -341,24 +355,33 @@ class LoomingEstimator(Configurable):
         gh, gw, cw, ch = grid
         f = cv2.blur(vec.reshape(gh, gw, 2).astype(np.float32), (3, 3))
         # Central differences (one-sided at the border), in 1/frame.
-        div = np.zeros((gh, gw), np.float32)
-        div[:, 1:-1] = (f[:, 2:, 0] - f[:, :-2, 0]) / (2.0 * cw)
-        div[1:-1, :] += (f[2:, :, 1] - f[:-2, :, 1]) / (2.0 * ch)
+        dudx = np.zeros((gh, gw), np.float32)
+        dvdy = np.zeros((gh, gw), np.float32)
+        dudx[:, 1:-1] = (f[:, 2:, 0] - f[:, :-2, 0]) / (2.0 * cw)
+        dvdy[1:-1, :] = (f[2:, :, 1] - f[:-2, :, 1]) / (2.0 * ch)
+        div = dudx + dvdy
         limit_frames = s.looming_ttc_s / dt_s
         expanding = (div > 2.0 / limit_frames) & (wts.reshape(gh, gw) > 0)
-        if np.count_nonzero(expanding) < max(6, s.region_min_frac * gh * gw):
-            return None  # the common case: nothing expands fast enough anywhere
+        min_cells = max(6, s.region_min_frac * gh * gw)
         in_corridor = self._in_corridor(pts, grid, camera).reshape(gh, gw)
+        if np.count_nonzero(expanding) < min_cells or not np.any(expanding & in_corridor):
+            return None  # the common case: nothing in the corridor expands fast enough
         n, labels, stats, _ = cv2.connectedComponentsWithStats(expanding.astype(np.uint8), connectivity=4)
-        best, best_area = 0, 0
-        for i in range(1, n):
-            part = labels == i
-            if np.any(part & in_corridor) and stats[i, cv2.CC_STAT_AREA] > best_area:
-                best, best_area = i, int(stats[i, cv2.CC_STAT_AREA])
-        if best == 0 or best_area < max(6, s.region_min_frac * gh * gw):
+        touching = np.unique(labels[in_corridor & expanding])
+        touching = touching[touching > 0]
+        if not len(touching):
             return None
-        sel = (labels == best).ravel()
-        fit = fit_affine_flow(pts[sel], vec[sel], weights=wts[sel])
+        best = int(touching[np.argmax(stats[touching, cv2.CC_STAT_AREA])])
+        if stats[best, cv2.CC_STAT_AREA] < min_cells:
+            return None
+        part = labels == best
+        # An approaching surface grows in both directions; the trailing edge of something sliding
+        # across a still background "expands" along its motion only (checked before fitting).
+        sx, sy = float(dudx[part].mean()), float(dvdy[part].mean())
+        if min(sx, sy) < s.min_isotropy * max(sx, sy):
+            return None
+        sel = part.ravel()
+        fit = fit_affine_flow(pts[sel], vec[sel], weights=None if self._uniform else wts[sel])
         if fit is None:
             return None
         inlier_frac = _weighted_mean(fit.inliers, wts[sel])
