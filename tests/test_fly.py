@@ -256,7 +256,10 @@ def test_goal_bearing_callable_gets_the_telemetry_and_steers():
         control_rate_hz=None, handle_signals=False)
     assert len(calls) == 30 and calls[0].mode == "dryrun"
     forward = [c for c in vehicle.commands if c.label is CommandLabel.FORWARD]
-    assert forward and all(c.yaw_rate_dps > 0 for c in forward)
+    # The planner rate-limits its commands, so after an escape the yaw turns toward the goal over
+    # a few steps: the goal is the one the callable gave once the clear stretch settles.
+    assert len(forward) >= 5 and all("goal +25.0 deg" in c.reason for c in forward)
+    assert all(c.yaw_rate_dps > 0 for c in forward[-5:])
 
 
 def test_bad_arguments_are_refused():
