@@ -173,7 +173,7 @@ def ttc_command(
     overrides = build_overrides(flow=flow, detector=detector, max_width=max_width, sets=sets)
     cfg = make_pipeline(config, pipeline, overrides).config  # config errors before any data is read
     result = evaluate_ttc(path, config=cfg, max_frames=max_frames, horizon_s=horizon, iou_threshold=iou,
-                          sequences=parse_names(sequences, "--sequences"))
+                          sequences=parse_names(sequences, "--sequences"), progress=sys.stderr.isatty())
     table = Table(title=f"time to contact: pipeline {cfg.name} on {path} (true TTC < {horizon:g} s, IoU >= {iou:g})")
     columns = ("sequence", "cases", "estimated", "coverage", "median |rel. error|", "median est./true", "from looming")
     for column in columns:

@@ -116,39 +116,46 @@ def evaluate_ttc(path: str | Path, *, config: PipelineConfig | None = None, pipe
     all_cases: list[tuple[bool, float, float, bool]] = []  # (moving, true s, estimate s or NaN, from looming)
     total_frames = 0
     total_time = 0.0
-    for seq_name, folder in _sequences(Path(path), sequences):
-        seq = FolderSequence(folder, seq_name)
-        truth = _read_truth(folder / "truth.jsonl")
-        try:
-            motion = vehicle_motion(seq)
-        except (KeyError, TypeError, ValueError, IndexError) as exc:
-            raise FormatError(f"{folder / 'truth.jsonl'}: expected per frame 'timestamp_s', camera 'rotation' and "
-                              f"drone 'velocity_mps' / 'position_m', got a record without them ({exc!r})") from None
-        n = len(seq) if max_frames is None else min(len(seq), max_frames)
-        timing: dict[str, float] = {}
-        found = {int(fed.result.source_index): estimates(fed.result, fallback_dt_s=1.0 / seq.fps_hz)
-                 for fed in feed_sequence(pipeline, seq, max_frames=max_frames, timing=timing)}
-        seq_time = timing.get("seconds", 0.0)
-        cases: list[tuple[bool, float, float, bool]] = []
-        for i in range(n - 1):  # the last frame has no successor: never scored
-            record = truth.get(i)
-            if record is None:
-                continue
-            candidates = found.get(i)
-            for obj in truth_cases(record, horizon_s):
-                estimate, looming = math.nan, False
-                if candidates is not None:
-                    estimate, looming = _best_estimate(obj, candidates, iou_threshold)
-                cases.append((bool(obj.get("moving", False)), float(obj["ttc_s"]), estimate, looming))
-        all_cases += cases
-        total_frames += n
-        total_time += seq_time
-        row = {"sequence": seq_name, "frames": n, **_score(cases)}
-        rows.append(row)
-        if progress:
-            from rich.console import Console
+    from flowavoid.runner import ProgressBar
 
-            Console(stderr=True).print(f"{seq_name}: " + ", ".join(f"{k} {v}" for k, v in row.items() if k != "sequence"))
+    listed = [(name, folder, FolderSequence(folder, name)) for name, folder in _sequences(Path(path), sequences)]
+    total = sum(len(seq) if max_frames is None else min(len(seq), max_frames) for _, _, seq in listed)
+    with ProgressBar(progress, total, "eval ttc") as advance:
+        for seq_name, folder, seq in listed:
+            truth = _read_truth(folder / "truth.jsonl")
+            try:
+                motion = vehicle_motion(seq)
+            except (KeyError, TypeError, ValueError, IndexError) as exc:
+                raise FormatError(f"{folder / 'truth.jsonl'}: expected per frame 'timestamp_s', camera 'rotation' and "
+                                  f"drone 'velocity_mps' / 'position_m', got a record without them ({exc!r})") from None
+            n = len(seq) if max_frames is None else min(len(seq), max_frames)
+            timing: dict[str, float] = {}
+            found = {}
+            for fed in feed_sequence(pipeline, seq, max_frames=max_frames, timing=timing):
+                advance(1)
+                found[int(fed.result.source_index)] = estimates(fed.result, fallback_dt_s=1.0 / seq.fps_hz)
+            seq_time = timing.get("seconds", 0.0)
+            cases: list[tuple[bool, float, float, bool]] = []
+            for i in range(n - 1):  # the last frame has no successor: never scored
+                record = truth.get(i)
+                if record is None:
+                    continue
+                candidates = found.get(i)
+                for obj in truth_cases(record, horizon_s):
+                    estimate, looming = math.nan, False
+                    if candidates is not None:
+                        estimate, looming = _best_estimate(obj, candidates, iou_threshold)
+                    cases.append((bool(obj.get("moving", False)), float(obj["ttc_s"]), estimate, looming))
+            all_cases += cases
+            total_frames += n
+            total_time += seq_time
+            row = {"sequence": seq_name, "frames": n, **_score(cases)}
+            rows.append(row)
+            if progress:
+                from rich.console import Console
+
+                Console(stderr=True).print(f"{seq_name}: " + ", ".join(f"{k} {v}" for k, v in row.items()
+                                                                     if k != "sequence"))
     summary = {**_score(all_cases),
                "fps": _round(total_frames / total_time if total_time > 0 else math.nan, 2),
                "moving": _score([c for c in all_cases if c[0]]),
