@@ -121,7 +121,8 @@ def test_clients_that_leave_print_no_traceback(station, capfd):
                  b"\x16\x03\x01\x00\xa5\x01\x00\x00\xa1\x03\x03", b"GET /" + b"a" * 70000 + b" HTTP/1.1\r\n\r\n"):
         with socket.create_connection(("127.0.0.1", gs.port), timeout=5) as s:
             s.sendall(data)
-            s.recv(10)  # part of the answer, then gone
+            if data.endswith(b"\r\n\r\n"):
+                s.recv(10)  # part of the answer, then gone (else: gone mid-request)
     time.sleep(0.5)
     with urllib.request.urlopen(gs.url + "state.json", timeout=5) as r:
         assert r.status == 200
