@@ -104,7 +104,7 @@ def run(
 
 def open_logs(rerun: str | None, mcap: Path | None):  # type: ignore[no-untyped-def]
     """The --rerun / --mcap logs as one context manager whose ``log(result)`` writes to each."""
-    from flowavoid.logs.base import LogGroup, open_log
+    from flowavoid.logs import LogGroup, open_log
 
     return LogGroup([open_log(t) for t in (rerun, mcap) if t is not None])
 

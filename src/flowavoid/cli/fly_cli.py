@@ -160,7 +160,7 @@ def _run_flight(drone: Any, pipe: Any, supervisor: Any, *, record: Path | None, 
                 rate: float, groundstation_port: int | None, logs: tuple[Any, ...]) -> None:
     """Start the ground station and the logs, fly, and print the summary whichever way the flight ends."""
     from flowavoid.fly import FlightLoop, FlightOptions, watch_keyboard
-    from flowavoid.logs.base import LogGroup, open_log
+    from flowavoid.logs import LogGroup, open_log
 
     groundstation = None
     loop: Any = None

@@ -115,7 +115,7 @@ def detect_command(
 
     overrides = build_overrides(flow=flow, detector=detector, max_width=max_width, sets=sets)
     cfg = make_pipeline(config, pipeline, overrides).config  # built once here: config errors before any data is read
-    from flowavoid.logs.base import LogGroup, open_log
+    from flowavoid.logs import LogGroup, open_log
 
     with LogGroup([open_log(t) for t in (rerun, mcap) if t is not None]) as logs:
         result = evaluate_detection(path, format, config=cfg, every=every,

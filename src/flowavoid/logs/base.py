@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from flowavoid.errors import ConfigError
-
-__all__ = ["ResultLog", "LoggedFrame", "LogGroup", "logged_frame", "open_log"]
+__all__ = ["ResultLog", "LoggedFrame", "LogGroup", "logged_frame"]
 
 
 @dataclass(frozen=True)
@@ -95,26 +92,6 @@ class ResultLog:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def open_log(target: str | Path) -> ResultLog:
-    """A log for ``target``: ``*.rrd`` (Rerun file), ``viewer`` (spawn or connect a Rerun viewer)
-    or ``*.mcap`` (MCAP with Foxglove schemas)."""
-    text = str(target)
-    if text == "viewer":
-        from flowavoid.logs.rerun_log import RerunLog
-
-        return RerunLog(None)
-    suffix = Path(text).suffix.lower()
-    if suffix == ".rrd":
-        from flowavoid.logs.rerun_log import RerunLog
-
-        return RerunLog(Path(text))
-    if suffix == ".mcap":
-        from flowavoid.logs.mcap_log import McapLog
-
-        return McapLog(Path(text))
-    raise ConfigError(f"log target {text!r}: expected a .rrd or .mcap file, or 'viewer'", key="log")
 
 
 class LogGroup(ResultLog):
