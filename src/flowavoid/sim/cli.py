@@ -164,17 +164,26 @@ def run(
     planners = [planner] + (["baseline"] if baseline and planner != "baseline" else [])
     console = _console() if json_out is None or str(json_out) != "-" else None
 
-    def show(r: Any) -> None:
-        if console is not None:
-            console.print(f"  {r.scenario:<12} d{r.difficulty} seed {r.seed:<4} {r.planner:<10} {r.sensors:<6} "
-                          f"{_outcome(r):<22} progress {r.progress:.2f} min clearance {r.min_clearance_m:.2f} m  "
-                          f"{r.time_s:.1f} s")
+    from flowavoid.runner import ProgressBar
+    from flowavoid.sim.closed_loop import benchmark_scenarios
 
-    report = run_batch(scenario, episodes, seed, make_pipeline_factory(preset, config), planners=planners,
-                       max_time_s=max_time, video_path=video, env_settings={"fps": fps}, on_episode=show,
-                       difficulties=_levels(difficulty), sensors=_profiles(sensors), workers=workers,
-                       executor="ray" if ray_address else executor, ray_address=ray_address, retries=retries,
-                       failure_video_dir=failure_videos)
+    levels, profiles = _levels(difficulty), _profiles(sensors)
+    n_scenarios = len(benchmark_scenarios()) if scenario == "all" else 1
+    total = n_scenarios * len(levels) * len(profiles) * episodes * len(planners)
+    with ProgressBar(console is not None, total, "sim run") as advance:  # a bar with an ETA on a terminal
+
+        def show(r: Any) -> None:
+            advance(1)
+            if console is not None:
+                console.print(f"  {r.scenario:<12} d{r.difficulty} seed {r.seed:<4} {r.planner:<10} {r.sensors:<6} "
+                              f"{_outcome(r):<22} progress {r.progress:.2f} min clearance {r.min_clearance_m:.2f} m  "
+                              f"{r.time_s:.1f} s")
+
+        report = run_batch(scenario, episodes, seed, make_pipeline_factory(preset, config), planners=planners,
+                           max_time_s=max_time, video_path=video, env_settings={"fps": fps}, on_episode=show,
+                           difficulties=levels, sensors=profiles, workers=workers,
+                           executor="ray" if ray_address else executor, ray_address=ray_address, retries=retries,
+                           failure_video_dir=failure_videos)
     text = json.dumps(report, indent=2, allow_nan=False)
     if json_out is not None:
         if str(json_out) == "-":
