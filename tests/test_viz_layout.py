@@ -116,3 +116,10 @@ def test_layout_on_a_frame_too_small_for_all_labels_stays_inside():
     assert len(placed) == 30
     for p in placed:
         assert 0 <= p.rect[0] < p.rect[2] <= 120 and 0 <= p.rect[1] < p.rect[3] <= 60
+
+
+def test_signed_numbers_never_read_minus_zero():
+    from flowavoid.viz.labels import format_signed
+
+    assert format_signed(-0.001) == "+0.00" and format_signed(-0.4, 0) == "+0" and format_signed(0.305, 2) == "+0.30"
+    assert format_bearing(-0.4) == "+0 deg" and format_bearing(-0.6) == "-1 deg"

@@ -18,8 +18,8 @@ function fmt(value, digits, unit) {
 // The same formats as the annotated video (flowavoid.viz.labels): "TTC 1.8 s" / "TTC -", "+14 deg".
 function signed(value, digits) {
   if (value === null || value === undefined || !Number.isFinite(Number(value))) return "-";
-  const v = Number(value);
-  return (v >= 0 ? "+" : "") + v.toFixed(digits);
+  const rounded = Number(Number(value).toFixed(digits));  // -0.001 -> -0 -> "+0.00", as on the video
+  return (rounded >= 0 ? "+" : "") + rounded.toFixed(digits);
 }
 
 function fmtTTC(seconds) {

@@ -17,7 +17,7 @@ import numpy as np
 from flowavoid.errors import ConfigError, ShapeError
 from flowavoid.types import Command, CommandLabel
 from flowavoid.viz._common import Color, as_box, as_canvas, as_color, put_text_inplace, text_size
-from flowavoid.viz.labels import label_font_scale
+from flowavoid.viz.labels import format_signed, label_font_scale
 
 __all__ = ["draw_roi_steering", "draw_command", "LABEL_COLORS", "label_text", "roi_steering_inplace",
            "command_inplace", "command_panel_rect"]
@@ -187,15 +187,16 @@ def _command_lines(command: Command, max_reason_chars: int, compact: bool = Fals
     if extra:
         lines.append((extra, (120, 220, 255), 1.0))
     if compact:
-        lines.append((f"fwd {command.forward_mps:+.2f} lat {command.lateral_mps:+.2f} m/s", white, 1.0))
-        extra = [f"vert {command.vertical_mps:+.2f}" if command.vertical_mps else "",
-                 f"yaw {command.yaw_rate_dps:+.1f} dps" if command.yaw_rate_dps else ""]
-        if any(extra):
-            lines.append((" ".join(e for e in extra if e), white, 1.0))
+        lines.append((f"fwd {format_signed(command.forward_mps, 2)} lat {format_signed(command.lateral_mps, 2)} m/s",
+                      white, 1.0))
+        more = [f"vert {format_signed(command.vertical_mps, 2)}" if command.vertical_mps else "",
+                f"yaw {format_signed(command.yaw_rate_dps, 1)} dps" if command.yaw_rate_dps else ""]
+        if any(more):
+            lines.append((" ".join(m for m in more if m), white, 1.0))
         return lines
-    lines.append((f"fwd {command.forward_mps:+.2f} lat {command.lateral_mps:+.2f} "
-                  f"vert {command.vertical_mps:+.2f} m/s", white, 1.0))
-    lines.append((f"yaw {command.yaw_rate_dps:+.1f} dps", white, 1.0))
+    lines.append((f"fwd {format_signed(command.forward_mps, 2)} lat {format_signed(command.lateral_mps, 2)} "
+                  f"vert {format_signed(command.vertical_mps, 2)} m/s", white, 1.0))
+    lines.append((f"yaw {format_signed(command.yaw_rate_dps, 1)} dps", white, 1.0))
     if command.reason:
         lines.append((_truncate(command.reason, max_reason_chars), (200, 200, 200), 0.9))
     return lines

@@ -28,6 +28,7 @@ __all__ = [
     "Rect",
     "format_ttc",
     "format_bearing",
+    "format_signed",
     "label_font_scale",
     "layout_labels",
     "draw_labels_inplace",
@@ -53,6 +54,19 @@ def format_ttc(ttc_s: float | None) -> str:
     return f"TTC {ttc_s:.1f} s"
 
 
+def format_signed(value: float | None, digits: int = 2) -> str:
+    """``value`` with its sign and ``digits`` decimals; a value that rounds to zero reads ``+0.00``
+    (never ``-0.00``), an unknown one ``-``.
+
+    >>> format_signed(0.304), format_signed(-0.001), format_signed(-12.04, 1), format_signed(None)
+    ('+0.30', '+0.00', '-12.0', '-')
+    """
+    if value is None or not math.isfinite(value):
+        return "-"
+    rounded = float(f"{value:.{digits}f}") + 0.0  # -0.0 + 0.0 is +0.0
+    return f"{rounded:+.{digits}f}"
+
+
 def format_bearing(bearing_deg: float | None) -> str:
     """``"+14 deg"`` (positive right of the nose), ``"- deg"`` when unknown.
 
@@ -61,7 +75,7 @@ def format_bearing(bearing_deg: float | None) -> str:
     """
     if bearing_deg is None or not math.isfinite(bearing_deg):
         return "- deg"
-    return f"{bearing_deg:+.0f} deg"
+    return f"{format_signed(bearing_deg, 0)} deg"
 
 
 def label_font_scale(width_px: int, height_px: int) -> float:
