@@ -400,6 +400,44 @@ def _sim_speed_section(doc: dict[str, Any]) -> list[str]:
     return lines + _failures(doc)
 
 
+def _looming_section(doc: dict[str, Any]) -> list[str]:
+    """Near-field safety (``bench_looming.py``): zooms, simulator approaches, static scenes."""
+    res = doc.get("result") or {}
+    lines = [f"### {doc.get('title', 'looming')}", ""] + _provenance(doc)
+
+    def rate(r: dict[str, Any] | None) -> str:
+        if not r:
+            return "-"
+        return (f"{100 * r['rate']:.1f} % ({r['successes']}/{r['trials']}; 95 % CI "
+                f"{100 * r['wilson_low']:.1f}-{100 * r['wilson_high']:.1f} %)")
+
+    zoom = res.get("zoom") or {}
+    if zoom.get("rows"):
+        lines += [f"**Zoom sequences** (exact TTC 0.5-5 s; target median relative error <= 20 %): median relative "
+                  f"error **{_num(zoom.get('median_rel_error'))}**, coverage {_num(zoom.get('coverage'))} over "
+                  f"{zoom.get('frames', '?')} frames.", ""]
+        lines += _table(["texture", "fps", "condition", "frames", "median rel. error", "coverage"],
+                        [[_cell(r["texture"]), _num(r["fps"], 0), _cell(r["condition"]), _cell(r["frames"]),
+                          _num(r["median_rel_error"]), _num(r["coverage"])] for r in zoom["rows"]]) + [""]
+    sim = res.get("sim") or {}
+    if sim.get("rows"):
+        lines += [f"**Simulator approaches** ({sim.get('flown', '')}; target >= 95 %): looming detection over the "
+                  f"object ahead in {rate(sim.get('looming'))} of the frames with TTC < 2 s.", ""]
+        lines += _table(["scenario", "seeds", "frames TTC < 2 s", "looming", "frame-wide TTC median rel. error"],
+                        [[_cell(r["scenario"]), _cell(f"{min(r['seeds'])}-{max(r['seeds'])}"),
+                          _cell(r["frames_ttc_below_2s"]), rate(r["looming"]), _num(r["frame_ttc_median_rel_error"])]
+                         for r in sim["rows"]]) + [""]
+    static = res.get("static") or {}
+    if static.get("rows"):
+        lines += [f"**Static scenes** (nothing approaching; target < 1 %): false looming in "
+                  f"{rate(static.get('static_false_looming'))} of the frames; on every DAVIS frame (moving camera) "
+                  f"{rate(static.get('davis_all_frames_false_looming'))}.", ""]
+        lines += _table(["sequence", "camera", "false looming"],
+                        [[_cell(r["sequence"]), _cell(r["camera"]), rate(r["false_looming"])] for r in static["rows"]])
+        lines += [""]
+    return lines + _failures(doc)
+
+
 def _rate_text(r: dict[str, Any] | None, fallback: Any = None, *, percent: bool = False) -> str:
     """``0.778 [0.548-0.910]`` from a rate with its Wilson interval (``flowavoid.evaluation.stats.rate``)."""
     if not isinstance(r, dict) or not _finite(r.get("rate")):
@@ -831,6 +869,10 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
         lines += ["## Time to contact", ""]
         for doc in by_kind["ttc"]:
             lines += _ttc_section(doc)
+    if by_kind.get("looming"):
+        lines += ["## Near-field safety: looming", ""]
+        for doc in by_kind["looming"]:
+            lines += _looming_section(doc)
     if by_kind.get("sim_speed"):
         lines += ["## Simulator speed", ""]
         for doc in by_kind["sim_speed"]:
@@ -856,16 +898,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "BENCHMARKS.md", help="Markdown file to write")
     parser.add_argument("--img", type=Path, default=REPO_ROOT / "docs" / "img", help="folder for the PNG plots")
     parser.add_argument("--no-plots", action="store_true", help="tables only")
-    parser.add_argument("--readme", type=Path, default=REPO_ROOT / "README.md",
-                        help="README whose 'Measured' tables (between the measured markers) are rewritten")
+    parser.add_argument("--readme", type=Path, default=None,
+                        help="README whose 'Measured' tables (between the measured markers) are rewritten "
+                             "(default: the repository's README.md, when --results is the default folder)")
     parser.add_argument("--no-readme", action="store_true", help="leave the README alone")
     args = parser.parse_args(argv)
+    default_results = args.results.resolve() == (REPO_ROOT / "benchmarks" / "results").resolve()
+    if args.readme is None and default_results:
+        args.readme = REPO_ROOT / "README.md"  # results from elsewhere never rewrite the repository's README
     docs = load_results(args.results)
     text = render(docs, args.out, args.img, plots=not args.no_plots)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text, encoding="utf-8")
     print(f"wrote {args.out} ({len(docs)} result files)")
-    if not args.no_readme and args.readme.is_file():
+    if not args.no_readme and args.readme is not None and args.readme.is_file():
         if update_readme(args.readme, readme_block(docs)):
             print(f"updated the measured tables in {args.readme}")
         else:

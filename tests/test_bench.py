@@ -244,7 +244,7 @@ def test_report_has_every_table_with_its_command_machine_and_date(results, tmp_p
     assert text.index("| slowflow") < text.index("| fastflow") < text.index("| lk")  # dense by EPE, sparse last
     assert "bad \\| size" in text  # failures listed, table syntax kept
     assert "| default | dis_fast | baseline | 0.400 |" in text
-    assert "| knn | (none: image only) | knn | 0.800 | 0.700 | 0.900 | 200.0 |" in text
+    assert "| knn | (none: image only) | knn | 0.800 | 0.700 | 0.900 | - | 200.0 |" in text
     assert "5.00x" in text
     assert "| threat | 0.500 | 2 |" in text and "| park | threat | 2 | 1 |" in text
     for png in ("pareto_flow_middlebury.png", "pareto_detect_davis.png", "pareto_detect_cdnet_highway.png"):
