@@ -110,11 +110,15 @@ def json_ready(value: Any) -> Any:
 
 
 def write_json(path: str | Path, data: Any) -> Path:
-    """Write ``data`` as indented JSON (non-finite numbers as null); parent folders are created."""
-    out = Path(path).expanduser()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(_json.dumps(json_ready(data), indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    return out
+    """Write ``data`` as indented JSON (non-finite numbers as null); parent folders are created.
+
+    Written whole or not at all (a temporary file renamed into place), and never through a
+    symlink or into a special file (:func:`flowavoid.io.paths.atomic_write_text`).
+    """
+    from flowavoid.io.paths import atomic_write_text
+
+    text = _json.dumps(json_ready(data), indent=2, allow_nan=False) + "\n"
+    return atomic_write_text(Path(path).expanduser(), text)
 
 
 def _fit(frame: Frame, size: tuple[int, int]) -> Frame:
