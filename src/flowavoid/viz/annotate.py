@@ -279,26 +279,27 @@ class Annotator(Configurable):
                            static_color=STATIC_COLOR, radius_px=3, thickness=1, only_valid=True)
 
     def _draw_boxes(self, canvas: np.ndarray, view: ResultView) -> list[Any]:
-        """Masks, boxes, trails and the FOE; returns the label blocks, most important first."""
+        """Masks and boxes (detections, then threats, then tracks on top, so a track keeps its own
+        colour); returns the label blocks, most important first."""
         s = self.settings
         layers = self.layers
-        labels: list[Any] = []
         drawn_tracks = view.tracks if "tracks" in layers else ()
         threats = view.threats if "threats" in layers else ()
-        if drawn_tracks:
-            tracks_inplace(canvas, drawn_tracks, show_trails=s.show_trails, show_ttc=True, thickness=2,
-                           draw_labels=False)
-        if threats:
-            threats_inplace(canvas, threats, thickness=1, draw_labels=False)
-            labels += threat_labels(threats, skip_track_ids=[t.track_id for t in drawn_tracks])
-        labels = track_labels(drawn_tracks, threats) + labels
+        detection_blocks: list[Any] = []
         if "detections" in layers and view.detections is not None:
             detections_inplace(canvas, view.detections, show_scores=s.show_scores, mask_alpha=s.mask_alpha,
                                thickness=2, palette=KIND_COLORS, draw_labels=False)
             if s.show_scores:
-                labels += detection_labels(view.detections, KIND_COLORS,
-                                           skip=[t.detection_index for t in drawn_tracks])
-        return labels
+                detection_blocks = detection_labels(view.detections, KIND_COLORS,
+                                                    skip=[t.detection_index for t in drawn_tracks])
+        threat_blocks: list[Any] = []
+        if threats:
+            threats_inplace(canvas, threats, thickness=1, draw_labels=False)
+            threat_blocks = threat_labels(threats, skip_track_ids=[t.track_id for t in drawn_tracks])
+        if drawn_tracks:
+            tracks_inplace(canvas, drawn_tracks, show_trails=s.show_trails, show_ttc=True, thickness=2,
+                           draw_labels=False)
+        return track_labels(drawn_tracks, threats) + threat_blocks + detection_blocks
 
     def _keep_clear(self, size: tuple[int, int], view: ResultView) -> list[Rect]:
         rects: list[Rect] = []

@@ -33,6 +33,7 @@ __all__ = [
     "layout_labels",
     "draw_labels_inplace",
     "rects_intersect",
+    "legible",
 ]
 
 #: ``(x0, y0, x1, y1)`` integer pixels, ``x1`` / ``y1`` exclusive.
@@ -211,8 +212,25 @@ def layout_labels(labels: Iterable[Label], frame_size: tuple[int, int], *, scale
     return placed
 
 
+def legible(color: Color, min_luma: float = 150.0) -> Color:
+    """``color`` lightened toward white until its luma (BT.601) reaches ``min_luma``, so text in a
+    dark track colour (a deep blue) still reads on the darkened label block; hue is kept.
+
+    >>> legible((255, 255, 255)), legible((255, 0, 0))
+    ((255, 255, 255), (255, 136, 136))
+    """
+    b, g, r = (float(c) for c in color)
+    luma = 0.114 * b + 0.587 * g + 0.299 * r
+    if luma >= min_luma:
+        return color
+    t = (min_luma - luma) / (255.0 - luma)
+    mix = [int(round(c + (255.0 - c) * t)) for c in (b, g, r)]
+    return (mix[0], mix[1], mix[2])
+
+
 def draw_labels_inplace(canvas: np.ndarray, placed: Iterable[PlacedLabel]) -> np.ndarray:
-    """Draw placed label blocks into ``canvas`` (modified): a darkened block, then the lines."""
+    """Draw placed label blocks into ``canvas`` (modified): a darkened block, then the lines (in the
+    box's colour, lightened where it would be too dark to read: :func:`legible`)."""
     for p in placed:
         x0, y0, x1, y1 = p.rect
         region = canvas[y0:y1, x0:x1]
@@ -222,6 +240,6 @@ def draw_labels_inplace(canvas: np.ndarray, placed: Iterable[PlacedLabel]) -> np
         for text in p.label.lines:
             _, th, base = text_size(text, p.scale)
             y += th
-            put_text_inplace(canvas, text, (x0 + pad, y), color=p.label.color, scale=p.scale)
+            put_text_inplace(canvas, text, (x0 + pad, y), color=legible(p.label.color), scale=p.scale)
             y += base
     return canvas
