@@ -36,6 +36,9 @@ Benchmarks (file in the results folder):
 * ``closed_loop_protocol.json``: ``flowavoid sim bench``, the closed-loop protocol (benchmark
   scenarios x 3 difficulty levels x validation seeds, default and baseline, sensor profiles tello
   and ideal; ``benchmarks/bench_closed_loop.py``; the full protocol takes hours on 2 cores);
+* ``looming.json``: near-field safety: frame-wide TTC on zoom sequences, looming detections in
+  simulator approaches (validation seeds) and false looming on static scenes
+  (``benchmarks/bench_looming.py``);
 
 Each file holds ``{"benchmark", "kind", "title", "split", "split_detail", "git_commit", "git_dirty",
 "commands", "suite_command", "date", "machine", "quick", "settings", "result", "failures"}``:
@@ -74,7 +77,7 @@ if str(REPO_ROOT / "src") not in sys.path:  # run from a checkout without instal
     sys.path.insert(0, str(REPO_ROOT / "src"))
 
 BENCHMARKS = ("flow", "detect", "bench", "speed", "sim_export", "sim_speed", "closed_loop", "tradeoff", "learned",
-              "closed_loop_protocol")
+              "closed_loop_protocol", "looming")
 SPEED_SIZES = ((320, 240), (640, 480))
 
 #: The baseline at the default preset's processing width (``flowavoid bench`` takes config files).
@@ -715,6 +718,13 @@ def run_learned(suite: Suite) -> None:
     run(suite)
 
 
+def run_looming(suite: Suite) -> None:
+    """``looming.json``: near-field safety, frame-wide looming (``bench_looming.py``)."""
+    from bench_looming import run as run
+
+    run(suite)
+
+
 def main(argv: list[str] | None = None) -> int:
     from flowavoid.evaluation.data import data_root
 
@@ -749,7 +759,8 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     steps = {"flow": run_flow, "detect": run_detect, "bench": run_bench, "speed": run_speed,
              "sim_export": run_sim_export, "sim_speed": run_sim_speed, "closed_loop": run_closed_loop,
-             "tradeoff": run_tradeoff, "learned": run_learned, "closed_loop_protocol": run_closed_loop_protocol}
+             "tradeoff": run_tradeoff, "learned": run_learned, "closed_loop_protocol": run_closed_loop_protocol,
+             "looming": run_looming}
     for name in BENCHMARKS:
         if name in only:
             steps[name](suite)

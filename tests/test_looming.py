@@ -269,3 +269,16 @@ def test_an_object_that_enters_grows_and_stops_in_the_centre_is_never_flown_at()
     for i in stopped:  # it holds still, filling the corridor: close, never clear
         assert results[i].command.label.value != "FORWARD", (i, results[i].command)
         assert results[i].corridor_occupancy > 0.5
+
+
+def test_traffic_coming_toward_a_static_camera_is_not_a_looming_wall():
+    """Cars on a road expand about its vanishing point; the still road between them does not."""
+    vp = (CAM.cx, 80.0)
+    flow = np.zeros((H, W, 2), np.float32)
+    radial = zoom_flow(25.0, vp)
+    for x0, y0 in ((100, 100), (170, 95), (120, 150), (190, 140), (140, 60)):
+        flow[y0:y0 + 36, x0:x0 + 44] = radial[y0:y0 + 36, x0:x0 + 44]  # five cars, 25 frames from the camera plane
+    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 25)
+    assert looming.source == "", looming.why
+    # The same expansion everywhere (the camera flying at a wall) does loom.
+    assert LoomingEstimator().estimate(FlowField(radial), CAM, dt_s=1 / 25).source == "frame"

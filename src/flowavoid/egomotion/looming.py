@@ -201,7 +201,8 @@ class LoomingEstimator(Configurable):
         region_min_frac: float = Field(0.025, gt=0, le=1, description="smallest expanding region, fraction of the frame (of its coarse grid cells)")
         region_contrast: float = Field(1.5, ge=1, description="an expanding region must expand this many times faster than the frame as a whole")
         min_isotropy: float = Field(0.35, ge=0, le=1, description="an expanding region must grow in both directions: the smaller of du/dx and dv/dy at least this fraction of the larger")
-        foe_margin_frac: float = Field(0.25, ge=0, le=5, description="an expanding region looms only when its expansion's centre lies within its box grown by this fraction")
+        region_max_residual: float = Field(0.25, gt=0, le=1, description="an expanding region's fit must explain its flow to within this fraction of the expansion flow at its edge")
+        foe_margin_frac: float = Field(0.0, ge=0, le=5, description="an expanding region looms only when its expansion's centre lies within its box grown by this fraction")
         min_cells: int = Field(24, ge=6, description="fewer usable cells: no estimate")
         min_flow_px: float = Field(0.05, ge=0, description="expansion whose flow at the region's edge is below this is not timed (pixels per frame)")
         corridor_half_width_deg: float = Field(18.0, gt=0, le=90, description="flight corridor searched for expanding regions, horizontal half-angle")
@@ -323,7 +324,13 @@ class LoomingEstimator(Configurable):
 
     def _frame_wide(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
                     camera: CameraModel, dt_s: float) -> Looming:
-        """The corridor's expansion; its region, when it looms, is every cell it explains."""
+        """The corridor's expansion; its region, when it looms, is every cell it explains.
+
+        A frame-wide looming is a rigid expansion: the cells must *move* as it predicts (within
+        half the predicted flow, plus a quarter pixel), not merely lie within the fit's noise.
+        Traffic coming down a road toward a static camera expands about the road's vanishing
+        point, but the still background between the cars does not follow it.
+        """
         s = self.settings
         inside = self._in_corridor(pts, grid, camera) & (wts > 0)
         if int(inside.sum()) < s.min_cells:
@@ -335,8 +342,16 @@ class LoomingEstimator(Configurable):
         sel = inside
         if inlier_frac >= s.frame_inlier_frac and fit.ttc_frames * dt_s < s.looming_ttc_s:
             # The region the expansion explains, over the whole frame (a wall wider than the corridor).
-            e = vec - fit.predict(pts)
-            explained = (np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) <= max(3.0 * fit.sigma_px, 0.25)) & (wts > 0)
+            p = fit.predict(pts)
+            e = vec - p
+            err = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1])
+            speed = np.sqrt(p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1])
+            explained = (err <= 0.5 * speed + 0.25) & (wts > 0)
+            # Judged where the expansion predicts real motion: near its centre any still cell fits.
+            judged = inside & (speed >= 0.4)
+            if np.count_nonzero(judged) < s.min_cells // 2:
+                judged = inside
+            inlier_frac = min(inlier_frac, _weighted_mean(explained[judged], wts[judged]))
             sel = _component_through(explained, grid, np.flatnonzero(inside))
         return self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "frame", "frame-wide",
                                 min_inlier_frac=s.frame_inlier_frac)
@@ -389,6 +404,10 @@ class LoomingEstimator(Configurable):
         if out.source != "region" or out.ttc_s >= s.looming_ttc_s or out.region is None or out.foe is None:
             return None
         if fit.divergence < s.region_contrast * max(frame_divergence, 0.0):
+            return None
+        # One surface expanding explains its cells to within a fraction of the expansion flow at
+        # its edge; the boundary between something sliding and the still background does not.
+        if fit.sigma_px > s.region_max_residual * 0.5 * fit.divergence * math.sqrt(np.count_nonzero(sel) * cw * ch / math.pi):
             return None
         # An approaching surface grows in both directions; the trailing edge of something sliding
         # across a still background "expands" along its motion only.
