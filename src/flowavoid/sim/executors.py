@@ -128,8 +128,10 @@ def _execute_serial(specs: Sequence[EpisodeSpec], factory: Callable[[str], Any],
 
 
 def _run_pool(batch: Sequence[int], specs: Sequence[EpisodeSpec], factory: Callable[[str], Any], workers: int,
-              videos: str | None) -> tuple[dict[int, EpisodeResult], dict[int, str], dict[int, str]]:
-    """One pool over ``batch``: finished results, episodes that raised, episodes lost with a dead worker."""
+              videos: str | None, on_done: Callable[[int, EpisodeResult], None]
+              ) -> tuple[dict[int, EpisodeResult], dict[int, str], dict[int, str]]:
+    """One pool over ``batch``: finished results (each also handed to ``on_done`` as it comes),
+    episodes that raised, episodes lost with a dead worker."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
@@ -144,6 +146,7 @@ def _run_pool(batch: Sequence[int], specs: Sequence[EpisodeSpec], factory: Calla
             i = futures[future]
             try:
                 done[i] = future.result()
+                on_done(i, done[i])
             except BrokenProcessPool as exc:
                 lost[i] = f"worker process died ({exc})"
             except ConfigError:
@@ -166,16 +169,18 @@ def _execute_processes(specs: Sequence[EpisodeSpec], factory: Callable[[str], An
         again: list[int] = []
         broke = False
         for batch in ([[i] for i in pending] if isolate else [pending]):
-            done, raised, lost = _run_pool(batch, specs, factory, workers, videos)
             for i in batch:
                 started[i] += 1
-            # An episode lost in a shared pool may not be the one that killed it: no retry used up.
-            shared = len(batch) > 1
-            broke = broke or (bool(lost) and shared)
-            for i, result in done.items():
+
+            def finished(i: int, result: EpisodeResult) -> None:
                 results[i] = _with_attempts(result, started[i])
                 if on_episode is not None:
                     on_episode(results[i])
+
+            _done, raised, lost = _run_pool(batch, specs, factory, workers, videos, finished)
+            # An episode lost in a shared pool may not be the one that killed it: no retry used up.
+            shared = len(batch) > 1
+            broke = broke or (bool(lost) and shared)
             for i, error in {**raised, **lost}.items():
                 charged[i] += 0 if (i in lost and shared) else 1
                 log.warning("episode %s failed (attempt %d): %s", specs[i].label(), started[i], error)
