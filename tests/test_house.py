@@ -28,7 +28,6 @@ KNOWN_LONG_FUNCTIONS: dict[str, int] = {
     "flowavoid.evaluation.detect:evaluate_detection": 86,
     "flowavoid.evaluation.flow_eval:evaluate_flow": 112,
     "flowavoid.evaluation.ttc:evaluate_ttc": 116,
-    "flowavoid.runner:run_pipeline": 111,
     "flowavoid.sim.closed_loop:run_episode": 81,
     "flowavoid.sim.export:export_dataset": 105,
     "flowavoid.sim.truth:compute_flow": 90,

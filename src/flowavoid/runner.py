@@ -59,6 +59,9 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
                  on_result: Callable[[FrameResult], None] | None = None) -> dict[str, Any]:
     """Process every frame of ``source``; return the run summary (also written to ``outputs.summary``).
 
+    The summary is written on every exit path: the end of the source, an error, Ctrl-C or
+    SIGTERM (as ``SystemExit``, see :func:`flowavoid.cli.common.terminate_as_exit`).
+
     Parameters
     ----------
     source:
@@ -78,112 +81,140 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
 
     outputs = outputs or RunOutputs()
     pipeline.reset()
-    annotator = None
-    if outputs.video is not None or outputs.snapshot is not None:
-        from flowavoid.viz import Annotator
-
-        layers = tuple(outputs.layers)
-        if outputs.view != "frame":
-            layers = ("hsv" if outputs.view == "hsv" else "color", *layers)
-        annotator = Annotator(layers=layers)
-    timings: dict[str, list[float]] = {s: [] for s in ("decode", *STAGES, "total")}
-    labels: Counter[str] = Counter()
-    n_read = n_results = n_detections = 0
-    series: list[dict[str, Any]] = []
-    error: str | None = None
-    started = time.perf_counter()
-    fps = source.fps or 30.0
-    snapshot_written = False
+    tally = _Tally(time.perf_counter())
     with ExitStack() as stack:
-        writer = None
-        events = None
-        if outputs.events is not None:
-            from flowavoid.io.events import EventsWriter
-
-            events = stack.enter_context(EventsWriter(outputs.events))
-        total = _length(source, max_frames)
-        bar = stack.enter_context(ProgressBar(progress, total, source.name))
-        iterator = iter(source)
-        last_source = None  # the source-resolution frame the next result refers to
+        files = _RunFiles(outputs, stack, source.fps or 30.0)
+        bar = stack.enter_context(ProgressBar(progress, _length(source, max_frames), source.name))
         try:
-            while max_frames is None or n_read < max_frames:
-                t0 = time.perf_counter()
-                try:
-                    frame = next(iterator)
-                except StopIteration:
-                    break
-                t1 = time.perf_counter()
-                n_read += 1
-                # a source that carries a gyro / velocity (a ROS bag) hands them over with the frame
-                sensors = getattr(source, "sensors_for", None)
-                telemetry, rotation = sensors(frame.index) if callable(sensors) else (None, None)
-                result = pipeline.process(frame, telemetry, rotation=rotation)
-                t2 = time.perf_counter()
-                prev_source, last_source = last_source, frame
-                bar(1)
-                if result is None:
-                    continue
-                n_results += 1
-                timings["decode"].append((t1 - t0) * 1e3)
-                for stage, ms in result.timings_ms.items():
-                    timings[stage].append(ms)
-                timings["total"].append((t2 - t1) * 1e3)
-                labels[result.command.label.value] += 1
-                n_detections += len(result.detections)
-                event = result.to_event()
-                series.append(event)
-                if events is not None:
-                    events.write(event)
-                if annotator is not None:
-                    from flowavoid.viz.output import output_image
-
-                    view = annotator.annotate(output_image(prev_source, result, outputs.out_width), result)
-                    if outputs.video is not None:
-                        if writer is None:
-                            from flowavoid.io.video import VideoWriter
-
-                            writer = stack.enter_context(VideoWriter(outputs.video, fps=fps))
-                        writer.write(view, timestamp_s=result.frame.timestamp_s)
-                    if outputs.snapshot is not None and not snapshot_written and (
-                            outputs.snapshot_index is None or result.frame.index >= outputs.snapshot_index):
-                        import cv2
-
-                        outputs.snapshot.parent.mkdir(parents=True, exist_ok=True)
-                        cv2.imwrite(str(outputs.snapshot), view)
-                        snapshot_written = True
-                if on_result is not None:
-                    on_result(result)
+            _loop(source, pipeline, max_frames, tally, files, bar, on_result)
         except BaseException as exc:  # Ctrl-C and SIGTERM too: recorded in the summary, then re-raised
-            error = _describe_stop(exc)
-            _write_summary(outputs, _summary(source, pipeline, n_read, n_results, n_detections, labels, timings,
-                                             started, outputs, error))
+            _write_summary(outputs, _summary(source, pipeline, tally, outputs, _describe_stop(exc)))
             raise
-    summary = _summary(source, pipeline, n_read, n_results, n_detections, labels, timings, started, outputs, error)
+    summary = _summary(source, pipeline, tally, outputs, None)
     _write_summary(outputs, summary)
-    if outputs.plot is not None and series:
+    if outputs.plot is not None and tally.series:
         from flowavoid.viz.plots import plot_run_summary
 
-        plot_run_summary(series, outputs.plot)
+        plot_run_summary(tally.series, outputs.plot)
     return summary
 
 
-def _summary(source: FrameSource, pipeline: Pipeline, n_read: int, n_results: int, n_detections: int,
-             labels: Counter[str], timings: dict[str, list[float]], started: float, outputs: RunOutputs,
+def _loop(source: FrameSource, pipeline: Pipeline, max_frames: int | None, tally: _Tally, files: _RunFiles,
+          bar: Callable[[int], None], on_result: Callable[[FrameResult], None] | None) -> None:
+    """Read, process, count and write frame by frame until the source ends or ``max_frames``."""
+    iterator = iter(source)
+    last_source = None  # the source-resolution frame the next result refers to
+    while max_frames is None or tally.n_read < max_frames:
+        t0 = time.perf_counter()
+        try:
+            frame = next(iterator)
+        except StopIteration:
+            break
+        t1 = time.perf_counter()
+        tally.n_read += 1
+        # a source that carries a gyro / velocity (a ROS bag) hands them over with the frame
+        sensors = getattr(source, "sensors_for", None)
+        telemetry, rotation = sensors(frame.index) if callable(sensors) else (None, None)
+        result = pipeline.process(frame, telemetry, rotation=rotation)
+        t2 = time.perf_counter()
+        prev_source, last_source = last_source, frame
+        bar(1)
+        if result is None:
+            continue
+        event = tally.add(result, decode_ms=(t1 - t0) * 1e3, total_ms=(t2 - t1) * 1e3)
+        files.write(result, event, prev_source)
+        if on_result is not None:
+            on_result(result)
+
+
+@dataclass
+class _Tally:
+    """What a run counts: frames, results, detections, commands, per-stage times, the events."""
+
+    started: float
+    n_read: int = 0
+    n_results: int = 0
+    n_detections: int = 0
+    labels: Counter[str] = field(default_factory=Counter)
+    timings: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in ("decode", *STAGES, "total")})
+    series: list[dict[str, Any]] = field(default_factory=list)
+
+    def add(self, result: FrameResult, *, decode_ms: float, total_ms: float) -> dict[str, Any]:
+        """Count one result; return its event record."""
+        self.n_results += 1
+        self.timings["decode"].append(decode_ms)
+        for stage, ms in result.timings_ms.items():
+            self.timings[stage].append(ms)
+        self.timings["total"].append(total_ms)
+        self.labels[result.command.label.value] += 1
+        self.n_detections += len(result.detections)
+        event = result.to_event()
+        self.series.append(event)
+        return event
+
+
+class _RunFiles:
+    """The events file, the annotated video (opened at the first result) and the snapshot."""
+
+    def __init__(self, outputs: RunOutputs, stack: Any, fps: float) -> None:
+        self.outputs, self.stack, self.fps = outputs, stack, fps
+        self.events = None
+        self.writer: Any = None
+        self.snapshot_written = False
+        self.annotator = None
+        if outputs.events is not None:
+            from flowavoid.io.events import EventsWriter
+
+            self.events = stack.enter_context(EventsWriter(outputs.events))
+        if outputs.video is not None or outputs.snapshot is not None:
+            from flowavoid.viz import Annotator
+
+            layers = tuple(outputs.layers)
+            if outputs.view != "frame":
+                layers = ("hsv" if outputs.view == "hsv" else "color", *layers)
+            self.annotator = Annotator(layers=layers)
+
+    def write(self, result: FrameResult, event: dict[str, Any], source_frame: Any) -> None:
+        if self.events is not None:
+            self.events.write(event)
+        if self.annotator is None:
+            return
+        from flowavoid.viz.output import output_image
+
+        outputs = self.outputs
+        view = self.annotator.annotate(output_image(source_frame, result, outputs.out_width), result)
+        if outputs.video is not None:
+            if self.writer is None:
+                from flowavoid.io.video import VideoWriter
+
+                self.writer = self.stack.enter_context(VideoWriter(outputs.video, fps=self.fps))
+            self.writer.write(view, timestamp_s=result.frame.timestamp_s)
+        if outputs.snapshot is not None and not self.snapshot_written and (
+                outputs.snapshot_index is None or result.frame.index >= outputs.snapshot_index):
+            import cv2
+
+            outputs.snapshot.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(outputs.snapshot), view)
+            self.snapshot_written = True
+
+
+def _summary(source: FrameSource, pipeline: Pipeline, tally: _Tally, outputs: RunOutputs,
              error: str | None) -> dict[str, Any]:
-    wall = time.perf_counter() - started
-    stage_stats = summarise_timings(timings)
+    wall = time.perf_counter() - tally.started
+    stage_stats = summarise_timings(tally.timings)
     total = stage_stats.get("total", {}).get("ms_p50")
+    n_results = tally.n_results
     return {
         "source": source.name,
         "pipeline": pipeline.name,
         "config": pipeline.config.model_dump(mode="json"),
-        "frames_read": n_read,
+        "frames_read": tally.n_read,
         "frames_processed": n_results,
         "frames_skipped": source.skipped,
         "skipped_indices": list(source.skipped_indices),
-        "detections": n_detections,
-        "detections_per_frame": round(n_detections / n_results, 4) if n_results else 0.0,
-        "commands": dict(labels),
+        "detections": tally.n_detections,
+        "detections_per_frame": round(tally.n_detections / n_results, 4) if n_results else 0.0,
+        "commands": dict(tally.labels),
         "timing_ms": stage_stats,
         "pipeline_fps_p50": round(1000.0 / total, 2) if total else None,
         "wall_s": round(wall, 3),
