@@ -153,3 +153,29 @@ def test_udp_peer_lock_drops_other_senders_and_replies_only_to_the_locked_addres
         a.close()
         b.close()
         conn.close()
+
+
+def test_a_datagram_from_another_sender_cannot_redirect_a_listening_adapters_replies() -> None:
+    """udpin: pymavlink alone would answer every address it heard from; the lock answers the autopilot only."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    with MavlinkPeer(heartbeat_hz=10.0, send_to=port) as peer, MavlinkVehicle(
+            connection=f"udpin:127.0.0.1:{port}", heartbeat_timeout_s=2.0, heartbeat_interval_s=0.1) as vehicle:
+        vehicle.reset()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as spoofer:
+            spoofer.bind(("127.0.0.1", 0))
+            spoofer.settimeout(0.5)
+            impostor = open_mavlink(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+            try:
+                impostor.mav.heartbeat_send(2, 12, 0, 0, 4)  # from the impostor's own socket
+            finally:
+                impostor.close()
+            spoofer.sendto(b"\xfd\x09\x00\x00\x00\x01\x01" + bytes(12), ("127.0.0.1", port))
+            before = len(peer.heartbeats)
+            assert _wait_for(lambda: len(peer.heartbeats) >= before + 3)  # the autopilot still hears us
+            with pytest.raises(TimeoutError):
+                spoofer.recv(1000)  # and the other sender hears nothing
+        info = vehicle.step(Command.hover()).observation.info
+    assert info["foreign_datagrams"] >= 2

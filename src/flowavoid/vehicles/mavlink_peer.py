@@ -82,6 +82,9 @@ class MavlinkPeer:
         MAV_CMD ids to refuse with MAV_RESULT_DENIED.
     signing_key:
         A 32-byte MAVLink 2 signing secret: sign everything sent, accept only signed messages.
+    send_to:
+        Send to this local port (``udpout``) instead of listening: for an adapter that listens
+        (``connection="udpin:127.0.0.1:PORT"``), as a real autopilot sending to a ground station does.
     """
 
     def __init__(self, *, host: str = "127.0.0.1", port: int = 0, autopilot: Literal["px4", "ardupilot"] = "px4",
@@ -90,7 +93,8 @@ class MavlinkPeer:
                  position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  velocity_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  relative_alt_m: float | None = None, battery_pct: int = 80, ack: bool = True,
-                 deny: tuple[int, ...] = (), climb_rate_mps: float = 2.0, signing_key: bytes | None = None) -> None:
+                 deny: tuple[int, ...] = (), climb_rate_mps: float = 2.0, signing_key: bytes | None = None,
+                 send_to: int | None = None) -> None:
         try:
             loopback = ipaddress.ip_address(host).is_loopback
         except ValueError:
@@ -113,6 +117,7 @@ class MavlinkPeer:
         self.deny = set(deny)
         self.climb_rate_mps = climb_rate_mps
         self.signing_key = signing_key
+        self.send_to = send_to
         self.silent = False
         self.custom_mode = (_px4_custom_mode(PX4_POSCTL_MAIN_MODE) if autopilot == "px4" else ARDUCOPTER_LOITER_MODE)
         self.landed = True
@@ -147,8 +152,8 @@ class MavlinkPeer:
         from pymavlink.dialects.v20 import ardupilotmega
 
         self._mavlink = ardupilotmega
-        self._conn = open_mavlink(f"udpin:{self.host}:{self._port}", source_system=self.system_id,
-                                  source_component=self.component_id)
+        where = f"udpin:{self.host}:{self._port}" if self.send_to is None else f"udpout:{self.host}:{self.send_to}"
+        self._conn = open_mavlink(where, source_system=self.system_id, source_component=self.component_id)
         if self.signing_key is not None:
             self._conn.setup_signing(self.signing_key, sign_outgoing=True)
         self._stop.clear()
