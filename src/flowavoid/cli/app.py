@@ -173,8 +173,9 @@ def compare(
 
     check_outputs({"--out": out}, inputs=[source], overwrite=overwrite)
     names = [n.strip() for n in flows.split(",") if n.strip()]
-    result = compare_backends(source, names, out, max_frames=max_frames, max_width=max_width or None,
-                              colors=colors, progress=not quiet)
+    with terminate_as_exit():  # SIGTERM closes the video like Ctrl-C does, so it stays playable
+        result = compare_backends(source, names, out, max_frames=max_frames, max_width=max_width or None,
+                                  colors=colors, progress=not quiet)
     console.print(f"wrote [bold]{out}[/bold]: {result['frames']} frames, backends {', '.join(result['backends'])}")
     table = Table("backend", "median ms per frame")
     for name, ms in result["ms_p50"].items():
