@@ -165,3 +165,12 @@ def test_a_flood_of_the_page_server_does_not_starve_the_flight_loop(capfd):
     assert rate_flood >= 0.7 * rate_quiet
     assert gap_flood < max(0.1, 2.0 * gap_quiet)
     assert "Traceback" not in err, err[:2000]
+
+
+def test_the_page_cannot_be_framed_by_another_site(station):
+    gs, _ = station
+    with urllib.request.urlopen(gs.url, timeout=5) as r:
+        headers = r.headers
+    assert headers["X-Frame-Options"] == "DENY"
+    assert "frame-ancestors 'none'" in headers["Content-Security-Policy"]
+    assert "default-src 'self'" in headers["Content-Security-Policy"]

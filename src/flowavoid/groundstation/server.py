@@ -75,6 +75,8 @@ ACCEPT_POLL_S = 0.1
 MAX_BODY_BYTES = 1024
 #: The header carrying the per-session token that state-changing requests need.
 TOKEN_HEADER = "X-Flowavoid-Token"
+#: Content-Security-Policy of every answer: own files only, never inside another page's frame.
+PAGE_POLICY = "default-src 'self'; img-src 'self' data:; frame-ancestors 'none'; form-action 'none'"
 #: Replaced in index.html by the session's token.
 TOKEN_PLACEHOLDER = b"{{FLOWAVOID_TOKEN}}"
 #: How long an MJPEG stream waits for a new picture before checking whether to stop.
@@ -234,6 +236,10 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Cache-Control", "no-store")
         self.send_header("Connection", "close")  # one request per connection: no idle sockets hold a worker
         self.send_header("X-Content-Type-Options", "nosniff")
+        # No other page may frame this one (a framed e-stop button could be clicked for you) and the
+        # page loads nothing but its own files.
+        self.send_header("X-Frame-Options", "DENY")
+        self.send_header("Content-Security-Policy", PAGE_POLICY)
         for key, value in (extra or {}).items():
             self.send_header(key, value)
         self.end_headers()
