@@ -413,7 +413,7 @@ class TestVideoSource:
 
     def test_url_is_passed_as_written(self):
         with pytest.raises(SourceError, match=r"cannot open udp://127\.0\.0\.1:9/x"):
-            VideoSource(path="udp://127.0.0.1:9/x", options={"timeout": "1000"})
+            VideoSource(path="udp://127.0.0.1:9/x", options={"timeout": "1000"}, timeout_s=0.5)
 
     def test_fps_override(self, mjpg_avi):
         src = VideoSource(path=str(mjpg_avi), fps=25, start_frame=2, max_frames=2)
