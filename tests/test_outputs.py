@@ -138,3 +138,31 @@ def test_flight_recording_keeps_the_frames_time_base(tmp_path):
     assert len(got) == len(stamps) >= 5
     assert got == pytest.approx([t - stamps[0] for t in stamps], abs=2e-3)
     assert src.fps == pytest.approx(1.0 / np.median(np.diff(stamps)), rel=0.05)
+
+
+def test_ground_station_picture_is_drawn_on_the_source_frame(tmp_path):
+    """The page's picture is the source frame annotated (capped at 640 px), not the 160-px processing copy."""
+    from flight_helpers import make_pipeline
+
+    from flowavoid.avoidance.supervisor import SafetySupervisor
+    from flowavoid.fly import fly
+    from flowavoid.frames.base import SOURCES
+    from flowavoid.vehicles.dryrun import DryRunVehicle
+
+    class Station:
+        def __init__(self):
+            self.sizes = []
+
+        def bind_estop(self, estop):
+            pass
+
+        def publish(self, image=None, state=None):
+            if image is not None:
+                self.sizes.append((image.shape[1], image.shape[0]))
+
+    station = Station()
+    vehicle = DryRunVehicle(source=SOURCES.create("demo", frames=8, width=320, height=240),
+                            takeoff_height_m=0.5, land_speed_mps=3.0)
+    fly(vehicle, make_pipeline(), SafetySupervisor(), groundstation=station, control_rate_hz=None,
+        handle_signals=False)
+    assert station.sizes and set(station.sizes[1:]) == {(320, 240)}

@@ -62,6 +62,9 @@ __all__ = ["GS_LAYERS", "FlightLoop", "FlightOptions", "FlightStep", "FlightSumm
 
 #: What the ground station's annotated view draws.
 GS_LAYERS = ("sparse", "detections", "tracks", "threats", "foe", "command")
+#: The ground station's picture is drawn on the source frame, at most this wide (legible text
+#: without paying for a full-size JPEG every step).
+GS_MAX_WIDTH_PX = 640
 DEFAULT_CONTROL_RATE_HZ = 30.0
 DEFAULT_LAND_TIMEOUT_S = 15.0
 
@@ -288,6 +291,7 @@ class FlightLoop:
         self.annotator: Any = None
         self._last_gs_state: dict[str, Any] = {}
         self._last_frame: Frame | None = None
+        self._prev_frame: Frame | None = None  # the source frame the newest result refers to
         self._last_result: Any = None
         self._landing_since: float | None = None
         self._land_request: str | None = None
@@ -384,7 +388,7 @@ class FlightLoop:
         frame = obs.frame
         seen = _Perception(frame, _is_new(frame, self._last_frame))
         if seen.new and frame is not None:
-            self._last_frame = frame
+            self._prev_frame, self._last_frame = self._last_frame, frame
             if self.recorder is not None:
                 self.recorder.frame(frame)
             goal_fn = self.options.goal_bearing_deg
@@ -469,7 +473,12 @@ class FlightLoop:
         image = None
         if seen.new and seen.frame is not None:
             if seen.result is not None and self.annotator is not None:
-                image = self.annotator.annotate(seen.result.frame.image, CommandedView(seen.result, supervised.command))
+                from flowavoid.viz.output import output_image
+
+                source = self._prev_frame
+                width = None if source is None or source.width <= GS_MAX_WIDTH_PX else GS_MAX_WIDTH_PX
+                image = self.annotator.annotate(output_image(source, seen.result, width),
+                                                CommandedView(seen.result, supervised.command))
             else:
                 image = seen.frame.image
         self._last_gs_state = _gs_state(self.summary, self.status, i, t_s, seen.frame, sent_age, supervised,
