@@ -1,7 +1,8 @@
 """The safety supervisor: the last word between the planner and the vehicle.
 
 Every command the flight loop sends passes :meth:`SafetySupervisor.update`, which applies these
-rules in order of priority and records each change it makes as an :class:`Intervention`:
+rules in order of priority (:data:`RULE_TABLE`, one small :class:`Rule` object each, tested on
+its own) and records each change it makes as an :class:`Intervention`:
 
 ==================  ========================================================================
 rule                what it does
@@ -14,6 +15,8 @@ rule                what it does
 ``battery``         battery at or below ``battery_land_pct``: LAND (latched)
 ``stale_video``     the newest frame is older than ``max_frame_age_s`` (or there is none):
                     HOVER; LAND (latched) once it has been stale for ``land_after_stale_s``
+``link``            the vehicle reports its link untrustworthy (``Observation.info["link_warning"]``:
+                    datagrams from a host that is not the drone): HOVER while it lasts
 ``waiting``         no planner command yet (the pipeline needs two frames): HOVER
 ``untrusted``       perception not trustworthy (ego-motion invalid, or the detector reports a
                     state such as a frame-wide change): horizontal speed capped at
