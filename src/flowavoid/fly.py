@@ -7,7 +7,9 @@
     supervisor = SafetySupervisor(pipeline.config.supervisor.params)
     summary = fly(vehicle, pipeline, supervisor, record_dir="flight1", max_time_s=60)
 
-Each iteration takes the newest observation.  A *new* frame goes through
+:func:`fly` builds a :class:`FlightLoop`, which runs the flight as small named steps
+(``perceive``, ``supervise``, ``send``, ``account``, ``record``, ``publish``, ``end_reason``,
+``pace``).  Each iteration takes the newest observation.  A *new* frame goes through
 :meth:`~flowavoid.pipeline.Pipeline.process` and the planner's command through
 :meth:`~flowavoid.avoidance.supervisor.SafetySupervisor.update`; without a new frame the
 supervisor decides alone (it holds the last command while the video is fresh, then hovers, then
