@@ -54,7 +54,8 @@ def test_a_killed_worker_is_retried_and_a_dying_episode_is_reported(tmp_path):
     assert len(once) == len(specs)
     assert all(r.ended_by != "error" for r in once)
     assert max(r.attempts for r in once if r.seed == 1001) == 2  # the one that died ran again
-    assert all(r.attempts == 1 for r in once if r.seed == 1000)
+    # an innocent episode in flight when the worker beside it died may have been run again, never failed
+    assert all(r.attempts <= 2 for r in once if r.seed == 1000)
     (tmp_path / "always").mkdir()
     always = execute(specs[:2] + specs[4:6], DyingFactory(str(tmp_path / "always"), seed=1001, always=True),
                      workers=2, retries=1)
