@@ -123,3 +123,30 @@ def test_signed_numbers_never_read_minus_zero():
 
     assert format_signed(-0.001) == "+0.00" and format_signed(-0.4, 0) == "+0" and format_signed(0.305, 2) == "+0.30"
     assert format_bearing(-0.4) == "+0 deg" and format_bearing(-0.6) == "-1 deg"
+
+
+def test_flow_view_has_a_legend_with_its_scale_and_labels_keep_clear_of_it():
+    from flowavoid.testing import translate_flow
+
+    result = _crowded_result(2)
+    result.flow = translate_flow(PH, PW, 3.0, 4.0)  # 5 px/frame everywhere
+    result.tracks = (Track(3, np.array([280, 150, 318, 178], np.float32), np.zeros(2, np.float32), ttc_s=2.0,
+                           confirmed=True),)  # in the bottom-right corner, where the legend goes
+    annotator = Annotator(layers=("color", "tracks", "command"))
+    plain = Annotator(layers=("color",), legend_px=0).annotate(np.zeros((360, 640, 3), np.uint8), result)
+    out = annotator.annotate(np.zeros((360, 640, 3), np.uint8), result)
+    legend = annotator.last_keep_clear[0]
+    assert legend[2] == 640 and legend[3] == 360 and legend[0] < 640 - 72  # a fifth of 360 px, bottom right
+    region = (slice(legend[1], legend[3]), slice(legend[0], legend[2]))
+    assert not np.array_equal(out[region], plain[region])  # the wheel and its "rim 5.0 px/f" are drawn
+    for p in annotator.last_labels:
+        assert not rects_intersect(p.rect, legend), p.rect
+
+
+def test_foe_text_stays_inside_near_the_right_edge():
+    from flowavoid.viz import draw_foe
+
+    out = draw_foe(np.zeros((PH, PW, 3), np.uint8), (310.0, 90.0), radius_px=12)
+    cyan = (out[..., 0] > 150) & (out[..., 1] > 150) & (out[..., 2] < 100)
+    # the "FOE" text moved to the left of the marker (x < 310 - 12), not cut off at the right edge
+    assert cyan[:, : 310 - 14].sum() > 10

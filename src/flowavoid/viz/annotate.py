@@ -145,6 +145,30 @@ def _balance(balance: Any) -> tuple[float | None, float | None] | None:
     return (left, right)
 
 
+def _flow_scale(flow: np.ndarray, max_magnitude: float | None) -> float:
+    """The flow magnitude (px/frame) the colour wheel's rim stands for: fixed, or this frame's largest."""
+    if max_magnitude is not None:
+        return float(max_magnitude)
+    mag = np.hypot(flow[..., 0], flow[..., 1])
+    finite = mag[np.isfinite(mag)]
+    return float(finite.max()) if finite.size else 0.0
+
+
+def _legend_scale_inplace(view: np.ndarray, scale_px: float, side: int, margin: int) -> None:
+    """``"rim 4.2 px/f"`` just above the bottom-right legend (what full colour means)."""
+    from flowavoid.viz._common import put_text_inplace, text_size
+    from flowavoid.viz.labels import label_font_scale
+
+    h, w = view.shape[:2]
+    text = f"rim {scale_px:.1f} px/f"
+    font = label_font_scale(w, h)
+    tw, th, base = text_size(text, font)
+    x = max(0, w - margin - max(side, tw))
+    y = h - margin - side - base - 2
+    if y - th >= 0:
+        put_text_inplace(view, text, (x, y), scale=font)
+
+
 def _score_mask(debug: dict[str, Any] | None, shape: tuple[int, int]) -> np.ndarray | None:
     """Pixels whose independent-motion score is above the detector's threshold, at ``shape``."""
     if debug is None or debug.get("score") is None:
@@ -212,6 +236,7 @@ class Annotator(Configurable):
         super().__init__(settings, **overrides)
         self._legend: np.ndarray | None = None
         self._legend_key: tuple[str, int] | None = None
+        self._legend_rect: Rect | None = None
         #: Where the last :meth:`annotate` placed its label blocks (for tests and layout checks).
         self.last_labels: list[PlacedLabel] = []
         #: Regions the last :meth:`annotate` kept clear of labels (HUD panel, FOE marker).
@@ -236,6 +261,7 @@ class Annotator(Configurable):
     def _view(self, image: np.ndarray, flow: np.ndarray | None, debug: dict[str, Any] | None) -> np.ndarray:
         """The base canvas: a copy of the frame, the flow coloured (with its legend), or the residual score."""
         s = self.settings
+        self._legend_rect = None
         mode = next((v for v in _VIEW_LAYERS if v in s.layers), None)
         if mode == "residual":
             return self._residual_view(image, debug)
@@ -254,7 +280,11 @@ class Annotator(Configurable):
             if self._legend is None or self._legend_key != key:
                 self._legend = color_wheel_legend(key[1], coding=key[0])
                 self._legend_key = key
-            view = with_legend(view, self._legend, "br", margin_px=max(2, side // 12))
+            margin = max(2, side // 12)
+            view = with_legend(view, self._legend, "br", margin_px=margin)
+            _legend_scale_inplace(view, _flow_scale(flow, s.max_magnitude), side, margin)
+            # the legend and its scale text: labels keep clear of them
+            self._legend_rect = (max(0, w - margin - side - side // 2), max(0, h - margin - side - side // 3), w, h)
         return view
 
     def _draw_under(self, canvas: np.ndarray, view: ResultView) -> None:
@@ -302,7 +332,7 @@ class Annotator(Configurable):
         return track_labels(drawn_tracks, threats) + threat_blocks + detection_blocks
 
     def _keep_clear(self, size: tuple[int, int], view: ResultView) -> list[Rect]:
-        rects: list[Rect] = []
+        rects: list[Rect] = [] if self._legend_rect is None else [self._legend_rect]
         if "foe" in self.layers and view.ego is not None:
             foe, _ = foe_of(view.ego)
             if foe is not None:

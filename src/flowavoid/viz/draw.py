@@ -658,9 +658,12 @@ def _foe_layout(foe: tuple[float, float], w: int, h: int, r: int) -> dict[str, A
     scale = label_font_scale(w, h)
     tw, th, base = text_size("FOE", scale)
     if -r <= x <= w - 1 + r and -r <= y <= h - 1 + r:
-        text_org = (x + r + 3, y - r)
+        # the text right of the marker, or left of it near the right edge; never above the top
+        tx = x + r + 3 if x + r + 3 + tw <= w else x - r - 3 - tw
+        text_org = (max(0.0, tx), max(float(th), y - r))
+        x0, x1 = min(x - r, text_org[0]), max(x + r + 1, text_org[0] + tw)
         return {"inside": True, "centre": _int_point(x, y), "text_org": text_org, "scale": scale,
-                "rect": (int(x - r), int(min(y - r, text_org[1] - th)), int(x + r + 3 + tw), int(y + r + 1))}
+                "rect": (int(x0), int(min(y - r, text_org[1] - th)), int(x1) + 1, int(y + r + 1))}
     # outside: an arrow at the border, on the line from the image centre towards the FOE
     cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
     dx, dy = x - cx, y - cy
