@@ -8,8 +8,9 @@
   moving camera), CDnet highway (static camera) and a simulator export of validation seeds
   (1000-1002 of ``crossing``, ``park``, ``thrown_ball``, oracle pilot).  None of it was used to
   train or tune the network (it saw only simulator seeds 100-999).
+  On CDnet the SuBSENSE-style background model (``--detector subsense``) runs too.
 * **Runtime**: median milliseconds of one network inference (128 x 96 input) with OpenCV's DNN
-  module and with onnxruntime (one thread), measured in the same process.
+  module and with onnxruntime, one thread each, interleaved call by call in one process.
 """
 
 from __future__ import annotations
@@ -30,10 +31,15 @@ if str(HERE.parent / "src") not in sys.path:
 SIM_SCENARIOS = ("crossing", "park", "thrown_ball")
 SIM_SEEDS = (1000, 1001, 1002)
 PIPELINES = (("residual (default)", None), ("learned", "learned"))
+#: Static-camera background models, on CDnet only.
+STATIC_CAMERA = (("subsense", "subsense"),)
 
 
 def measure_runtimes(repeats: int = 50) -> dict[str, Any]:
-    """Median ms per inference for each runtime that is installed (the same input, same process)."""
+    """Median ms per inference for each installed runtime, both on one thread, interleaved call by
+    call (so that load from other processes hits both alike); CPU time of the calling thread beside
+    the wall clock."""
+    import cv2
     import numpy as np
 
     from flowavoid.learn.features import FEATURE_CHANNELS, FEATURE_SIZE
@@ -41,21 +47,30 @@ def measure_runtimes(repeats: int = 50) -> dict[str, Any]:
 
     x = np.random.default_rng(0).standard_normal((len(FEATURE_CHANNELS), FEATURE_SIZE[1], FEATURE_SIZE[0]))
     x = x.astype(np.float32)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    models: dict[str, Any] = {}
     out: dict[str, Any] = {}
     for runtime in ("opencv", "onnxruntime"):
         try:
-            model = SegmenterModel(runtime=runtime)  # type: ignore[arg-type]
+            models[runtime] = SegmenterModel(runtime=runtime, threads=1)  # type: ignore[arg-type]
         except ImportError as exc:
             out[runtime] = {"error": str(exc)}
-            continue
-        for _ in range(5):
-            model.logits(x)
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            model.logits(x)
-            times.append((time.perf_counter() - t0) * 1e3)
-        out[runtime] = {"median_ms": round(statistics.median(times), 3), "repeats": repeats}
+    wall: dict[str, list[float]] = {k: [] for k in models}
+    cpu: dict[str, list[float]] = {k: [] for k in models}
+    try:
+        for i in range(repeats + 5):
+            for name, model in models.items():
+                w0, c0 = time.perf_counter(), time.thread_time()
+                model.logits(x)
+                if i >= 5:  # warm-up calls are not counted
+                    wall[name].append((time.perf_counter() - w0) * 1e3)
+                    cpu[name].append((time.thread_time() - c0) * 1e3)
+    finally:
+        cv2.setNumThreads(threads)
+    for name in models:
+        out[name] = {"median_ms": round(statistics.median(wall[name]), 3),
+                     "median_cpu_ms": round(statistics.median(cpu[name]), 3), "repeats": repeats, "threads": 1}
     return out
 
 
@@ -96,13 +111,15 @@ def run_learned(suite: Any) -> None:
     results: dict[str, Any] = {}
     for key, path, fmt in datasets:
         runs = []
-        for label, detector in PIPELINES:
+        for label, detector in PIPELINES + (STATIC_CAMERA if fmt == "cdnet" else ()):
             print(f"learned: {key} {label}", flush=True)
             shown = "$SIM_DATA" if fmt == "folder" else str(path)
             commands.append(f"flowavoid eval detect {shown} --format {fmt} --pipeline default"
                             + (f" --detector {detector}" if detector else "")
                             + (f" --max-frames {max_frames}" if max_frames else ""))
-            runs.append({"label": label, "detector": detector or "residual", "flow": "dis_fast (default)",
+            image_only = detector == "subsense"
+            runs.append({"label": label, "detector": detector or "residual",
+                         "flow": None if image_only else "dis_fast (default)",
                          "result": _evaluate(path, fmt, detector, max_frames)})
         results[key] = {"runs": runs}
     results["runtimes_ms"] = measure_runtimes(20 if suite.quick else 50)

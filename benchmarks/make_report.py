@@ -266,9 +266,10 @@ def _learned_section(doc: dict[str, Any]) -> list[str]:
             lines += [f"### {title}", ""] + _detect_tables(runs, metric) + _per_sequence_table(runs, metric)
     rt = res.get("runtimes_ms") or {}
     if rt:
-        lines += ["Network inference (128 x 96 input), median ms in one process:", ""]
-        lines += _table(["runtime", "median ms"], [[k, _ms(v.get("median_ms")) if "median_ms" in v else
-                                                   _cell(v.get("error", "-"))] for k, v in rt.items()]) + [""]
+        lines += ["Network inference (128 x 96 input), one thread each, interleaved in one process:", ""]
+        lines += _table(["runtime", "median ms (wall)", "median ms (CPU)"],
+                        [[k, _ms(v.get("median_ms")), _ms(v.get("median_cpu_ms"))] if "median_ms" in v else
+                         [k, _cell(v.get("error", "-")), "-"] for k, v in rt.items()]) + [""]
     return lines + _failures(doc)
 
 
