@@ -77,17 +77,7 @@ def tile_grid(images: Sequence[Any], titles: Sequence[str] | None = None, *, col
         if len(titles) != len(items):
             raise ShapeError(f"titles: expected {len(items)} titles (one per image), got {len(titles)}")
     arrays = [None if im is None else as_image(im, f"images[{i}]") for i, im in enumerate(items)]
-    if cell_size is None:
-        first = next((a for a in arrays if a is not None), None)
-        if first is None:
-            raise ShapeError("cell_size: expected a (width, height) when every image is None")
-        cell_w, cell_h = int(first.shape[1]), int(first.shape[0])
-    else:
-        try:
-            cw, ch = cell_size
-        except (TypeError, ValueError):
-            raise ConfigError(f"cell_size: expected (width, height), got {cell_size!r}", key="cell_size") from None
-        cell_w, cell_h = _positive_int(cw, "cell_size[0]"), _positive_int(ch, "cell_size[1]")
+    cell_w, cell_h = _cell_size(arrays, cell_size)
     n = len(arrays)
     cols = math.ceil(math.sqrt(n)) if columns is None else _positive_int(columns, "columns")
     cols = min(cols, n)
@@ -103,23 +93,46 @@ def tile_grid(images: Sequence[Any], titles: Sequence[str] | None = None, *, col
     out = np.empty((rows * step_h, cols * cell_w, 3), np.uint8)
     out[:] = bg
     font_scale = max(0.35, min(1.0, (bar_h - 6) / 24.0)) if bar_h else 0.0
-    missing_scale = max(0.35, min(1.0, cell_h / 480.0))
     for i, arr in enumerate(arrays):
         r, c = divmod(i, cols)
         y0, x0 = r * step_h, c * cell_w
-        cell = out[y0 + bar_h:y0 + step_h, x0:x0 + cell_w]
-        if arr is None:
-            cell[:] = MISSING_CELL_COLOR
-            tw, th, _ = text_size("no image", missing_scale)
-            put_text_inplace(cell, "no image", ((cell_w - tw) / 2.0, (cell_h + th) / 2.0), scale=missing_scale)
-        else:
-            cell[:] = _fit(arr, cell_w, cell_h, keep_aspect, bg)
+        _fill_cell(out[y0 + bar_h:y0 + step_h, x0:x0 + cell_w], arr, keep_aspect, bg)
         if bar_h and titles is not None and titles[i]:
-            bar = out[y0:y0 + bar_h, x0:x0 + cell_w]
-            text = titles[i]
-            tw, th, _ = text_size(text, font_scale)
-            while tw > cell_w - 8 and len(text) > 4:  # shorten titles that do not fit the cell
-                text = text[:-4] + "..."
-                tw, th, _ = text_size(text, font_scale)
-            put_text_inplace(bar, text, (max(4.0, (cell_w - tw) / 2.0), (bar_h + th) / 2.0), scale=font_scale)
+            _title_inplace(out[y0:y0 + bar_h, x0:x0 + cell_w], titles[i], font_scale)
     return out
+
+
+def _cell_size(arrays: list[np.ndarray | None], cell_size: tuple[int, int] | None) -> tuple[int, int]:
+    """``(width, height)`` of a cell: ``cell_size`` checked, or the first image's size."""
+    if cell_size is None:
+        first = next((a for a in arrays if a is not None), None)
+        if first is None:
+            raise ShapeError("cell_size: expected a (width, height) when every image is None")
+        return int(first.shape[1]), int(first.shape[0])
+    try:
+        cw, ch = cell_size
+    except (TypeError, ValueError):
+        raise ConfigError(f"cell_size: expected (width, height), got {cell_size!r}", key="cell_size") from None
+    return _positive_int(cw, "cell_size[0]"), _positive_int(ch, "cell_size[1]")
+
+
+def _fill_cell(cell: np.ndarray, arr: np.ndarray | None, keep_aspect: bool, bg: Any) -> None:
+    """One cell's image (fitted), or a grey "no image" cell."""
+    cell_h, cell_w = cell.shape[:2]
+    if arr is None:
+        cell[:] = MISSING_CELL_COLOR
+        scale = max(0.35, min(1.0, cell_h / 480.0))
+        tw, th, _ = text_size("no image", scale)
+        put_text_inplace(cell, "no image", ((cell_w - tw) / 2.0, (cell_h + th) / 2.0), scale=scale)
+    else:
+        cell[:] = _fit(arr, cell_w, cell_h, keep_aspect, bg)
+
+
+def _title_inplace(bar: np.ndarray, text: str, font_scale: float) -> None:
+    """A title centred in its bar, shortened with "..." when it does not fit."""
+    bar_h, cell_w = bar.shape[:2]
+    tw, th, _ = text_size(text, font_scale)
+    while tw > cell_w - 8 and len(text) > 4:
+        text = text[:-4] + "..."
+        tw, th, _ = text_size(text, font_scale)
+    put_text_inplace(bar, text, (max(4.0, (cell_w - tw) / 2.0), (bar_h + th) / 2.0), scale=font_scale)
