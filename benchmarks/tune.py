@@ -20,8 +20,10 @@ What it does, deterministically (same seed, same code: same values):
    from the space with ``--seed``, then as many drawn around the best so far.  Each candidate is
    the whole default pipeline with those values, run by ``flowavoid eval detect`` on the tuning
    clips; its score is the mean of J (frames with an object), box F1 and IDF1.
-4. **Check.** The best candidate and the code defaults are scored on the validation clips; the
-   preset takes the best candidate only if it is no worse there, else the code defaults.
+4. **Check.** The best candidate and the code defaults are scored on validation data: simulator
+   clips on validation seeds, and the DAVIS validation sequences when ``../shared/data`` is there;
+   the preset takes the best candidate only if it is no worse on each, else the code defaults.
+   (This two-way choice is the only use of real footage; the search itself never sees it.)
 5. **Output.** ``src/flowavoid/presets/tuned.toml`` (read by :mod:`flowavoid.presets`), and
    ``benchmarks/results/tune_<stage>.json`` (split ``tuning``: the search) and
    ``tune_<stage>_validation.json`` (split ``validation``: the check), which
@@ -189,7 +191,7 @@ def detection_score(summary: Mapping[str, Any]) -> float:
     return (float(summary.get("J") or 0.0) + f1 + float(summary.get("idf1") or 0.0)) / 3.0
 
 
-def evaluate_values(values: Mapping[tuple[str, str], Any], folder: Path) -> dict[str, Any]:
+def evaluate_values(values: Mapping[tuple[str, str], Any], folder: Path, fmt: str = "folder") -> dict[str, Any]:
     """``flowavoid eval detect`` of the default pipeline with ``values`` on the clips in ``folder``.
 
     Every candidate sets every field of its space, so the tuned file's values (in the preset) never
@@ -202,7 +204,7 @@ def evaluate_values(values: Mapping[tuple[str, str], Any], folder: Path) -> dict
 
     config = load_config(preset="default", overrides=overrides_of(values))
     cv2.setRNGSeed(0)  # robust fits draw from OpenCV's generator: same start, same result
-    return evaluate_detection(folder, "folder", config=config)
+    return evaluate_detection(folder, fmt, config=config)
 
 
 def tuned_values(path: Path = TUNED_PATH) -> dict[str, dict[str, Any]]:
@@ -272,7 +274,8 @@ def _write_results(out: Path, stage: str, args: Any, history: list[dict[str, Any
     from run_all import git_state, machine_info  # the same provenance as every benchmark
 
     command = "python benchmarks/tune.py" + (" --quick" if args.quick else "") + \
-        (f" --stages {args.stages}" if args.stages != "detection" else "") + f" --seed {args.seed}"
+        (f" --stages {args.stages}" if args.stages != "detection" else "") + f" --seed {args.seed}" + \
+        (" --no-real-check" if args.no_real_check else "")
     meta = {"suite_command": command, "commands": [command], "machine": machine_info(), "quick": bool(args.quick),
             "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), **git_state(), "failures": []}
     rows = [{"trial": t["trial"], "phase": t["phase"], "score": round(t["score"], 4), **_values_json(t["values"])}
@@ -293,40 +296,77 @@ def _write_results(out: Path, stage: str, args: Any, history: list[dict[str, Any
 # --------------------------------------------------------------------------------------------
 
 
+def recorded_history(path: Path, space: Mapping[tuple[str, str], Any]) -> list[dict[str, Any]]:
+    """The search of an earlier run, from its ``tune_detection.json`` (the search is deterministic: re-running
+    it gives these trials again; ``--reuse-search`` skips that to re-run only the check)."""
+    import json
+
+    rows = json.loads(path.read_text(encoding="utf-8"))["result"]["rows"]
+    return [{"trial": r["trial"], "phase": r["phase"], "score": float(r["score"]) if r["score"] is not None else -math.inf,
+             "values": {key: r[f"{key[0]}.{key[1]}"] for key in sorted(space)}} for r in rows]
+
+
+def check_sets(args: Any, work: Path, plan: dict[str, Any]) -> list[tuple[str, str, Path, str]]:
+    """Validation data of the check: ``(label, detail, path, format)``; simulator clips on validation seeds
+    apart from the reported ones, and the DAVIS validation sequences when the data is there."""
+    from flowavoid.evaluation.data import data_root
+    from flowavoid.splits import require_validation_seeds, split_of_sequence, validation_seeds
+
+    seeds = require_validation_seeds(validation_seeds(plan["seeds"], offset=CHECK_SEED_OFFSET))
+    sets = [("simulator", f"simulator validation seeds {seeds} (the benchmarks report 1000 up)",
+             export_clips(work / "validation", plan["scenarios"], seeds, plan["frames"]), "folder")]
+    root = data_root()
+    davis = None if root is None or args.quick or args.no_real_check else Path(root) / "davis"
+    if davis is not None and davis.is_dir():
+        names = sorted(p.name for p in (davis / "Annotations" / "480p").iterdir() if p.is_dir())
+        if all(split_of_sequence("davis", n) == "validation" for n in names):
+            sets.append(("DAVIS", f"DAVIS-2016 validation sequences ({', '.join(names)})", davis, "davis"))
+    return sets
+
+
 def tune_detection(args: Any, work: Path) -> dict[str, Any]:
-    from flowavoid.splits import require_tuning_seeds, require_validation_seeds, tuning_seeds, validation_seeds
+    from flowavoid.splits import require_tuning_seeds, tuning_seeds, validation_seeds
 
     plan = QUICK if args.quick else FULL
     trials = args.trials if args.trials is not None else plan["trials"]
     train_seeds = require_tuning_seeds(tuning_seeds(plan["seeds"]))
-    check_seeds = require_validation_seeds(validation_seeds(plan["seeds"], offset=CHECK_SEED_OFFSET))
-    print(f"detection: exporting {', '.join(plan['scenarios'])} on tuning seeds {train_seeds} and validation "
-          f"seeds {check_seeds}, {plan['frames']} frames each", flush=True)
-    train = export_clips(work / "tuning", plan["scenarios"], train_seeds, plan["frames"])
-    check = export_clips(work / "validation", plan["scenarios"], check_seeds, plan["frames"])
     space = space_of(DETECTION_SECTIONS)
     start = code_defaults(space)
-    print(f"detection: {len(space)} settings, {1 + 2 * trials} candidates", flush=True)
-    history = search(space, start, lambda v: detection_score(evaluate_values(v, train)["summary"]), trials, args.seed)
+    if args.reuse_search is not None:
+        history = recorded_history(args.reuse_search, space)
+        print(f"detection: the search of {args.reuse_search} ({len(history)} candidates)", flush=True)
+    else:
+        print(f"detection: exporting {', '.join(plan['scenarios'])} on tuning seeds {train_seeds}, "
+              f"{plan['frames']} frames each; {len(space)} settings, {1 + 2 * trials} candidates", flush=True)
+        train = export_clips(work / "tuning", plan["scenarios"], train_seeds, plan["frames"])
+        history = search(space, start, lambda v: detection_score(evaluate_values(v, train)["summary"]), trials,
+                         args.seed)
     best = best_trial(history)
-    results = {label: evaluate_values(values, check)["summary"] for label, values in
-               (("code defaults", start), ("best candidate", best["values"]))}
-    scores = {label: detection_score(s) for label, s in results.items()}
-    chosen = "best candidate" if scores["best candidate"] >= scores["code defaults"] else "code defaults"
-    print(f"detection: validation score code defaults {scores['code defaults']:.4f}, best candidate "
-          f"{scores['best candidate']:.4f}: the preset takes the {chosen}", flush=True)
-    values = best["values"] if chosen == "best candidate" else start
     keys = ("J", "J_all_frames", "precision", "recall", "idf1", "id_switches_per_100", "fragmentation_median",
             "fragmentation_p90")
-    check_result = {"rows": [{"candidate": label, "score": round(scores[label], 4),
-                              **{k: results[label].get(k) for k in keys}} for label in results],
-                    "chosen": chosen, "values": _values_json(values), "code_defaults": _values_json(start)}
-    settings = {"scenarios": list(plan["scenarios"]), "tuning_seeds": train_seeds, "check_seeds": check_seeds,
-                "frames": plan["frames"], "trials": trials, "seed": args.seed,
+    rows, better_everywhere = [], True
+    sets = check_sets(args, work, plan)
+    for label, _detail, path, fmt in sets:
+        scores = {}
+        for candidate, values in (("code defaults", start), ("best candidate", best["values"])):
+            summary = evaluate_values(values, path, fmt)["summary"]
+            scores[candidate] = detection_score(summary)
+            rows.append({"data": label, "candidate": candidate, "score": round(scores[candidate], 4),
+                         **{k: summary.get(k) for k in keys}})
+        better_everywhere &= scores["best candidate"] >= scores["code defaults"]
+        print(f"detection: check on {label}: code defaults {scores['code defaults']:.4f}, best candidate "
+              f"{scores['best candidate']:.4f}", flush=True)
+    chosen = "best candidate" if better_everywhere else "code defaults"
+    print(f"detection: the preset takes the {chosen}", flush=True)
+    values = best["values"] if chosen == "best candidate" else start
+    check_result = {"rows": rows, "chosen": chosen, "values": _values_json(values), "code_defaults": _values_json(start)}
+    settings = {"scenarios": list(plan["scenarios"]), "tuning_seeds": train_seeds, "frames": plan["frames"],
+                "trials": trials, "seed": args.seed,
+                "check_seeds": validation_seeds(plan["seeds"], offset=CHECK_SEED_OFFSET),
                 "space": {f"{s}.{n}": d.as_dict() for (s, n), d in sorted(space.items())},
                 "score": "mean of J (frames with an object), box F1 and IDF1",
                 "tuning_detail": f"simulator tuning seeds {train_seeds}",
-                "check_detail": f"simulator validation seeds {check_seeds} (the benchmarks report 1000 up)"}
+                "check_detail": "; ".join(detail for _, detail, _, _ in sets)}
     return {"values": values, "history": history, "check": check_result, "settings": settings}
 
 
@@ -368,6 +408,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trials", type=int, default=None, help="random candidates (and as many local ones)")
     parser.add_argument("--planner-trials", type=int, default=3, help="planner stage: random candidates")
     parser.add_argument("--seed", type=int, default=0, help="seed of the search")
+    parser.add_argument("--reuse-search", type=Path, default=None,
+                        help="take the search from this tune_detection.json and run only the validation check")
+    parser.add_argument("--no-real-check", action="store_true",
+                        help="check on the simulator validation seeds only, not on the DAVIS validation sequences")
     parser.add_argument("--results", type=Path, default=None,
                         help="folder for the tune_*.json files (default: benchmarks/results; --quick: none)")
     parser.add_argument("--tuned", type=Path, default=None,
