@@ -131,7 +131,7 @@ def test_tiny_network_learns_a_moving_square_and_the_export_agrees(tmp_path) -> 
     from flowavoid.learn.train import TrainSettings, mask_iou, predict_logits, train_segmenter
 
     feats, masks = _dataset(range(0, 48))
-    result = train_segmenter(feats, masks, TrainSettings(seed=0, steps=120, batch=8, lr=5e-3, width=4, threads=1,
+    result = train_segmenter(feats, masks, TrainSettings(seed=0, steps=90, batch=8, lr=6e-3, width=4, threads=1,
                                                          log_every=20, time_budget_s=60.0))
     assert result.history[-1]["loss"] < 0.75 * result.history[0]["loss"]
     test_f, test_m = _dataset(range(500, 508))
