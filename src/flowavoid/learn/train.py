@@ -2,8 +2,8 @@
 
 Loss: binary cross-entropy plus soft Dice on the logits upsampled (bilinear) to the target's
 size.  Augmentation: horizontal mirroring (x channels change sign).  Adam with a cosine
-learning-rate schedule over the planned steps; the budget stops early, never silently (the
-history says how many steps ran).
+learning-rate schedule over the planned steps or the wall-clock budget, whichever ends first
+(so a run cut by the budget still ends at a low rate; the history says how many steps ran).
 """
 
 from __future__ import annotations
@@ -88,8 +88,10 @@ def train_segmenter(features: np.ndarray, masks: np.ndarray, settings: TrainSett
     running = []
     model.train()
     for step in range(settings.steps):
+        # Cosine decay over the planned steps or the time budget, whichever ends first.
+        progress = min(1.0, max(step / settings.steps, (time.perf_counter() - t0) / settings.time_budget_s))
         for g in opt.param_groups:
-            g["lr"] = settings.lr * 0.5 * (1 + math.cos(math.pi * step / settings.steps))
+            g["lr"] = settings.lr * 0.5 * (1 + math.cos(math.pi * progress))
         x, y = _batch(torch, features, masks, rng.integers(0, len(features), settings.batch), rng)
         loss = _loss(torch, model(x), y)
         opt.zero_grad()
