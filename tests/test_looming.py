@@ -282,3 +282,14 @@ def test_traffic_coming_toward_a_static_camera_is_not_a_looming_wall():
     assert looming.source == "", looming.why
     # The same expansion everywhere (the camera flying at a wall) does loom.
     assert LoomingEstimator().estimate(FlowField(radial), CAM, dt_s=1 / 25).source == "frame"
+
+
+def test_a_wall_with_a_gap_looms_in_two_column_runs():
+    flow = zoom_flow(20.0)
+    flow[:, 200:260] = zoom_flow(400.0)[:, 200:260]  # through the gap: the far background, barely expanding
+    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 30)
+    assert looming.source == "frame" and looming.ttc_s == pytest.approx(20 / 30, rel=0.05)
+    assert len(looming.columns) == 2
+    (a0, a1), (b0, b1) = looming.columns
+    assert a0 == 0.0 and 185.0 <= a1 <= 215.0 and 245.0 <= b0 <= 275.0 and b1 == W - 1.0
+    assert LoomingEstimator().estimate(FlowField(zoom_flow(20.0)), CAM, dt_s=1 / 30).columns == ((0.0, W - 1.0),)

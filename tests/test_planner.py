@@ -318,3 +318,25 @@ def test_frame_wide_looming_is_a_threat_until_a_tracked_one_takes_over():
                      source="looming", track_id=4, size_deg=10.0)
     cmd = ThreatPlanner().update(near_inp([tracked], 0.0, looming=wall))
     assert cmd.label is not CommandLabel.BRAKE
+
+
+def test_a_wall_with_a_gap_is_two_threats_one_per_side_of_the_gap():
+    from flowavoid.avoidance.planner import looming_threats
+    from flowavoid.types import Looming
+
+    # Wall columns 0-199 and 280-319 loom at 1.5 s; the gap (200-279, bearings ~ +12..+32 deg) does not.
+    wall = Looming(ttc_s=1.5, confidence=0.9, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=0.7,
+                   source="frame", columns=((0.0, 199.0), (280.0, 319.0)))
+    threats = looming_threats(wall, CAMERA, min_confidence=0.6)
+    assert len(threats) == 2 and all(t.source == "looming" for t in threats)
+    left, right = sorted(threats, key=lambda t: t.bearing_deg)
+    assert left.in_corridor and not right.in_corridor  # the run beyond the gap lies outside the corridor
+    assert right.bearing_deg - 0.5 * right.size_deg > float(CAMERA.bearing_deg(279.0)) - 1.0
+    assert len(looming_threats(Looming(**{**wall.__dict__, "columns": ()}), CAMERA, min_confidence=0.6)) == 1
+    # The tracked looming box that spans the gap gives way to the two runs; no brake in front of the wall.
+    tracked = Threat(bearing_deg=0.0, elevation_deg=0.0, ttc_s=1.5, in_corridor=True, confidence=1.0,
+                     source="looming", track_id=7, size_deg=80.0, box=(0.0, 0.0, 319.0, 239.0))
+    planner = ThreatPlanner()
+    cmds = [planner.update(near_inp([tracked], k / FPS, looming=wall)) for k in range(10)]
+    assert CommandLabel.BRAKE not in {c.label for c in cmds}
+    assert all(c.forward_mps <= ThreatPlanner.Settings().caution_speed_mps + 1e-9 for c in cmds)

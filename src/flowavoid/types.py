@@ -588,6 +588,9 @@ class Looming:
     source:
         ``"frame"`` (the whole corridor expands: a wall, a plane seen head-on) or ``"region"``
         (one part of the view expands: an object approaching), or ``""``.
+    columns:
+        ``(x0, x1)`` pixel ranges of the region's column runs that loom: a wall with a gap is two
+        runs with the gap between them (empty: the whole region).
     """
 
     ttc_s: float = float("inf")
@@ -600,6 +603,7 @@ class Looming:
     foe: tuple[float, float] | None = None
     distance_m: float = float("nan")
     source: str = ""
+    columns: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.confidence <= 1.0:

@@ -48,7 +48,7 @@ from flowavoid.avoidance.base import PLANNERS, Planner, PlannerInput
 from flowavoid.settings import Settings, tunable
 from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Threat
 
-__all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit", "looming_threat"]
+__all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit", "looming_threat", "looming_threats"]
 
 #: Escape directions and their labels.
 ESCAPES: dict[str, CommandLabel] = {
@@ -128,6 +128,33 @@ def rate_limit(previous: float, target: float, dt_s: float, *, accel: float, dec
     speeding_up = abs(target) > abs(previous) and (previous == 0.0 or math.copysign(1.0, target) == math.copysign(1.0, previous))
     limit = (accel if speeding_up else decel) * dt_s
     return previous + max(-limit, min(limit, delta))
+
+
+def looming_threats(looming: Looming | None, camera: CameraModel, *, min_confidence: float) -> tuple[Threat, ...]:
+    """:func:`looming_threat`, one threat per looming column run (a wall with a gap: one each side)."""
+    whole = looming_threat(looming, camera, min_confidence=min_confidence)
+    if whole is None or looming is None or len(looming.columns) < 2:
+        return () if whole is None else (whole,)
+    x0, y0, x1, y1 = whole.box
+    out = []
+    for c0, c1 in looming.columns:
+        left, right = float(camera.bearing_deg(c0)), float(camera.bearing_deg(c1))
+        out.append(Threat(bearing_deg=(left + right) / 2.0, elevation_deg=whole.elevation_deg, ttc_s=whole.ttc_s,
+                          in_corridor=whole.in_corridor and _overlaps_corridor(left, right), confidence=whole.confidence,
+                          source="looming", track_id=-1, box=(float(c0), y0, float(c1), y1), size_deg=right - left))
+    return tuple(out)
+
+
+def _iou(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:
+    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]) + 1.0)
+    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]) + 1.0)
+    inter = iw * ih
+    union = (a[2] - a[0] + 1.0) * (a[3] - a[1] + 1.0) + (b[2] - b[0] + 1.0) * (b[3] - b[1] + 1.0) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def _overlaps_corridor(left_deg: float, right_deg: float, half_width_deg: float = 18.0) -> bool:
+    return left_deg <= half_width_deg and right_deg >= -half_width_deg
 
 
 def looming_threat(looming: Looming | None, camera: CameraModel, *, min_confidence: float) -> Threat | None:
@@ -232,12 +259,20 @@ class ThreatPlanner(Planner):
         return dirs
 
     def _threats(self, inp: PlannerInput) -> tuple[Threat, ...]:
-        """The frame's threats, plus the frame-wide looming until a tracked looming threat covers it."""
+        """The frame's threats, plus the frame-wide looming until a tracked looming threat covers it.
+
+        A frame-wide looming in several column runs (a wall with a gap) replaces the tracked
+        looming box that spans it, gap included: the gap is the way out.
+        """
         threats = tuple(inp.threats)
-        if any(t.source == "looming" and t.in_corridor for t in threats):
+        extra = looming_threats(inp.looming, inp.camera, min_confidence=self.settings.looming_min_confidence)
+        if not extra:
             return threats
-        extra = looming_threat(inp.looming, inp.camera, min_confidence=self.settings.looming_min_confidence)
-        return threats if extra is None else (*threats, extra)
+        if len(extra) == 1:
+            return threats if any(t.source == "looming" and t.in_corridor for t in threats) else (*threats, *extra)
+        region = inp.looming.region if inp.looming is not None else None
+        kept = tuple(t for t in threats if not (t.source == "looming" and region is not None and _iou(t.box, region) > 0.5))
+        return (*kept, *extra)
 
     def _decide(self, inp: PlannerInput, now_s: float) -> _Target:
         """The target for this frame, its forward speed capped while a corridor threat is near."""

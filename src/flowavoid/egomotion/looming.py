@@ -339,7 +339,7 @@ class LoomingEstimator(Configurable):
         if fit is None:
             return Looming.invalid("degenerate flow cells")
         inlier_frac = _weighted_mean(fit.inliers, wts[inside])
-        sel = inside
+        sel = explained = inside
         if inlier_frac >= s.frame_inlier_frac and fit.ttc_frames * dt_s < s.looming_ttc_s:
             # The region the expansion explains, over the whole frame (a wall wider than the corridor).
             p = fit.predict(pts)
@@ -353,8 +353,13 @@ class LoomingEstimator(Configurable):
                 judged = inside
             inlier_frac = min(inlier_frac, _weighted_mean(explained[judged], wts[judged]))
             sel = _component_through(explained, grid, np.flatnonzero(inside))
-        return self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "frame", "frame-wide",
-                                min_inlier_frac=s.frame_inlier_frac)
+        out = self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "frame", "frame-wide",
+                               min_inlier_frac=s.frame_inlier_frac)
+        if out.source == "frame":
+            from dataclasses import replace
+
+            out = replace(out, columns=_column_runs(explained, grid))  # every part of the plane, gaps between
+        return out
 
     def _region(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
                 camera: CameraModel, dt_s: float, frame_divergence: float) -> Looming | None:
@@ -421,6 +426,22 @@ class LoomingEstimator(Configurable):
         if not (rx0 - mx <= out.foe[0] <= rx1 + mx and ry0 - my <= out.foe[1] <= ry1 + my):
             return None
         return out
+
+
+def _column_runs(cells: np.ndarray, grid: tuple[int, int, float, float], *,
+                 min_frac: float = 0.3) -> tuple[tuple[float, float], ...]:
+    """``(x0, x1)`` pixel ranges of the runs of grid columns where at least ``min_frac`` of the cells are set."""
+    gh, gw, cw, _ = grid
+    full = cells.reshape(gh, gw).mean(axis=0) >= min_frac
+    runs, start = [], None
+    for c in range(gw + 1):
+        on = c < gw and bool(full[c])
+        if on and start is None:
+            start = c
+        elif not on and start is not None:
+            runs.append((start * cw, (c * cw) - 1.0))
+            start = None
+    return tuple(runs)
 
 
 def _weighted_mean(flags: np.ndarray, weights: np.ndarray) -> float:
