@@ -619,8 +619,8 @@ def _tune_check_section(doc: dict[str, Any]) -> list[str]:
                                                                         else _cell(r.get(c, "-")) for c in columns]]
                                               for r in rows]) + [""]
     values, defaults = res.get("values") or {}, res.get("code_defaults") or {}
-    lines += [f"The preset takes the **{_cell(res.get('chosen'))}** (the best candidate only when it scores no "
-              f"worse on these validation seeds). Score: {_cell((doc.get('settings') or {}).get('score', '?'))}.", ""]
+    lines += [f"The preset takes the **{_cell(res.get('chosen'))}** (the best candidate of the search only when it "
+              f"scores no worse on each validation set above; its values are in the search table below). Score: {_cell((doc.get('settings') or {}).get('score', '?'))}.", ""]
     lines += _table(["setting", "code default", "chosen"],
                     [[f"`{k}`", _cell(defaults.get(k)), _cell(v)] for k, v in sorted(values.items())]) + [""]
     return lines

@@ -286,7 +286,7 @@ def _write_results(out: Path, stage: str, args: Any, history: list[dict[str, Any
         "result": {"rows": rows, "best_trial": best_trial(history)["trial"]}})
     write_json(out / f"tune_{stage}_validation.json", {
         "benchmark": f"tune_{stage}_validation", "kind": "tune_check",
-        "title": f"Tuning check: {stage}, best candidate vs code defaults (simulator validation seeds)",
+        "title": f"Tuning check: {stage}, best candidate vs code defaults (validation data)",
         "split": "validation", "split_detail": settings["check_detail"], **meta, "settings": settings,
         "result": check})
 
