@@ -764,11 +764,12 @@ def _flow_rows(docs: list[tuple[str, dict[str, Any]]]) -> list[list[str]]:
 def readme_block(docs: list[tuple[str, dict[str, Any]]]) -> str:
     """The README's "Measured" tables, between :data:`README_START` and :data:`README_END`."""
     lines = [README_START, "",
-             "Validation numbers only (`flowavoid.splits`: the real sequences, and simulator seeds from 1000 up, "
-             "which `benchmarks/tune.py` never searches on), `default` beside the study's `baseline`, on one "
-             "thread of the machine in [BENCHMARKS.md](BENCHMARKS.md). (Settings the tuning search does not "
-             "cover, such as the flow backend and width, were chosen before this protocol, partly on four of "
-             "these DAVIS sequences and on CDnet highway; BENCHMARKS.md gives every sequence apart.)", ""]
+             "Validation numbers only (`flowavoid.splits`: the DAVIS sequences no sweep has seen, CDnet, and "
+             "simulator seeds from 1000 up, which `benchmarks/tune.py` never searches on), `default` beside "
+             "the study's `baseline`, on one thread of the machine in [BENCHMARKS.md](BENCHMARKS.md). The four "
+             "DAVIS sequences the first release swept on are tuning data, reported apart in BENCHMARKS.md. "
+             "(CDnet highway is the only static-camera sample; the residual detector's static-camera settings "
+             "were chosen on it before this protocol, so its F there is optimistic.)", ""]
     lines += _table(["what", "baseline", "default"], _headline_rows(docs), ["l", "l", "l"]) + [""]
     flow = _flow_rows(docs)
     if flow:

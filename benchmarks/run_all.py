@@ -307,6 +307,14 @@ def run_flow(suite: Suite) -> None:
                                                                            for r in res["rows"]}) or [sub])))
 
 
+def _davis_sequences(path: Path, split: str) -> list[str]:
+    """The DAVIS sequences under ``path`` that belong to ``split``."""
+    from flowavoid.splits import sequences_in_split
+
+    return sequences_in_split("davis", (p.name for p in (path / "Annotations" / "480p").iterdir() if p.is_dir()),
+                              split)
+
+
 def run_detect(suite: Suite) -> None:
     from flowavoid.errors import FlowavoidError
     from flowavoid.evaluation.detect import evaluate_detection
@@ -314,17 +322,25 @@ def run_detect(suite: Suite) -> None:
     import flowavoid.detection.background  # noqa: F401  registers mog2 / knn
     from flowavoid.cli.app import build_overrides, make_pipeline
 
+    davis = [("baseline", "baseline", None), ("default", "default", None)]
+    # DAVIS is reported per split (flowavoid.splits): the sequences the first release swept on apart.
     jobs = [
-        ("detect_davis", "Moving-object detection: DAVIS 2016 sample (moving camera)", "davis", "davis",
-         [("baseline", "baseline", None), ("default", "default", None)], 30 if suite.quick else None),
+        ("detect_davis", "Moving-object detection: DAVIS 2016 sample, validation sequences (moving camera)", "davis",
+         "davis", davis, 30 if suite.quick else None, "validation"),
+        ("detect_davis_tuning", "Moving-object detection: DAVIS 2016 sample, tuning sequences (moving camera)",
+         "davis", "davis", davis, 30 if suite.quick else None, "tuning"),
         ("detect_cdnet_highway", "Moving-object detection: CDnet 2014 highway (static camera)", "cdnet/highway",
          "cdnet", [("baseline", "baseline", None), ("default", "default", None), ("knn", "baseline", "knn"),
-                   ("mog2", "baseline", "mog2")], 520 if suite.quick else None),
+                   ("mog2", "baseline", "mog2")], 520 if suite.quick else None, None),
     ]
-    for name, title, sub, fmt, pipelines, max_frames in jobs:
+    for name, title, sub, fmt, pipelines, max_frames, split in jobs:
         path = suite.data_path(sub)
         if path is None:
             print(f"{name}: no {sub}/ in the data folder; skipped", flush=True)
+            continue
+        sequences = _davis_sequences(path, split) if split else None
+        if sequences == []:
+            print(f"{name}: no {split} sequences in {sub}/; skipped", flush=True)
             continue
         t0 = time.perf_counter()
         runs, failures, commands = [], [], []
@@ -332,10 +348,11 @@ def run_detect(suite: Suite) -> None:
             print(f"{name}: {label}", flush=True)
             commands.append(_command("flowavoid", "eval", "detect", _rel(path), "--format", fmt, "--pipeline", preset,
                                      *(("--detector", detector) if detector else ()),
+                                     *(("--sequences", ",".join(sequences)) if sequences else ()),
                                      *(("--max-frames", max_frames) if max_frames else ())))
             try:
                 config = make_pipeline(None, preset, build_overrides(detector=detector)).config
-                result = evaluate_detection(path, fmt, config=config, max_frames=max_frames)
+                result = evaluate_detection(path, fmt, config=config, max_frames=max_frames, sequences=sequences)
             except FlowavoidError as exc:
                 failures.append({"pipeline": label, "error": f"{type(exc).__name__}: {' '.join(str(exc).split())}"})
                 print(f"  {label}: FAILED {failures[-1]['error']}", flush=True)

@@ -20,10 +20,11 @@ What it does, deterministically (same seed, same code: same values):
    from the space with ``--seed``, then as many drawn around the best so far.  Each candidate is
    the whole default pipeline with those values, run by ``flowavoid eval detect`` on the tuning
    clips; its score is the mean of J (frames with an object), box F1 and IDF1.
-4. **Check.** The best candidate and the code defaults are scored on validation data: simulator
-   clips on validation seeds, and the DAVIS validation sequences when ``../shared/data`` is there;
-   the preset takes the best candidate only if it is no worse on each, else the code defaults.
-   (This two-way choice is the only use of real footage; the search itself never sees it.)
+4. **Check.** The best candidate and the code defaults are scored on held-out data no table
+   reports: simulator clips on validation seeds from 1100 up (the benchmarks report 1000-1002), and
+   the DAVIS *tuning* sequences (``flowavoid.splits``) when ``../shared/data`` is there; the preset
+   takes the best candidate only if it is no worse on each, else the code defaults. The DAVIS
+   validation sequences are never used, by the search or by the check.
 5. **Output.** ``src/flowavoid/presets/tuned.toml`` (read by :mod:`flowavoid.presets`), and
    ``benchmarks/results/tune_<stage>.json`` (split ``tuning``: the search) and
    ``tune_<stage>_validation.json`` (split ``validation``: the check), which
@@ -191,7 +192,8 @@ def detection_score(summary: Mapping[str, Any]) -> float:
     return (float(summary.get("J") or 0.0) + f1 + float(summary.get("idf1") or 0.0)) / 3.0
 
 
-def evaluate_values(values: Mapping[tuple[str, str], Any], folder: Path, fmt: str = "folder") -> dict[str, Any]:
+def evaluate_values(values: Mapping[tuple[str, str], Any], folder: Path, fmt: str = "folder",
+                    sequences: list[str] | None = None) -> dict[str, Any]:
     """``flowavoid eval detect`` of the default pipeline with ``values`` on the clips in ``folder``.
 
     Every candidate sets every field of its space, so the tuned file's values (in the preset) never
@@ -204,7 +206,7 @@ def evaluate_values(values: Mapping[tuple[str, str], Any], folder: Path, fmt: st
 
     config = load_config(preset="default", overrides=overrides_of(values))
     cv2.setRNGSeed(0)  # robust fits draw from OpenCV's generator: same start, same result
-    return evaluate_detection(folder, fmt, config=config)
+    return evaluate_detection(folder, fmt, config=config, sequences=sequences)
 
 
 def tuned_values(path: Path = TUNED_PATH) -> dict[str, dict[str, Any]]:
@@ -306,21 +308,22 @@ def recorded_history(path: Path, space: Mapping[tuple[str, str], Any]) -> list[d
              "values": {key: r[f"{key[0]}.{key[1]}"] for key in sorted(space)}} for r in rows]
 
 
-def check_sets(args: Any, work: Path, plan: dict[str, Any]) -> list[tuple[str, str, Path, str]]:
-    """Validation data of the check: ``(label, detail, path, format)``; simulator clips on validation seeds
-    apart from the reported ones, and the DAVIS validation sequences when the data is there."""
+def check_sets(args: Any, work: Path, plan: dict[str, Any]) -> list[tuple[str, str, Path, str, list[str] | None]]:
+    """Data of the check: ``(label, detail, path, format)``; simulator clips on validation seeds apart from
+    the reported ones, and the DAVIS tuning sequences (never the validation ones) when the data is there."""
     from flowavoid.evaluation.data import data_root
-    from flowavoid.splits import require_validation_seeds, split_of_sequence, validation_seeds
+    from flowavoid.splits import require_validation_seeds, sequences_in_split, validation_seeds
 
     seeds = require_validation_seeds(validation_seeds(plan["seeds"], offset=CHECK_SEED_OFFSET))
     sets = [("simulator", f"simulator validation seeds {seeds} (the benchmarks report 1000 up)",
-             export_clips(work / "validation", plan["scenarios"], seeds, plan["frames"]), "folder")]
+             export_clips(work / "validation", plan["scenarios"], seeds, plan["frames"]), "folder", None)]
     root = data_root()
     davis = None if root is None or args.quick or args.no_real_check else Path(root) / "davis"
     if davis is not None and davis.is_dir():
-        names = sorted(p.name for p in (davis / "Annotations" / "480p").iterdir() if p.is_dir())
-        if all(split_of_sequence("davis", n) == "validation" for n in names):
-            sets.append(("DAVIS", f"DAVIS-2016 validation sequences ({', '.join(names)})", davis, "davis"))
+        names = sequences_in_split("davis", (p.name for p in (davis / "Annotations" / "480p").iterdir()
+                                             if p.is_dir()), "tuning")
+        if names:
+            sets.append(("DAVIS", f"DAVIS-2016 tuning sequences ({', '.join(names)})", davis, "davis", names))
     return sets
 
 
@@ -346,10 +349,10 @@ def tune_detection(args: Any, work: Path) -> dict[str, Any]:
             "fragmentation_p90")
     rows, better_everywhere = [], True
     sets = check_sets(args, work, plan)
-    for label, _detail, path, fmt in sets:
+    for label, _detail, path, fmt, sequences in sets:
         scores = {}
         for candidate, values in (("code defaults", start), ("best candidate", best["values"])):
-            summary = evaluate_values(values, path, fmt)["summary"]
+            summary = evaluate_values(values, path, fmt, sequences)["summary"]
             scores[candidate] = detection_score(summary)
             rows.append({"data": label, "candidate": candidate, "score": round(scores[candidate], 4),
                          **{k: summary.get(k) for k in keys}})
@@ -366,7 +369,7 @@ def tune_detection(args: Any, work: Path) -> dict[str, Any]:
                 "space": {f"{s}.{n}": d.as_dict() for (s, n), d in sorted(space.items())},
                 "score": "mean of J (frames with an object), box F1 and IDF1",
                 "tuning_detail": f"simulator tuning seeds {train_seeds}",
-                "check_detail": "; ".join(detail for _, detail, _, _ in sets)}
+                "check_detail": "; ".join(detail for _, detail, _, _, _ in sets)}
     return {"values": values, "history": history, "check": check_result, "settings": settings}
 
 

@@ -11,6 +11,7 @@ from flowavoid.splits import (
     SIM_TUNING_SEEDS,
     SIM_VALIDATION_SEEDS,
     TUNING_SEQUENCES,
+    sequences_in_split,
     require_tuning_seeds,
     require_validation_seeds,
     split_of_sequence,
@@ -32,10 +33,16 @@ def test_the_seed_ranges_are_disjoint_and_training_lies_inside_tuning():
             split_of_sim_seed(seed)
 
 
-def test_every_real_sequence_is_validation_data():
-    assert all(not names for names in TUNING_SEQUENCES.values())
-    for dataset, seq in (("davis", "parkour"), ("cdnet", "highway"), ("DAVIS", "dog"), ("kitti", "anything")):
+def test_only_the_swept_davis_sequences_are_tuning_data():
+    assert TUNING_SEQUENCES["davis"] == {"blackswan", "car-roundabout", "dog", "paragliding-launch"}
+    assert all(not names for key, names in TUNING_SEQUENCES.items() if key != "davis")
+    for dataset, seq in (("davis", "parkour"), ("cdnet", "highway"), ("DAVIS", "bmx-trees"), ("kitti", "anything")):
         assert split_of_sequence(dataset, seq) == "validation"
+    assert split_of_sequence("DAVIS", "dog") == "tuning"
+    names = ["blackswan", "bmx-trees", "breakdance", "car-roundabout", "car-shadow", "dog", "paragliding-launch",
+             "parkour"]
+    assert sequences_in_split("davis", names, "validation") == ["bmx-trees", "breakdance", "car-shadow", "parkour"]
+    assert len(sequences_in_split("davis", names, "tuning")) == 4
 
 
 def test_require_refuses_seeds_of_the_other_split():

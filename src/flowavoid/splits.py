@@ -8,18 +8,20 @@ the training scripts ask it, and every results entry records the split it was me
   generating training data (:data:`SIM_TRAINING_SEEDS`, a sub-range, keeps generated training
   clips apart from the worlds sweeps fly in). Seeds in :data:`SIM_VALIDATION_SEEDS` are only
   ever reported, never tuned or trained on.
-* **Real footage.** No sequence of the shared samples (DAVIS-2016, CDnet, Middlebury, Sintel)
-  is used for tuning or training: :data:`TUNING_SEQUENCES` is empty, so every real sequence is
-  validation data, and any sequence a user adds is validation data too. DAVIS results are
-  reported per sequence and as a mean with its spread over sequences; because nothing was tuned
-  on any of them, each sequence is held out from the tuning of the others as well (a stricter
-  protocol than leave-one-sequence-out).
+* **Real footage.** No real sequence is used for training. :data:`TUNING_SEQUENCES` names the
+  four DAVIS-2016 sequences the first release's detector sweeps were run on (blackswan,
+  car-roundabout, dog, paragliding-launch): the residual detector's defaults were chosen on
+  them, so they are tuning data and are reported apart. The other DAVIS sequences, and any
+  sequence a user adds, are validation data; the headlines use only those. DAVIS results are
+  reported per sequence and as a mean with its spread over sequences.
 
 >>> split_of_sim_seed(3)
 'tuning'
 >>> split_of_sim_seed(1005)
 'validation'
 >>> split_of_sequence("davis", "blackswan")
+'tuning'
+>>> split_of_sequence("davis", "parkour")
 'validation'
 >>> require_validation_seeds([1000, 1001])
 [1000, 1001]
@@ -42,6 +44,7 @@ __all__ = [
     "TUNING_SEQUENCES",
     "split_of_sim_seed",
     "split_of_sequence",
+    "sequences_in_split",
     "require_validation_seeds",
     "require_tuning_seeds",
     "validation_seeds",
@@ -59,9 +62,9 @@ SIM_TRAINING_SEEDS = range(100, 1000)
 #: Simulator seeds that are only ever reported.
 SIM_VALIDATION_SEEDS = range(1000, 2000)
 
-#: Real sequences used for tuning, by data set. Empty: all real footage is validation data.
+#: Real sequences used for tuning, by data set (the first release's sweeps); everything else is validation.
 TUNING_SEQUENCES: dict[str, frozenset[str]] = {
-    "davis": frozenset(),
+    "davis": frozenset({"blackswan", "car-roundabout", "dog", "paragliding-launch"}),
     "cdnet": frozenset(),
     "middlebury": frozenset(),
     "sintel": frozenset(),
@@ -85,6 +88,15 @@ def split_of_sim_seed(seed: int) -> Split:
 def split_of_sequence(dataset: str, sequence: str) -> Split:
     """The split of a real sequence: tuning only if :data:`TUNING_SEQUENCES` names it."""
     return TUNING if sequence in TUNING_SEQUENCES.get(dataset.lower(), frozenset()) else VALIDATION
+
+
+def sequences_in_split(dataset: str, names: Iterable[str], split: Split) -> list[str]:
+    """The sequences of ``names`` that belong to ``split``, sorted.
+
+    >>> sequences_in_split("davis", ["parkour", "dog", "bmx-trees"], "validation")
+    ['bmx-trees', 'parkour']
+    """
+    return sorted(n for n in names if split_of_sequence(dataset, n) == split)
 
 
 def _require(seeds: Iterable[int], wanted: Split) -> list[int]:
