@@ -217,8 +217,8 @@ ROOT = SRC.parent
 #: distribution name -> the module it provides, where they differ
 IMPORT_NAMES = {"opencv-contrib-python-headless": "cv2", "av": "av", "pillow": "PIL", "pymavlink": "pymavlink",
                 "rerun-sdk": "rerun", "rosbags": "rosbags", "scikit-learn": "sklearn", "pyyaml": "yaml"}
-#: package-data patterns for files still to land (the learned detector's weights, being trained).
-PENDING_PACKAGE_DATA = frozenset({"models/*.onnx", "models/*.json"})
+#: package-data patterns for files still to land (none now).
+PENDING_PACKAGE_DATA: frozenset[str] = frozenset()
 
 
 def _pyproject() -> dict:
@@ -269,3 +269,15 @@ def test_every_package_data_pattern_matches_a_file() -> None:
     patterns = _pyproject()["tool"]["setuptools"]["package-data"][PACKAGE]
     empty = [p for p in patterns if not list((SRC / PACKAGE).glob(p)) and p not in PENDING_PACKAGE_DATA]
     assert not empty, f"package-data patterns that match no file: {empty}"
+
+
+def test_every_data_file_of_the_package_is_installed() -> None:
+    """A file the package reads at run time (presets, weights, the page) must be in package-data, or a
+    non-editable install (``pip install .``, as CI and users do) would run without it."""
+    patterns = _pyproject()["tool"]["setuptools"]["package-data"][PACKAGE]
+    root = SRC / PACKAGE
+    covered = {path for p in patterns for path in root.glob(p)}
+    data = [path for path in root.rglob("*") if path.is_file() and path.suffix not in (".py", ".pyc")
+            and "__pycache__" not in path.parts]
+    missing = sorted(str(path.relative_to(root)) for path in data if path not in covered)
+    assert data and not missing, f"files of the package that pip install would leave out: {missing}"
