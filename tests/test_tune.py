@@ -109,6 +109,8 @@ def test_tuned_file_round_trips_and_the_default_preset_carries_it(tmp_path):
     assert path.read_text().startswith("# a header\n")
     assert read_tuned(path) == {"detection": {"k_mad": 2.5, "otsu": False}, "tracking": {"min_hits": 3}}
     assert read_tuned(tmp_path / "missing.toml") == {}
+    with pytest.raises(ConfigError, match="missing"):
+        read_tuned(tmp_path / "missing.toml", required=True)
     (tmp_path / "bad.toml").write_text("[detection]\nk_mad = 2\n")
     with pytest.raises(ConfigError):
         read_tuned(tmp_path / "bad.toml")

@@ -27,10 +27,13 @@ __all__ = ["PRESETS", "BASELINE", "DEFAULT", "TUNED_PATH", "read_tuned"]
 TUNED_PATH = Path(__file__).with_name("presets") / "tuned.toml"
 
 
-def read_tuned(path: str | Path = TUNED_PATH) -> dict[str, dict[str, Any]]:
-    """``{section: {field: value}}`` from a tuned-values file; empty when there is none."""
+def read_tuned(path: str | Path = TUNED_PATH, *, required: bool = False) -> dict[str, dict[str, Any]]:
+    """``{section: {field: value}}`` from a tuned-values file; empty when there is none, unless ``required``."""
     p = Path(path)
     if not p.is_file():
+        if required:
+            raise ConfigError(f"{p}: the default preset's tuned values are missing (a broken install: "
+                              "reinstall flowavoid, or regenerate them with python benchmarks/tune.py)")
         return {}
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
@@ -77,6 +80,6 @@ DEFAULT: dict[str, Any] = {
     "planner": {"name": "threat"},
 }
 
-DEFAULT = _with_tuned(DEFAULT, read_tuned())
+DEFAULT = _with_tuned(DEFAULT, read_tuned(required=True))
 
 PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT}
