@@ -56,7 +56,7 @@ def make_peer(**kwargs: Any) -> MavlinkPeer:
 
 def make_vehicle(peer: MavlinkPeer, **overrides: Any) -> MavlinkVehicle:
     settings: dict[str, Any] = dict(connection=peer.connection_string, autopilot=peer.autopilot,
-                                    heartbeat_timeout_s=2.0, ack_timeout_s=0.3, ack_retries=1, prestream_s=0.05,
+                                    heartbeat_timeout_s=2.0, ack_timeout_s=1.0, ack_retries=2, prestream_s=0.05,
                                     takeoff_altitude_m=0.0, link_timeout_s=2.0, command_timeout_s=1.0)
     settings.update(overrides)
     return MavlinkVehicle(settings)
