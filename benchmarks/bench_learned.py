@@ -128,7 +128,8 @@ def run_learned(suite: Any) -> None:
                            "sim_scenarios": list(SIM_SCENARIOS), "sim_seeds": list(SIM_SEEDS)},
                 results, split="validation",
                 split_detail="DAVIS sample (8 sequences), CDnet highway, simulator seeds 1000-1002; "
-                             "the network was trained on simulator seeds 100-459 only")
+                             "the network was trained on simulator seeds 100-459 only (for the residual "
+                             "detector, four DAVIS sequences and CDnet highway are tuning data)")
 
 
 def main(argv: list[str] | None = None) -> int:

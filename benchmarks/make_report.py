@@ -260,6 +260,9 @@ def _learned_section(doc: dict[str, Any]) -> list[str]:
     """The learned segmenter against the residual detector (``benchmarks/bench_learned.py``)."""
     res = doc.get("result") or {}
     lines = [f"## {doc.get('title', 'Learned motion segmenter')}", ""] + _provenance(doc)
+    lines += ["The network saw no real footage, so every real sequence is validation data for `learned`; for "
+              "`residual` (the default) four of the DAVIS sequences and CDnet highway are tuning data "
+              "(`flowavoid.splits`), so its numbers here are optimistic.", ""]
     for key, title, metric in LEARNED_DATASETS:
         runs = (res.get(key) or {}).get("runs") or []
         if runs:
@@ -620,7 +623,7 @@ def _tune_check_section(doc: dict[str, Any]) -> list[str]:
                                               for r in rows]) + [""]
     values, defaults = res.get("values") or {}, res.get("code_defaults") or {}
     lines += [f"The preset takes the **{_cell(res.get('chosen'))}** (the best candidate of the search only when it "
-              f"scores no worse on each validation set above; its values are in the search table below). Score: {_cell((doc.get('settings') or {}).get('score', '?'))}.", ""]
+              f"scores no worse on each held-out check set above; its values are in the search table below). Score: {_cell((doc.get('settings') or {}).get('score', '?'))}.", ""]
     lines += _table(["setting", "code default", "chosen"],
                     [[f"`{k}`", _cell(defaults.get(k)), _cell(v)] for k, v in sorted(values.items())]) + [""]
     return lines
@@ -673,6 +676,24 @@ def _j_cell(s: dict[str, Any] | None) -> str:
             + f" ({_num(s.get('precision'), 2)} / {_num(s.get('recall'), 2)})")
 
 
+def _cdnet_row(doc: dict[str, Any]) -> list[str]:
+    runs = _runs(doc)
+    knn = runs.get("knn", {}).get("F")
+    return ["CDnet highway, static camera: F" + (f" (OpenCV KNN: {_num(knn)})" if _finite(knn) else ""),
+            _num(runs.get("baseline", {}).get("F")), _num(runs.get("default", {}).get("F"))]
+
+
+def _static_camera_note(docs: list[tuple[str, dict[str, Any]]]) -> list[str]:
+    """A sentence for the README when the only static-camera sample is tuning data (so not a headline)."""
+    doc = dict(docs).get("detect_cdnet_highway")
+    if not isinstance(doc, dict) or doc.get("split") != "tuning" or doc.get("quick"):
+        return []
+    _, baseline, default = _cdnet_row(doc)
+    return [f"Static camera: the shared samples hold no validation sequence. On CDnet highway, which the first "
+            f"release's sweeps used (tuning split, so not a headline), F is {default} for `default` and "
+            f"{baseline} for `baseline`; BENCHMARKS.md has it with OpenCV's KNN and MOG2.", ""]
+
+
 def _headline_rows(docs: list[tuple[str, dict[str, Any]]]) -> list[list[str]]:
     rows = []
     davis = _validation(docs, "detect_davis")
@@ -684,10 +705,7 @@ def _headline_rows(docs: list[tuple[str, dict[str, Any]]]) -> list[list[str]]:
                      _j_cell(runs.get("default"))])
     cdnet = _validation(docs, "detect_cdnet_highway")
     if cdnet:
-        runs = _runs(cdnet)
-        knn = runs.get("knn", {}).get("F")
-        rows.append(["CDnet highway, static camera: F" + (f" (OpenCV KNN: {_num(knn)})" if _finite(knn) else ""),
-                     _num(runs.get("baseline", {}).get("F")), _num(runs.get("default", {}).get("F"))])
+        rows.append(_cdnet_row(cdnet))
     sim = _validation(docs, "sim_detect")
     if sim:
         runs = _runs(sim)
@@ -764,13 +782,13 @@ def _flow_rows(docs: list[tuple[str, dict[str, Any]]]) -> list[list[str]]:
 def readme_block(docs: list[tuple[str, dict[str, Any]]]) -> str:
     """The README's "Measured" tables, between :data:`README_START` and :data:`README_END`."""
     lines = [README_START, "",
-             "Validation numbers only (`flowavoid.splits`: the DAVIS sequences no sweep has seen, CDnet, and "
+             "Validation numbers only (`flowavoid.splits`: the DAVIS sequences no sweep has seen, and "
              "simulator seeds from 1000 up, which `benchmarks/tune.py` never searches on), `default` beside "
              "the study's `baseline`, on one thread of the machine in [BENCHMARKS.md](BENCHMARKS.md). The four "
-             "DAVIS sequences the first release swept on are tuning data, reported apart in BENCHMARKS.md. "
-             "(CDnet highway is the only static-camera sample; the residual detector's static-camera settings "
-             "were chosen on it before this protocol, so its F there is optimistic.)", ""]
+             "DAVIS sequences and the CDnet sequence the first release swept on are tuning data, reported "
+             "apart in BENCHMARKS.md.", ""]
     lines += _table(["what", "baseline", "default"], _headline_rows(docs), ["l", "l", "l"]) + [""]
+    lines += _static_camera_note(docs)
     flow = _flow_rows(docs)
     if flow:
         lines += ["Flow backends, median ms per frame pair on one thread:", ""]

@@ -288,8 +288,10 @@ def _write_results(out: Path, stage: str, args: Any, history: list[dict[str, Any
         "result": {"rows": rows, "best_trial": best_trial(history)["trial"]}})
     write_json(out / f"tune_{stage}_validation.json", {
         "benchmark": f"tune_{stage}_validation", "kind": "tune_check",
-        "title": f"Tuning check: {stage}, best candidate vs code defaults (validation data)",
-        "split": "validation", "split_detail": settings["check_detail"], **meta, "settings": settings,
+        "title": f"Tuning check: {stage}, best candidate vs code defaults (held-out selection data)",
+        # A check that picks the preset's values is part of tuning: its data are never reported elsewhere.
+        "split": "tuning", "split_detail": "selection check on " + settings["check_detail"], **meta,
+        "settings": settings,
         "result": check})
 
 
@@ -414,7 +416,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--reuse-search", type=Path, default=None,
                         help="take the search from this tune_detection.json and run only the validation check")
     parser.add_argument("--no-real-check", action="store_true",
-                        help="check on the simulator validation seeds only, not on the DAVIS validation sequences")
+                        help="check on the simulator check seeds only, not on the DAVIS tuning sequences")
     parser.add_argument("--results", type=Path, default=None,
                         help="folder for the tune_*.json files (default: benchmarks/results; --quick: none)")
     parser.add_argument("--tuned", type=Path, default=None,

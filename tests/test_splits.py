@@ -33,12 +33,13 @@ def test_the_seed_ranges_are_disjoint_and_training_lies_inside_tuning():
             split_of_sim_seed(seed)
 
 
-def test_only_the_swept_davis_sequences_are_tuning_data():
+def test_only_the_swept_sequences_are_tuning_data():
     assert TUNING_SEQUENCES["davis"] == {"blackswan", "car-roundabout", "dog", "paragliding-launch"}
-    assert all(not names for key, names in TUNING_SEQUENCES.items() if key != "davis")
-    for dataset, seq in (("davis", "parkour"), ("cdnet", "highway"), ("DAVIS", "bmx-trees"), ("kitti", "anything")):
+    assert TUNING_SEQUENCES["cdnet"] == {"highway"}
+    assert all(not names for key, names in TUNING_SEQUENCES.items() if key not in ("davis", "cdnet"))
+    for dataset, seq in (("davis", "parkour"), ("cdnet", "pedestrians"), ("DAVIS", "bmx-trees"), ("kitti", "x")):
         assert split_of_sequence(dataset, seq) == "validation"
-    assert split_of_sequence("DAVIS", "dog") == "tuning"
+    assert split_of_sequence("DAVIS", "dog") == split_of_sequence("cdnet", "highway") == "tuning"
     names = ["blackswan", "bmx-trees", "breakdance", "car-roundabout", "car-shadow", "dog", "paragliding-launch",
              "parkour"]
     assert sequences_in_split("davis", names, "validation") == ["bmx-trees", "breakdance", "car-shadow", "parkour"]

@@ -11,8 +11,10 @@ the training scripts ask it, and every results entry records the split it was me
 * **Real footage.** No real sequence is used for training. :data:`TUNING_SEQUENCES` names the
   four DAVIS-2016 sequences the first release's detector sweeps were run on (blackswan,
   car-roundabout, dog, paragliding-launch): the residual detector's defaults were chosen on
-  them, so they are tuning data and are reported apart. The other DAVIS sequences, and any
-  sequence a user adds, are validation data; the headlines use only those. DAVIS results are
+  them, so they are tuning data and are reported apart. CDnet highway, the only static-camera
+  sample, was swept on too (the residual detector's static-camera settings), so it is tuning data
+  as well. The other DAVIS sequences, and any sequence a user adds, are validation data; the
+  headlines use only those. DAVIS results are
   reported per sequence and as a mean with its spread over sequences.
 
 >>> split_of_sim_seed(3)
@@ -65,7 +67,7 @@ SIM_VALIDATION_SEEDS = range(1000, 2000)
 #: Real sequences used for tuning, by data set (the first release's sweeps); everything else is validation.
 TUNING_SEQUENCES: dict[str, frozenset[str]] = {
     "davis": frozenset({"blackswan", "car-roundabout", "dog", "paragliding-launch"}),
-    "cdnet": frozenset(),
+    "cdnet": frozenset({"highway"}),
     "middlebury": frozenset(),
     "sintel": frozenset(),
 }
