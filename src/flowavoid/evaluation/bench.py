@@ -177,6 +177,82 @@ def _one_pass(pipeline: Pipeline, open_clip: Callable[[], Any], size: tuple[int,
     return read
 
 
+def _check_counts(frames: int, repeats: int, threads: int) -> None:
+    """Raise :class:`ConfigError` unless ``frames >= 2``, ``repeats >= 1`` and ``threads >= 1`` (integers)."""
+    if not isinstance(frames, int) or frames < 2:
+        raise ConfigError(f"--frames: expected an integer of at least 2, got {frames!r}", key="frames")
+    if not isinstance(repeats, int) or repeats < 1:
+        raise ConfigError(f"--repeats: expected a positive integer, got {repeats!r}", key="repeats")
+    if not isinstance(threads, int) or threads < 1:
+        raise ConfigError(f"--threads: expected a positive integer, got {threads!r}", key="threads")
+
+
+def _resolve_pipelines(pipelines: Sequence[str | Path | PipelineConfig] | str) -> list[tuple[str, PipelineConfig]]:
+    """``(label, config)`` for each named pipeline; at least one, labels distinct."""
+    specs = pipelines.split(",") if isinstance(pipelines, str) else list(pipelines)
+    specs = [s.strip() if isinstance(s, str) else s for s in specs]
+    specs = [s for s in specs if not (isinstance(s, str) and not s)]
+    if not specs:
+        raise ConfigError(f"--pipelines: expected at least one preset or config file, got {pipelines!r}", key="pipelines")
+    resolved = [resolve_pipeline(s) for s in specs]
+    labels = [label for label, _ in resolved]
+    if len(set(labels)) != len(labels):
+        dup = next(label for label in labels if labels.count(label) > 1)
+        raise ConfigError(f"--pipelines: two pipelines share the label {dup!r}; name config files differently",
+                          key="pipelines")
+    return resolved
+
+
+def _warm_up(built: dict[str, Pipeline], open_clip: Callable[[], Any], size: tuple[int, int], frames: int,
+             source: str | Path | None) -> None:
+    """A few untimed frames through every pipeline; :class:`SourceError` if the clip gives fewer than two."""
+    for pipeline in built.values():
+        got = _one_pass(pipeline, open_clip, size, min(frames, WARMUP_FRAMES + 1), None)
+        if got < 2:
+            raise SourceError(f"{source or 'demo clip'}: gave {got} frame(s); benchmarking needs at least 2")
+
+
+def _timed_rounds(built: dict[str, Pipeline], open_clip: Callable[[], Any], size: tuple[int, int], frames: int,
+                  repeats: int, samples: dict[str, dict[str, list[float]]], progress: bool) -> None:
+    """``repeats`` rounds, every pipeline once per round in alternating order; times go to ``samples``."""
+    from flowavoid.runner import ProgressBar
+
+    labels = list(built)
+    with ProgressBar(progress, repeats * len(labels), "bench") as advance:
+        for round_index in range(repeats):
+            order = labels if round_index % 2 == 0 else labels[::-1]
+            for label in order:
+                t0 = time.perf_counter()
+                n = _one_pass(built[label], open_clip, size, frames, samples[label])
+                advance(1)
+                if progress:
+                    from rich.console import Console
+
+                    Console(stderr=True).print(f"round {round_index + 1}/{repeats} {label}: {n} frames in "
+                                               f"{time.perf_counter() - t0:.1f} s")
+
+
+def _report(samples: dict[str, dict[str, list[float]]], source: str | Path | None) -> dict[str, Any]:
+    """The rows and the default-vs-baseline ratio that :func:`bench` returns, from the times taken."""
+    from flowavoid.runner import summarise_timings
+
+    rows = []
+    fps_by_label: dict[str, float] = {}
+    for label, times in samples.items():
+        if not times["total"]:
+            raise SourceError(f"pipeline {label!r} gave no result on {source or 'the demo clip'}; nothing to time")
+        stats = summarise_timings(times)
+        total = stats["total"]
+        fps = 1000.0 / total["ms_p50"] if total["ms_p50"] > 0 else math.inf
+        fps_by_label[label] = fps
+        rows.append({"pipeline": label, "fps": round(fps, 2), "ms_p50": total["ms_p50"], "ms_p99": total["ms_p99"],
+                     "stages": {stage: stats[stage] for stage in BENCH_STAGES}})
+    ratio = None
+    if "default" in fps_by_label and "baseline" in fps_by_label and fps_by_label["baseline"] > 0:
+        ratio = round(fps_by_label["default"] / fps_by_label["baseline"], 3)
+    return {"rows": rows, "ratio_default_vs_baseline": ratio}
+
+
 def bench(source: str | Path | None = None, size: tuple[int, int] | str = (640, 480), frames: int = 120,
           pipelines: Sequence[str | Path | PipelineConfig] | str = ("default", "baseline"), repeats: int = 3, *,
           threads: int = 1, progress: bool = False) -> dict[str, Any]:
@@ -218,63 +294,16 @@ def bench(source: str | Path | None = None, size: tuple[int, int] | str = (640, 
     import cv2
 
     wh = parse_size(size)
-    if not isinstance(frames, int) or frames < 2:
-        raise ConfigError(f"--frames: expected an integer of at least 2, got {frames!r}", key="frames")
-    if not isinstance(repeats, int) or repeats < 1:
-        raise ConfigError(f"--repeats: expected a positive integer, got {repeats!r}", key="repeats")
-    if not isinstance(threads, int) or threads < 1:
-        raise ConfigError(f"--threads: expected a positive integer, got {threads!r}", key="threads")
-    specs = pipelines.split(",") if isinstance(pipelines, str) else list(pipelines)
-    specs = [s.strip() if isinstance(s, str) else s for s in specs]
-    specs = [s for s in specs if not (isinstance(s, str) and not s)]
-    if not specs:
-        raise ConfigError(f"--pipelines: expected at least one preset or config file, got {pipelines!r}", key="pipelines")
-    resolved = [resolve_pipeline(s) for s in specs]
-    labels = [label for label, _ in resolved]
-    if len(set(labels)) != len(labels):
-        dup = next(label for label in labels if labels.count(label) > 1)
-        raise ConfigError(f"--pipelines: two pipelines share the label {dup!r}; name config files differently",
-                          key="pipelines")
+    _check_counts(frames, repeats, threads)
+    resolved = _resolve_pipelines(pipelines)
     built = {label: Pipeline(config) for label, config in resolved}
-    samples = {label: {stage: [] for stage in BENCH_STAGES} for label in labels}
+    samples: dict[str, dict[str, list[float]]] = {label: {stage: [] for stage in BENCH_STAGES} for label in built}
     saved_threads = cv2.getNumThreads()
     cv2.setNumThreads(threads)
     try:
         with _clip(source, wh, frames) as open_clip:
-            for label in labels:
-                got = _one_pass(built[label], open_clip, wh, min(frames, WARMUP_FRAMES + 1), None)
-                if got < 2:
-                    raise SourceError(f"{source or 'demo clip'}: gave {got} frame(s); benchmarking needs at least 2")
-            from flowavoid.runner import ProgressBar
-
-            with ProgressBar(progress, repeats * len(labels), "bench") as advance:
-                for round_index in range(repeats):
-                    order = labels if round_index % 2 == 0 else labels[::-1]
-                    for label in order:
-                        t0 = time.perf_counter()
-                        n = _one_pass(built[label], open_clip, wh, frames, samples[label])
-                        advance(1)
-                        if progress:
-                            from rich.console import Console
-
-                            Console(stderr=True).print(f"round {round_index + 1}/{repeats} {label}: {n} frames in "
-                                                       f"{time.perf_counter() - t0:.1f} s")
+            _warm_up(built, open_clip, wh, frames, source)
+            _timed_rounds(built, open_clip, wh, frames, repeats, samples, progress)
     finally:
         cv2.setNumThreads(saved_threads)
-    from flowavoid.runner import summarise_timings
-
-    rows = []
-    fps_by_label: dict[str, float] = {}
-    for label in labels:
-        if not samples[label]["total"]:
-            raise SourceError(f"pipeline {label!r} gave no result on {source or 'the demo clip'}; nothing to time")
-        stats = summarise_timings(samples[label])
-        total = stats["total"]
-        fps = 1000.0 / total["ms_p50"] if total["ms_p50"] > 0 else math.inf
-        fps_by_label[label] = fps
-        rows.append({"pipeline": label, "fps": round(fps, 2), "ms_p50": total["ms_p50"], "ms_p99": total["ms_p99"],
-                     "stages": {stage: stats[stage] for stage in BENCH_STAGES}})
-    ratio = None
-    if "default" in fps_by_label and "baseline" in fps_by_label and fps_by_label["baseline"] > 0:
-        ratio = round(fps_by_label["default"] / fps_by_label["baseline"], 3)
-    return {"rows": rows, "ratio_default_vs_baseline": ratio}
+    return _report(samples, source)
