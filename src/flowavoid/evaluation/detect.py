@@ -92,8 +92,32 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
     identity numbers and ``fps``; the summary pools them (J: mean over sequences, with
     ``J_spread``; box and identity counts summed over sequences).
     """
+    from flowavoid.io.datasets import open_mask_dataset
+
+    fmt = _checked_format(path, format, every=every, config=config, pipeline=pipeline)
+    dataset = open_mask_dataset(path, fmt, **({"sequences": list(sequences)} if sequences else {}))
+    if pipeline is None:
+        pipeline = _build_pipeline(config)
+    name = getattr(getattr(pipeline, "config", None), "name", None) or getattr(pipeline, "name", None)
+    scores = []
+    from flowavoid.runner import ProgressBar
+
+    total = sum(len(seq) if max_frames is None else min(len(seq), max_frames) for seq in dataset)
+    with ProgressBar(progress, total, f"eval detect ({fmt})") as advance:
+        for seq in dataset:
+            score = _score_sequence(pipeline, seq, fmt, gt_min_area_frac, every=every, max_frames=max_frames,
+                                    vehicle_state=vehicle_state, log=log, advance=advance)
+            scores.append(score)
+            if progress:
+                _print_row(score)
+    return {"rows": [s.row() for s in scores], "summary": _summary(scores, fmt), "pipeline": name, "format": fmt}
+
+
+def _checked_format(path: str | Path, format: str | None, *, every: int, config: PipelineConfig | None,
+                    pipeline: Any) -> str:
+    """The data set's format (given or detected), after checking :func:`evaluate_detection`'s arguments."""
     from flowavoid.errors import ConfigError
-    from flowavoid.io.datasets import detect_format, open_mask_dataset
+    from flowavoid.io.datasets import detect_format
 
     if every < 1:
         raise ConfigError(f"--every: expected a positive integer, got {every}")
@@ -103,40 +127,42 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
     fmt = format or detect_format(path)
     if fmt not in DETECT_FORMATS:
         raise ConfigError(f"--format: expected one of {', '.join(DETECT_FORMATS)}, got {fmt!r}")
-    dataset = open_mask_dataset(path, fmt, **({"sequences": list(sequences)} if sequences else {}))
-    if pipeline is None:
-        from flowavoid.pipeline import Pipeline
+    return fmt
 
-        pipeline = Pipeline(config)
-    name = getattr(getattr(pipeline, "config", None), "name", None) or getattr(pipeline, "name", None)
-    scores = []
-    from flowavoid.runner import ProgressBar
 
-    total = sum(len(seq) if max_frames is None else min(len(seq), max_frames) for seq in dataset)
-    with ProgressBar(progress, total, f"eval detect ({fmt})") as advance:
-        for seq in dataset:
-            score = _SequenceScore(seq, fmt, gt_min_area_frac)
-            timing: dict[str, float] = {}
-            scored = 0
-            for fed in feed_sequence(pipeline, seq, max_frames=max_frames, vehicle_state=vehicle_state, timing=timing):
-                advance(1)
-                if log is not None:  # a flowavoid.logs ResultLog: each sequence under its own name
-                    log.log(fed.result, scope=seq.name)
-                idx = fed.result.source_index
-                if idx not in score.evaluated:
-                    continue
-                scored += 1
-                if (scored - 1) % every == 0:
-                    score.add(idx, fed.result)
-            score.finish(timing)
-            scores.append(score)
-            if progress:
-                from rich.console import Console
+def _build_pipeline(config: PipelineConfig) -> Any:
+    from flowavoid.pipeline import Pipeline
 
-                row = score.row()
-                Console(stderr=True).print(f"{seq.name}: " + ", ".join(f"{k} {v}" for k, v in row.items()
-                                                                     if k in ("J", "F", "precision", "recall", "fps")))
-    return {"rows": [s.row() for s in scores], "summary": _summary(scores, fmt), "pipeline": name, "format": fmt}
+    return Pipeline(config)
+
+
+def _score_sequence(pipeline: Any, seq: Any, fmt: str, gt_min_area_frac: float, *, every: int,
+                    max_frames: int | None, vehicle_state: bool, log: Any, advance: Any) -> _SequenceScore:
+    """Feed one sequence through ``pipeline`` and score every ``every``-th evaluated frame."""
+    score = _SequenceScore(seq, fmt, gt_min_area_frac)
+    timing: dict[str, float] = {}
+    scored = 0
+    for fed in feed_sequence(pipeline, seq, max_frames=max_frames, vehicle_state=vehicle_state, timing=timing):
+        advance(1)
+        if log is not None:  # a flowavoid.logs ResultLog: each sequence under its own name
+            log.log(fed.result, scope=seq.name)
+        idx = fed.result.source_index
+        if idx not in score.evaluated:
+            continue
+        scored += 1
+        if (scored - 1) % every == 0:
+            score.add(idx, fed.result)
+    score.finish(timing)
+    return score
+
+
+def _print_row(score: _SequenceScore) -> None:
+    """One progress line to stderr with a sequence's headline scores."""
+    from rich.console import Console
+
+    row = score.row()
+    Console(stderr=True).print(f"{score.seq.name}: " + ", ".join(f"{k} {v}" for k, v in row.items()
+                                                               if k in ("J", "F", "precision", "recall", "fps")))
 
 
 def identified_obstacles(result: Any) -> tuple[np.ndarray, np.ndarray]:

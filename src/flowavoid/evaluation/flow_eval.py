@@ -156,26 +156,86 @@ def evaluate_flow(path: str | Path, format: str | None = None, backends: Sequenc
     SourceError, FormatError
         The data set is missing or malformed.
     """
+    from flowavoid.flow.base import FLOW_BACKENDS
+    from flowavoid.io.datasets import open_flow_dataset
+
+    _check_counts(repeats=repeats, threads=threads, max_pairs=max_pairs)
+    names = _backend_names(backends)
+    fmt = _checked_format(path, format)
+    dataset = open_flow_dataset(path, fmt, **_dataset_options(fmt, pass_name, sequences))
+    instances = {name: FLOW_BACKENDS.create(name) for name in names}
+    n_pairs = len(dataset) if max_pairs is None else min(len(dataset), max_pairs)
+    rows, per_backend = _measure(instances, dataset, n_pairs, repeats=repeats, threads=threads, progress=progress)
+    return {"rows": rows, "summary": _summary(per_backend)}
+
+
+def _measure(instances: dict[str, Any], dataset: Any, n_pairs: int, *, repeats: int, threads: int,
+             progress: bool) -> tuple[list[dict[str, Any]], dict[str, tuple[list[float], list[float]]]]:
+    """Every backend on each of the first ``n_pairs`` pairs: ``(rows, {backend: (epes, ms)})``.
+
+    OpenCV runs on ``threads`` threads meanwhile (restored afterwards).  Every backend is warmed
+    up once on the first pair before anything is timed.
+    """
     import cv2
 
-    from flowavoid.flow.base import FLOW_BACKENDS
-    from flowavoid.io.datasets import FLOW_FORMATS, detect_format, open_flow_dataset
+    rows: list[dict[str, Any]] = []
+    per_backend: dict[str, tuple[list[float], list[float]]] = {name: ([], []) for name in instances}
+    saved_threads = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    try:
+        for k in range(n_pairs):
+            pair = dataset[k]
+            if k == 0:
+                for backend in instances.values():
+                    backend.compute(pair.image1, pair.image2)  # warm-up: allocations, lazy imports
+            for name, backend in instances.items():
+                epe, ms = _time_pair(name, backend, pair, repeats)
+                per_backend[name][0].append(epe)
+                per_backend[name][1].append(ms)
+                rows.append({"backend": name, "sequence": pair.name, "epe": _round(epe, 4), "ms": _round(ms, 3)})
+                if progress:
+                    from rich.console import Console
 
+                    Console(stderr=True).print(f"{pair.name} {name}: EPE {epe:.3f} px, {ms:.1f} ms")
+    finally:
+        cv2.setNumThreads(saved_threads)
+    return rows, per_backend
+
+
+def _checked_format(path: str | Path, format: str | None) -> str:
+    """``format``, or the one detected at ``path``; :class:`ConfigError` unless it is a flow format."""
+    from flowavoid.io.datasets import FLOW_FORMATS, detect_format
+
+    fmt = format if format is not None else detect_format(path)
+    if fmt not in FLOW_FORMATS:
+        raise ConfigError(f"format: expected one of {', '.join(FLOW_FORMATS)}, got {fmt!r}", key="format")
+    return fmt
+
+
+def _check_counts(*, repeats: int, threads: int, max_pairs: int | None) -> None:
+    """Raise :class:`ConfigError` unless ``repeats``, ``threads`` and ``max_pairs`` (if given) are positive integers."""
     if not isinstance(repeats, int) or repeats < 1:
         raise ConfigError(f"repeats: expected a positive integer, got {repeats!r}")
     if not isinstance(threads, int) or threads < 1:
         raise ConfigError(f"threads: expected a positive integer, got {threads!r}")
     if max_pairs is not None and (not isinstance(max_pairs, int) or max_pairs < 1):
         raise ConfigError(f"max_pairs: expected a positive integer, got {max_pairs!r}")
+
+
+def _backend_names(backends: Sequence[str] | str | None) -> list[str]:
+    """The registered names of the backends asked for (every dense one for None), without duplicates."""
+    from flowavoid.flow.base import FLOW_BACKENDS
+
     names = parse_names(backends, "backends")
     if names is None:
         names = default_flow_backends()
         if not names:
             raise ConfigError("backends: no dense flow backend is registered; see `flowavoid backends flow`")
-    names = list(dict.fromkeys(FLOW_BACKENDS.resolve(n) for n in names))
-    fmt = format if format is not None else detect_format(path)
-    if fmt not in FLOW_FORMATS:
-        raise ConfigError(f"format: expected one of {', '.join(FLOW_FORMATS)}, got {fmt!r}", key="format")
+    return list(dict.fromkeys(FLOW_BACKENDS.resolve(n) for n in names))
+
+
+def _dataset_options(fmt: str, pass_name: str | None, sequences: Sequence[str] | None) -> dict[str, Any]:
+    """Keyword arguments for :func:`~flowavoid.io.datasets.open_flow_dataset`, checked against ``fmt``."""
     options: dict[str, Any] = {}
     if pass_name is not None:
         if fmt != "sintel":
@@ -187,43 +247,29 @@ def evaluate_flow(path: str | Path, format: str | None = None, backends: Sequenc
         if fmt == "kitti":
             raise ConfigError("sequences: KITTI pairs have no sequences; leave --sequences out")
         options["sequences"] = list(sequences)
-    dataset = open_flow_dataset(path, fmt, **options)
-    instances = {name: FLOW_BACKENDS.create(name) for name in names}
+    return options
 
-    rows: list[dict[str, Any]] = []
-    per_backend: dict[str, tuple[list[float], list[float]]] = {name: ([], []) for name in names}
-    saved_threads = cv2.getNumThreads()
-    cv2.setNumThreads(threads)
-    try:
-        for k in range(len(dataset) if max_pairs is None else min(len(dataset), max_pairs)):
-            pair = dataset[k]
-            if k == 0:
-                for backend in instances.values():
-                    backend.compute(pair.image1, pair.image2)  # warm-up: allocations, lazy imports
-            for name, backend in instances.items():
-                times_ms = []
-                result = None
-                for _ in range(repeats):
-                    t0 = time.perf_counter()
-                    result = backend.compute(pair.image1, pair.image2)
-                    times_ms.append((time.perf_counter() - t0) * 1e3)
-                epe = _score(result, name, pair)
-                ms = float(np.median(times_ms))
-                per_backend[name][0].append(epe)
-                per_backend[name][1].append(ms)
-                rows.append({"backend": name, "sequence": pair.name, "epe": _round(epe, 4), "ms": _round(ms, 3)})
-                if progress:
-                    from rich.console import Console
 
-                    Console(stderr=True).print(f"{pair.name} {name}: EPE {epe:.3f} px, {ms:.1f} ms")
-    finally:
-        cv2.setNumThreads(saved_threads)
+def _time_pair(name: str, backend: Any, pair: Any, repeats: int) -> tuple[float, float]:
+    """``(epe px, median ms)`` of ``repeats`` timed ``compute`` calls of one backend on one pair."""
+    times_ms = []
+    result = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = backend.compute(pair.image1, pair.image2)
+        times_ms.append((time.perf_counter() - t0) * 1e3)
+    epe = _score(result, name, pair)
+    return epe, float(np.median(times_ms))
+
+
+def _summary(per_backend: dict[str, tuple[list[float], list[float]]]) -> dict[str, dict[str, float]]:
+    """Per backend: the mean EPE over pairs with a finite one and the median ms over pairs."""
     summary = {}
     for name, (epes, times) in per_backend.items():
         finite = [e for e in epes if math.isfinite(e)]
         summary[name] = {"epe": _round(float(np.mean(finite)) if finite else math.nan, 4),
                          "ms": _round(float(np.median(times)), 3)}
-    return {"rows": rows, "summary": summary}
+    return summary
 
 
 def _round(value: float, digits: int) -> float:
