@@ -94,9 +94,57 @@ def evaluate_ttc(path: str | Path, *, config: PipelineConfig | None = None, pipe
     FormatError
         No sequence with ``frames/`` and ``truth.jsonl``, or a malformed ``truth.jsonl``.
     """
-    from flowavoid.evaluation.feed import feed_sequence, vehicle_motion
     from flowavoid.io.folder import FolderSequence
 
+    _check_arguments(config, pipeline, horizon_s=horizon_s, iou_threshold=iou_threshold, max_frames=max_frames)
+    if pipeline is None:
+        pipeline = _build_pipeline(config)
+    name = getattr(getattr(pipeline, "config", None), "name", None) or getattr(pipeline, "name", None)
+    listed = [(seq, folder, FolderSequence(folder, seq)) for seq, folder in _sequences(Path(path), sequences)]
+    rows, summary = _score_sequences(pipeline, listed, max_frames=max_frames, horizon_s=horizon_s,
+                                     iou_threshold=iou_threshold, progress=progress)
+    return {"rows": rows, "summary": summary, "pipeline": name, "horizon_s": float(horizon_s),
+            "iou_threshold": float(iou_threshold)}
+
+
+def _build_pipeline(config: PipelineConfig) -> Any:
+    from flowavoid.pipeline import Pipeline
+
+    return Pipeline(config)
+
+
+def _score_sequences(pipeline: Any, listed: list[tuple[str, Path, Any]], *, max_frames: int | None,
+                     horizon_s: float, iou_threshold: float,
+                     progress: bool) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """Every ``(name, folder, sequence)`` through ``pipeline``: ``(rows, summary)`` of :func:`evaluate_ttc`."""
+    rows: list[dict[str, Any]] = []
+    all_cases: list[tuple[bool, float, float, bool]] = []  # (moving, true s, estimate s or NaN, from looming)
+    total_frames = 0
+    total_time = 0.0
+    from flowavoid.runner import ProgressBar
+
+    total = sum(len(seq) if max_frames is None else min(len(seq), max_frames) for _, _, seq in listed)
+    with ProgressBar(progress, total, "eval ttc") as advance:
+        for seq_name, folder, seq in listed:
+            n, seq_time, cases = _sequence_cases(pipeline, seq, folder, max_frames=max_frames, horizon_s=horizon_s,
+                                                 iou_threshold=iou_threshold, advance=advance)
+            all_cases += cases
+            total_frames += n
+            total_time += seq_time
+            row = {"sequence": seq_name, "frames": n, **_score(cases)}
+            rows.append(row)
+            if progress:
+                _print_row(row)
+    summary = {**_score(all_cases),
+               "fps": _round(total_frames / total_time if total_time > 0 else math.nan, 2),
+               "moving": _score([c for c in all_cases if c[0]]),
+               "static": _score([c for c in all_cases if not c[0]])}
+    return rows, summary
+
+
+def _check_arguments(config: PipelineConfig | None, pipeline: Any, *, horizon_s: float, iou_threshold: float,
+                     max_frames: int | None) -> None:
+    """Raise :class:`ConfigError` on the arguments of :func:`evaluate_ttc` it names as bad."""
     if (config is None) == (pipeline is None):
         raise ConfigError("evaluate_ttc: expected exactly one of config= and pipeline=, got "
                           + ("neither" if config is None else "both"))
@@ -106,62 +154,55 @@ def evaluate_ttc(path: str | Path, *, config: PipelineConfig | None = None, pipe
         raise ConfigError(f"--iou: expected an IoU in (0, 1], got {iou_threshold}", key="iou_threshold")
     if max_frames is not None and max_frames < 2:
         raise ConfigError(f"--max-frames: expected at least 2 (flow needs pairs), got {max_frames}", key="max_frames")
-    if pipeline is None:
-        from flowavoid.pipeline import Pipeline
 
-        pipeline = Pipeline(config)
-    name = getattr(getattr(pipeline, "config", None), "name", None) or getattr(pipeline, "name", None)
 
-    rows: list[dict[str, Any]] = []
-    all_cases: list[tuple[bool, float, float, bool]] = []  # (moving, true s, estimate s or NaN, from looming)
-    total_frames = 0
-    total_time = 0.0
-    from flowavoid.runner import ProgressBar
+def _sequence_cases(pipeline: Any, seq: Any, folder: Path, *, max_frames: int | None, horizon_s: float,
+                    iou_threshold: float, advance: Any) -> tuple[int, float, list[tuple[bool, float, float, bool]]]:
+    """Feed one sequence through ``pipeline``: ``(frames, seconds spent, cases)``.
 
-    listed = [(name, folder, FolderSequence(folder, name)) for name, folder in _sequences(Path(path), sequences)]
-    total = sum(len(seq) if max_frames is None else min(len(seq), max_frames) for _, _, seq in listed)
-    with ProgressBar(progress, total, "eval ttc") as advance:
-        for seq_name, folder, seq in listed:
-            truth = _read_truth(folder / "truth.jsonl")
-            try:
-                motion = vehicle_motion(seq)
-            except (KeyError, TypeError, ValueError, IndexError) as exc:
-                raise FormatError(f"{folder / 'truth.jsonl'}: expected per frame 'timestamp_s', camera 'rotation' and "
-                                  f"drone 'velocity_mps' / 'position_m', got a record without them ({exc!r})") from None
-            n = len(seq) if max_frames is None else min(len(seq), max_frames)
-            timing: dict[str, float] = {}
-            found = {}
-            for fed in feed_sequence(pipeline, seq, max_frames=max_frames, timing=timing):
-                advance(1)
-                found[int(fed.result.source_index)] = estimates(fed.result, fallback_dt_s=1.0 / seq.fps_hz)
-            seq_time = timing.get("seconds", 0.0)
-            cases: list[tuple[bool, float, float, bool]] = []
-            for i in range(n - 1):  # the last frame has no successor: never scored
-                record = truth.get(i)
-                if record is None:
-                    continue
-                candidates = found.get(i)
-                for obj in truth_cases(record, horizon_s):
-                    estimate, looming = math.nan, False
-                    if candidates is not None:
-                        estimate, looming = _best_estimate(obj, candidates, iou_threshold)
-                    cases.append((bool(obj.get("moving", False)), float(obj["ttc_s"]), estimate, looming))
-            all_cases += cases
-            total_frames += n
-            total_time += seq_time
-            row = {"sequence": seq_name, "frames": n, **_score(cases)}
-            rows.append(row)
-            if progress:
-                from rich.console import Console
+    Each case is ``(moving, true ttc s, estimated ttc s or NaN, estimate from a looming detection)``.
+    """
+    from flowavoid.evaluation.feed import feed_sequence, vehicle_motion
 
-                Console(stderr=True).print(f"{seq_name}: " + ", ".join(f"{k} {v}" for k, v in row.items()
-                                                                     if k != "sequence"))
-    summary = {**_score(all_cases),
-               "fps": _round(total_frames / total_time if total_time > 0 else math.nan, 2),
-               "moving": _score([c for c in all_cases if c[0]]),
-               "static": _score([c for c in all_cases if not c[0]])}
-    return {"rows": rows, "summary": summary, "pipeline": name, "horizon_s": float(horizon_s),
-            "iou_threshold": float(iou_threshold)}
+    truth = _read_truth(folder / "truth.jsonl")
+    try:
+        motion = vehicle_motion(seq)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise FormatError(f"{folder / 'truth.jsonl'}: expected per frame 'timestamp_s', camera 'rotation' and "
+                          f"drone 'velocity_mps' / 'position_m', got a record without them ({exc!r})") from None
+    n = len(seq) if max_frames is None else min(len(seq), max_frames)
+    timing: dict[str, float] = {}
+    found = {}
+    for fed in feed_sequence(pipeline, seq, max_frames=max_frames, timing=timing):
+        advance(1)
+        found[int(fed.result.source_index)] = estimates(fed.result, fallback_dt_s=1.0 / seq.fps_hz)
+    seq_time = timing.get("seconds", 0.0)
+    return n, seq_time, _match_cases(truth, found, n, horizon_s=horizon_s, iou_threshold=iou_threshold)
+
+
+def _match_cases(truth: dict[int, dict[str, Any]], found: dict[int, dict[str, np.ndarray]], n: int, *,
+                 horizon_s: float, iou_threshold: float) -> list[tuple[bool, float, float, bool]]:
+    """The truth cases of a sequence's first ``n - 1`` frames, each with its best estimate (NaN: none)."""
+    cases: list[tuple[bool, float, float, bool]] = []
+    for i in range(n - 1):  # the last frame has no successor: never scored
+        record = truth.get(i)
+        if record is None:
+            continue
+        candidates = found.get(i)
+        for obj in truth_cases(record, horizon_s):
+            estimate, looming = math.nan, False
+            if candidates is not None:
+                estimate, looming = _best_estimate(obj, candidates, iou_threshold)
+            cases.append((bool(obj.get("moving", False)), float(obj["ttc_s"]), estimate, looming))
+    return cases
+
+
+def _print_row(row: dict[str, Any]) -> None:
+    """One progress line to stderr with a sequence's numbers."""
+    from rich.console import Console
+
+    Console(stderr=True).print(f"{row['sequence']}: " + ", ".join(f"{k} {v}" for k, v in row.items()
+                                                                 if k != "sequence"))
 
 
 def truth_cases(record: dict[str, Any], horizon_s: float = DEFAULT_HORIZON_S) -> list[dict[str, Any]]:
