@@ -370,25 +370,17 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
     from flowavoid.sim.env import SimEnv
 
     check_pipeline(pipeline)
-    settings: dict[str, Any] = {"flow_truth": False, **(env_settings or {}), "scenario": scenario,
-                                "max_time_s": max_time_s}
-    if sensors is not None:
-        settings["sensors"] = sensors
-    scenario_settings = {**settings.get("scenario_settings", {}), "difficulty": int(difficulty)}
-    settings["scenario_settings"] = scenario_settings
+    settings = _episode_settings(scenario, max_time_s, env_settings, sensors=sensors, difficulty=difficulty)
     sensors = str(settings.get("sensors", "ideal"))
     spec = EpisodeSpec(scenario, int(seed), planner_name, int(difficulty), sensors)
     wall0 = time.perf_counter()
-    own_video = failure_path = None
     with SimEnv(settings) as env:
         obs = env.reset(seed=seed)
         fps = float(env.settings.fps)
-        if video is None and video_path is not None:
-            own_video = video = VideoWriter(video_path, fps, (env.camera.width, env.camera.height))
-        elif video is None and failure_video_dir is not None:
-            failure_path = Path(failure_video_dir) / f"{spec.label()}.mp4"
-            own_video = video = VideoWriter(failure_path, fps, (env.camera.width, env.camera.height))
-        flight = _Flight(f"{scenario} d{difficulty} s{seed} {planner_name} {sensors}", video)
+        own_video, failure_path = (None, None) if video is not None else _open_own_video(
+            env, fps, spec, video_path=video_path, failure_video_dir=failure_video_dir)
+        flight = _Flight(f"{scenario} d{difficulty} s{seed} {planner_name} {sensors}",
+                         own_video if own_video is not None else video)
         try:
             if callable(getattr(pipeline, "bind", None)):
                 pipeline.bind(env)  # privileged pilots: their explicit door to the truth
@@ -402,19 +394,52 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
                 own_video.close()
         world = world_difficulty(env.spec)
         course = env.spec.course_length_m
+    return _finish_episode(spec, info, flight, ended_by, wall0=wall0, course_m=course, world=world,
+                           failure_path=failure_path)
+
+
+def _episode_settings(scenario: str, max_time_s: float, env_settings: dict[str, Any] | None, *,
+                      sensors: str | None, difficulty: int) -> dict[str, Any]:
+    """The :class:`~flowavoid.sim.env.SimEnv` settings of one episode (no flow truth unless asked for)."""
+    settings: dict[str, Any] = {"flow_truth": False, **(env_settings or {}), "scenario": scenario,
+                                "max_time_s": max_time_s}
+    if sensors is not None:
+        settings["sensors"] = sensors
+    scenario_settings = {**settings.get("scenario_settings", {}), "difficulty": int(difficulty)}
+    settings["scenario_settings"] = scenario_settings
+    return settings
+
+
+def _open_own_video(env: Any, fps: float, spec: EpisodeSpec, *, video_path: str | Path | None,
+                    failure_video_dir: str | Path | None) -> tuple[VideoWriter | None, Path | None]:
+    """``(the video the episode opens itself or None, its path if it is kept only on failure)``."""
+    if video_path is not None:
+        return VideoWriter(video_path, fps, (env.camera.width, env.camera.height)), None
+    if failure_video_dir is not None:
+        failure_path = Path(failure_video_dir) / f"{spec.label()}.mp4"
+        return VideoWriter(failure_path, fps, (env.camera.width, env.camera.height)), failure_path
+    return None, None
+
+
+def _finish_episode(spec: EpisodeSpec, info: dict[str, Any], flight: _Flight, ended_by: str, *, wall0: float,
+                    course_m: float, world: Any, failure_path: Path | None) -> EpisodeResult:
+    """The :class:`EpisodeResult` of a flown episode (``wall0``: its start, ``time.perf_counter()``).
+
+    A successful episode's failure video (``failure_path``) is deleted first.
+    """
     success = ended_by == "goal"
     if failure_path is not None and success:
         failure_path.unlink(missing_ok=True)
         failure_path = None
     return EpisodeResult(
-        scenario=scenario, seed=int(seed), planner=planner_name, collided=bool(info["collided"]),
+        scenario=spec.scenario, seed=spec.seed, planner=spec.planner, collided=bool(info["collided"]),
         collided_with=info["collided_with"], goal_reached=bool(info["goal_reached"]), success=success,
         min_clearance_m=max(float(info["min_clearance_m"]), 0.0), progress=float(info["progress"]),
         time_s=float(info["time_s"]), steps=len(flight.speeds), mean_command_mps=float(np.mean(flight.speeds)),
         max_command_mps=float(np.max(flight.speeds)), mean_yaw_rate_dps=float(np.mean(flight.yaw_rates)),
-        ended_by=ended_by, wall_s=time.perf_counter() - wall0, difficulty=int(difficulty), sensors=sensors,
-        path_length_m=flight.path_m, course_length_m=course,
-        path_optimality=(course / flight.path_m) if success and flight.path_m > 0 else None,
+        ended_by=ended_by, wall_s=time.perf_counter() - wall0, difficulty=spec.difficulty, sensors=spec.sensors,
+        path_length_m=flight.path_m, course_length_m=course_m,
+        path_optimality=(course_m / flight.path_m) if success and flight.path_m > 0 else None,
         frames_delivered=flight.frames, frames_dropped=int(info.get("frames_dropped", 0)), world=world,
         failure_video=None if failure_path is None else str(failure_path),
     )

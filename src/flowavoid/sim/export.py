@@ -95,7 +95,6 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
         Called with ``(name, frames written)`` after each sequence.
     """
     from flowavoid.sim.env import SimEnv
-    from flowavoid.sim.pilots import make_pilot
     from flowavoid.sim.scenarios import SCENARIOS
 
     scenario = SCENARIOS.resolve(scenario)
@@ -111,46 +110,72 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
     for seed in seeds:
         name = f"{scenario}_s{seed}"
         seq = root / name
-        for sub in ("frames", "masks", "flow", "occlusions", "depth"):
-            folder = seq / sub
-            folder.mkdir(parents=True, exist_ok=True)
-            for old in folder.iterdir():  # a previous export of this sequence may have been longer
-                if old.is_file():
-                    old.unlink()
+        _empty_sequence_folders(seq)
         env = SimEnv(scenario=scenario, scenario_settings=scenario_settings or {}, width=width, height=height,
                      hfov_deg=hfov_deg, fps=fps, flow_truth=True, max_time_s=frames / fps + 1.0,
                      sensors=sensors)
-        cam = env.camera
-        camera_json = {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg, "fx": cam.fx,
-                       "fy": cam.fy, "cx": cam.cx, "cy": cam.cy}
-        written = 0
-        ended_by = "frames"
-        with env, open(seq / "truth.jsonl", "w", encoding="utf-8") as truth_file:
-            obs = env.reset(seed=seed)
-            flight = make_pilot(pilot, env, speed_mps=speed_mps)
-            flight.reset()
-            for i in range(frames):
-                _write_frame(seq, i, env, truth_file)
-                written = i + 1
-                if i == frames - 1:
-                    break
-                result = env.step(flight.process(obs.frame, obs.telemetry).command)
-                obs = result.observation
-                flow = env.flow_truth()
-                write_flo(seq / "flow" / f"{i:05d}.flo", flow.flow, flow.defined)
-                _write_png(seq / "occlusions" / f"{i:05d}.png", flow.occluded.astype(np.uint8) * 255)
-                if result.terminated or result.truncated:
-                    info = result.info
-                    ended_by = "collision" if info["collided"] else ("goal" if info["goal_reached"] else "time")
-                    _write_frame(seq, i + 1, env, truth_file)
-                    written = i + 2
-                    break
+        camera_json = _camera_json(env.camera)
+        written, ended_by = _fly_sequence(env, seq, seed, frames=frames, pilot=pilot, speed_mps=speed_mps)
         sequences.append({"name": name, "path": name, "scenario": scenario, "seed": seed, "frames": written,
                           "ended_by": ended_by})
         log.info("exported %s: %d frames (%s)", name, written, ended_by)
         if on_sequence is not None:
             on_sequence(name, written)
-    manifest_path = root / "manifest.json"
+    return _write_manifest(root / "manifest.json", sequences, scenario, {
+        "frames": frames, "size": [width, height], "fps": fps, "hfov_deg": hfov_deg, "camera": camera_json,
+        "pilot": pilot, "speed_mps": speed_mps, "sensors": sensors})
+
+
+def _empty_sequence_folders(seq: Path) -> None:
+    """Create the sequence's data folders, emptied: a previous export of it may have been longer."""
+    for sub in ("frames", "masks", "flow", "occlusions", "depth"):
+        folder = seq / sub
+        folder.mkdir(parents=True, exist_ok=True)
+        for old in folder.iterdir():
+            if old.is_file():
+                old.unlink()
+
+
+def _camera_json(cam: Any) -> dict[str, float]:
+    return {"width": cam.width, "height": cam.height, "hfov_deg": cam.hfov_deg, "fx": cam.fx,
+            "fy": cam.fy, "cx": cam.cx, "cy": cam.cy}
+
+
+def _fly_sequence(env: Any, seq: Path, seed: int, *, frames: int, pilot: str, speed_mps: float) -> tuple[int, str]:
+    """Fly the scripted ``pilot`` in ``env`` (entered and closed here), writing every frame and its truth.
+
+    Returns ``(frames written, ended_by)``: ``"frames"`` when all ``frames`` were flown, else
+    ``"collision"``, ``"goal"`` or ``"time"``.
+    """
+    from flowavoid.sim.pilots import make_pilot
+
+    written = 0
+    ended_by = "frames"
+    with env, open(seq / "truth.jsonl", "w", encoding="utf-8") as truth_file:
+        obs = env.reset(seed=seed)
+        flight = make_pilot(pilot, env, speed_mps=speed_mps)
+        flight.reset()
+        for i in range(frames):
+            _write_frame(seq, i, env, truth_file)
+            written = i + 1
+            if i == frames - 1:
+                break
+            result = env.step(flight.process(obs.frame, obs.telemetry).command)
+            obs = result.observation
+            flow = env.flow_truth()
+            write_flo(seq / "flow" / f"{i:05d}.flo", flow.flow, flow.defined)
+            _write_png(seq / "occlusions" / f"{i:05d}.png", flow.occluded.astype(np.uint8) * 255)
+            if result.terminated or result.truncated:
+                info = result.info
+                ended_by = "collision" if info["collided"] else ("goal" if info["goal_reached"] else "time")
+                _write_frame(seq, i + 1, env, truth_file)
+                written = i + 2
+                break
+    return written, ended_by
+
+
+def _read_manifest(manifest_path: Path) -> dict[str, Any]:
+    """The simulator manifest already at ``manifest_path`` ({} if none); :class:`ConfigError` if it is not one."""
     manifest: dict[str, Any] = {}
     if manifest_path.exists():
         try:
@@ -159,6 +184,13 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
             raise ConfigError(f"{manifest_path}: not valid JSON ({exc}); remove it or export elsewhere") from None
         if manifest.get("format") != "flowavoid-sim":
             raise ConfigError(f"{manifest_path}: not a flowavoid simulator manifest; export to another folder")
+    return manifest
+
+
+def _write_manifest(manifest_path: Path, sequences: list[dict[str, Any]], scenario: str,
+                    settings: dict[str, Any]) -> Path:
+    """Extend (or start) the manifest with ``sequences`` (same names replaced) and the export ``settings``."""
+    manifest = _read_manifest(manifest_path)
     previous = {s["name"]: s for s in manifest.get("sequences", [])}
     previous.update({s["name"]: s for s in sequences})
     manifest.update({
@@ -166,10 +198,7 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
         "scenario": scenario if len({s["scenario"] for s in previous.values()}) == 1 else "mixed",
         "seeds": sorted({s["seed"] for s in previous.values()}),
         "sequences": sorted(previous.values(), key=lambda s: s["name"]),
-        "frames": frames, "size": [width, height], "fps": fps, "hfov_deg": hfov_deg, "camera": camera_json,
-        "pilot": pilot, "speed_mps": speed_mps, "sensors": sensors, "depth_scale_mm": DEPTH_SCALE_MM, "layout": LAYOUT,
+        **settings, "depth_scale_mm": DEPTH_SCALE_MM, "layout": LAYOUT,
     })
     manifest_path.write_text(json.dumps(manifest, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return manifest_path
-
-
