@@ -224,12 +224,8 @@ def compute_flow(depth0: np.ndarray, part0: np.ndarray, pose0: tuple[np.ndarray,
     changed_parts:
         Parts whose texture changed between the frames (marked in ``appearance_changed``).
     """
-    import cv2
-
     h, w = camera.height, camera.width
-    for name, arr in (("depth0", depth0), ("depth1", depth1), ("part0", part0), ("part1", part1)):
-        if arr.shape != (h, w):
-            raise ShapeError(f"compute_flow: expected {name} of shape {(h, w)}, got {arr.shape}")
+    _check_shapes((h, w), (("depth0", depth0), ("depth1", depth1), ("part0", part0), ("part1", part1)))
     r0, c0 = (np.asarray(a, np.float64) for a in pose0)
     r1, c1 = (np.asarray(a, np.float64) for a in pose1)
     rx = rays[0, :, 0]  # (W,) normalised x of each column
@@ -238,11 +234,37 @@ def compute_flow(depth0: np.ndarray, part0: np.ndarray, pose0: tuple[np.ndarray,
     any_sky = bool(sky.any())
     z0 = np.where(sky, np.float32(1.0), depth0) if any_sky else depth0
     keep_t = (~sky).astype(np.float32) if any_sky else None  # sky points are directions: no translation
+    x1, y1, z1 = _static_points(z0, keep_t, rx, ry, r1.T @ r0, r1.T @ (c0 - c1))
+    if part_motion:
+        _move_parts((x1, y1, z1), part0, z0, rx, ry, w, (r0, c0), (r1, c1), part_motion)
+    ahead = z1 > 1e-6
+    u1, v1 = _project(camera, x1, y1, z1, ahead)
+    flow = np.empty((h, w, 2), np.float32)
+    flow[..., 0] = u1 - np.arange(w, dtype=np.float32)[None, :]
+    flow[..., 1] = v1 - np.arange(h, dtype=np.float32)[:, None]
+    inside = ahead & (u1 >= 0) & (u1 <= w - 1) & (v1 >= 0) & (v1 <= h - 1)
+    out_of_frame = ~inside
+    occluded = out_of_frame | _hidden(u1, v1, z1, inside, depth1, part1, sky if any_sky else None)
+    if not ahead.all():
+        flow[~ahead] = 0.0
+    return FlowTruth(flow=flow, occluded=occluded, out_of_frame=out_of_frame, from_index=from_index, to_index=to_index,
+                     defined=ahead, appearance_changed=_changed_mask(part0, changed_parts))
 
-    # Static scene: x1 = A (z ray) + b with A = R1^T R0, b = R1^T (c0 - c1); computed per
-    # component because the rays are separable (x varies by column, y by row).
-    ra = r1.T @ r0
-    ta = r1.T @ (c0 - c1)
+
+def _check_shapes(shape: tuple[int, int], arrays: tuple[tuple[str, np.ndarray], ...]) -> None:
+    for name, arr in arrays:
+        if arr.shape != shape:
+            raise ShapeError(f"compute_flow: expected {name} of shape {shape}, got {arr.shape}")
+
+
+def _static_points(z0: np.ndarray, keep_t: np.ndarray | None, rx: np.ndarray, ry: np.ndarray, ra: np.ndarray,
+                   ta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frame 0's pixels as static points in camera 1: ``(x1, y1, z1)``, each ``(H, W)`` float32.
+
+    ``x1 = A (z ray) + b`` with ``A = R1^T R0`` (``ra``), ``b = R1^T (c0 - c1)`` (``ta``);
+    computed per component because the rays are separable (x varies by column, y by row).
+    ``keep_t`` is 0 on sky pixels (directions: no translation), None without sky.
+    """
     p1 = []
     for i in range(3):
         row = (np.float32(ra[i, 0]) * rx)[None, :] + (np.float32(ra[i, 1]) * ry)[:, None] + np.float32(ra[i, 2])
@@ -250,45 +272,63 @@ def compute_flow(depth0: np.ndarray, part0: np.ndarray, pose0: tuple[np.ndarray,
         comp += np.float32(ta[i]) if keep_t is None else np.float32(ta[i]) * keep_t
         p1.append(comp)
     x1, y1, z1 = p1
-    if part_motion:
-        flat_part = part0.reshape(-1)
-        present = np.bincount(flat_part + 1, minlength=1)
-        for k, (rm, tm) in part_motion.items():
-            if k + 1 >= present.shape[0] or present[k + 1] == 0:
-                continue
-            idx = np.flatnonzero(flat_part == k)
-            rk = r1.T @ rm @ r0
-            tk = r1.T @ (rm @ c0 + tm - c1)
-            zz = z0.reshape(-1)[idx]
-            px, py = rx[idx % w] * zz, ry[idx // w] * zz
-            for comp, i in ((x1, 0), (y1, 1), (z1, 2)):
-                comp.reshape(-1)[idx] = rk[i, 0] * px + rk[i, 1] * py + rk[i, 2] * zz + tk[i]
-    ahead = z1 > 1e-6
+    return x1, y1, z1
+
+
+def _move_parts(points: tuple[np.ndarray, np.ndarray, np.ndarray], part0: np.ndarray, z0: np.ndarray,
+                rx: np.ndarray, ry: np.ndarray, w: int, pose0: tuple[np.ndarray, np.ndarray],
+                pose1: tuple[np.ndarray, np.ndarray], part_motion: dict[int, tuple[np.ndarray, np.ndarray]]) -> None:
+    """Overwrite, in ``points`` (in place), the pixels of each moved part with its rigid motion applied."""
+    (r0, c0), (r1, c1) = pose0, pose1
+    x1, y1, z1 = points
+    flat_part = part0.reshape(-1)
+    present = np.bincount(flat_part + 1, minlength=1)
+    for k, (rm, tm) in part_motion.items():
+        if k + 1 >= present.shape[0] or present[k + 1] == 0:
+            continue
+        idx = np.flatnonzero(flat_part == k)
+        rk = r1.T @ rm @ r0
+        tk = r1.T @ (rm @ c0 + tm - c1)
+        zz = z0.reshape(-1)[idx]
+        px, py = rx[idx % w] * zz, ry[idx // w] * zz
+        for comp, i in ((x1, 0), (y1, 1), (z1, 2)):
+            comp.reshape(-1)[idx] = rk[i, 0] * px + rk[i, 1] * py + rk[i, 2] * zz + tk[i]
+
+
+def _project(camera: CameraModel, x1: np.ndarray, y1: np.ndarray, z1: np.ndarray,
+             ahead: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates ``(u, v)`` in frame 1 of camera-1 points (those not ``ahead`` are left undivided)."""
     inv_z = np.float32(1.0) / np.where(ahead, z1, np.float32(1.0))
     u1 = np.float32(camera.fx) * x1 * inv_z + np.float32(camera.cx)
     v1 = np.float32(camera.fy) * y1 * inv_z + np.float32(camera.cy)
-    flow = np.empty((h, w, 2), np.float32)
-    flow[..., 0] = u1 - np.arange(w, dtype=np.float32)[None, :]
-    flow[..., 1] = v1 - np.arange(h, dtype=np.float32)[:, None]
-    inside = ahead & (u1 >= 0) & (u1 <= w - 1) & (v1 >= 0) & (v1 <= h - 1)
-    out_of_frame = ~inside
+    return u1, v1
+
+
+def _hidden(u1: np.ndarray, v1: np.ndarray, z1: np.ndarray, inside: np.ndarray, depth1: np.ndarray,
+            part1: np.ndarray, sky: np.ndarray | None) -> np.ndarray:
+    """``(H, W)`` bool: the point is not what frame 1 shows where it lands.
+
+    It lies behind the surface rendered there (depth test with a tolerance) or lands on sky;
+    a sky pixel of frame 0 (``sky``; None when frame 0 has none) is hidden where it lands on geometry.
+    """
+    import cv2
+
     u_s = np.where(inside, u1, np.float32(0.0))
     v_s = np.where(inside, v1, np.float32(0.0))
     d1 = np.where(np.isfinite(depth1), depth1, np.float32(_FAR_FILL_M))
     d_at = cv2.remap(d1, u_s, v_s, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     sky_at = cv2.remap((part1 < 0).view(np.uint8), u_s, v_s, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE) > 0
     behind = z1 > d_at * np.float32(1.0 + OCCLUSION_REL_TOL) + np.float32(OCCLUSION_ABS_TOL_M)
-    hidden = np.where(sky, ~sky_at, sky_at | behind) if any_sky else (sky_at | behind)
-    occluded = out_of_frame | hidden
-    if not ahead.all():
-        flow[~ahead] = 0.0
-    changed = None
-    if changed_parts is not None and len(changed_parts):
-        lut = np.zeros(max(int(part0.max()), int(np.max(changed_parts))) + 2, bool)
-        lut[np.asarray(changed_parts, np.int64) + 1] = True
-        changed = lut[part0 + 1]
-    return FlowTruth(flow=flow, occluded=occluded, out_of_frame=out_of_frame, from_index=from_index, to_index=to_index,
-                     defined=ahead, appearance_changed=changed)
+    return np.where(sky, ~sky_at, sky_at | behind) if sky is not None else (sky_at | behind)
+
+
+def _changed_mask(part0: np.ndarray, changed_parts: np.ndarray | None) -> np.ndarray | None:
+    """``(H, W)`` bool: frame 0's pixels on a part whose texture changed; None when none did."""
+    if changed_parts is None or not len(changed_parts):
+        return None
+    lut = np.zeros(max(int(part0.max()), int(np.max(changed_parts))) + 2, bool)
+    lut[np.asarray(changed_parts, np.int64) + 1] = True
+    return lut[part0 + 1]
 
 
 def object_boxes(segmentation: np.ndarray, n_objects: int) -> tuple[list[tuple[float, float, float, float] | None], np.ndarray]:
