@@ -24,7 +24,6 @@ MAX_FUNCTION_LINES = 80
 #: (their owners are splitting them; remove an entry when its function is split). Any other
 #: function over the limit fails the test.
 KNOWN_LONG_FUNCTIONS: dict[str, int] = {
-    "flowavoid.viz.grid:tile_grid": 82,
 }
 
 
