@@ -689,6 +689,11 @@ def run_tradeoff(suite: Suite) -> None:
     if path is None:
         print("tradeoff: no davis/ in the data folder; skipped", flush=True)
         return
+    # The trade-off chooses the flow backend and width, so it runs on the DAVIS tuning sequences only.
+    sequences = _davis_sequences(path, "tuning")
+    if not sequences:
+        print("tradeoff: no DAVIS tuning sequences in the data folder; skipped", flush=True)
+        return
     backends = TRADEOFF_QUICK_BACKENDS if suite.quick else TRADEOFF_BACKENDS
     widths = TRADEOFF_QUICK_WIDTHS if suite.quick else TRADEOFF_WIDTHS
     max_frames = 30 if suite.quick else None
@@ -700,11 +705,12 @@ def run_tradeoff(suite: Suite) -> None:
             print(f"tradeoff: {backend} at {width} px", flush=True)
             commands.append(_command("flowavoid", "eval", "detect", _rel(path), "--format", "davis", "--pipeline",
                                      "default", *[w for kv in sets for w in ("--set", kv)],
+                                     "--sequences", ",".join(sequences),
                                      *(("--max-frames", max_frames) if max_frames else ())))
             try:
                 config = make_pipeline(None, "default", build_overrides(sets=sets)).config
                 _fresh_rng()
-                result = evaluate_detection(path, "davis", config=config, max_frames=max_frames)
+                result = evaluate_detection(path, "davis", config=config, max_frames=max_frames, sequences=sequences)
             except FlowavoidError as exc:
                 failures.append({"backend": backend, "size": f"max width {width}", "error": _error(exc)})
                 print(f"  FAILED {failures[-1]['error']}", flush=True)
@@ -714,7 +720,7 @@ def run_tradeoff(suite: Suite) -> None:
                          "J": s.get("J"), "precision": s.get("precision"), "recall": s.get("recall"),
                          "fps": s.get("fps"), "J_all_frames": s.get("J_all_frames"),
                          "per_sequence": {r["sequence"]: r.get("J") for r in result["rows"]}})
-    suite.write("tradeoff_davis", "tradeoff", "Speed / accuracy trade-off: flow backend x processing width (DAVIS)",
+    suite.write("tradeoff_davis", "tradeoff", "Speed / accuracy trade-off: flow backend x processing width (DAVIS tuning sequences)",
                 commands, {"backends": list(backends), "widths": list(widths), "max_frames": max_frames,
                            "pipeline": "default", "fps_source": "flowavoid eval detect (pipeline only, decoding excluded)",
                            "wall_s": round(time.perf_counter() - t0, 1)}, {"rows": rows}, failures,

@@ -184,3 +184,14 @@ def test_packaged_network_finds_one_moving_square() -> None:
         hits += iou > 0.5
         assert dets.kinds == ("moving",) and dets.ttc_s is not None
     assert hits >= 5
+
+
+def test_onnxruntime_runtime_without_the_package_names_the_extra(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from flowavoid.errors import MissingDependencyError
+    from flowavoid.learn.infer import SegmenterModel
+
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # makes `import onnxruntime` raise ImportError
+    with pytest.raises(MissingDependencyError, match=r"flowavoid\[onnxruntime\]"):
+        SegmenterModel(runtime="onnxruntime")

@@ -148,13 +148,20 @@ def test_silent_autopilot_times_out() -> None:
         vehicle.close()
 
 
+def _has_every_message(t: Any) -> bool:
+    """Position (LOCAL_POSITION_NED), relative altitude (GLOBAL_POSITION_INT) and battery (SYS_STATUS) all in."""
+    return t.position_m is not None and math.isfinite(t.battery_pct) and abs(t.height_m - 2.5) < 1e-6
+
+
 @pytest.mark.parametrize(("autopilot", "mode"), [("px4", "POSCTL"), ("ardupilot", "LOITER")])
 def test_telemetry_parsed_exactly(autopilot: str, mode: str) -> None:
     with make_peer(autopilot=autopilot, attitude_rad=(0.1, -0.2, math.pi / 2), position_ned_m=(1.0, 2.0, -3.0),
                    velocity_ned_mps=(0.5, 0.25, -0.1), relative_alt_m=2.5, battery_pct=76) as peer:
         with make_vehicle(peer) as vehicle:
             vehicle.reset()
-            assert _wait_for(lambda: vehicle.step(Command.hover()).observation.telemetry.position_m is not None)
+            # Every message type must have arrived (a loaded machine reads them one by one); a parser that
+            # got a field wrong never reaches the peer's values, and the assertions below then fail.
+            assert _wait_for(lambda: _has_every_message(vehicle.step(Command.hover()).observation.telemetry), 5.0)
             t = vehicle.step(Command.hover()).observation.telemetry
     assert (t.roll_deg, t.pitch_deg, t.yaw_deg) == pytest.approx((math.degrees(0.1), math.degrees(-0.2), 90.0))
     assert t.position_m == pytest.approx((1.0, 2.0, 3.0))

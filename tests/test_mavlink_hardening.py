@@ -100,10 +100,11 @@ def test_signed_link_works_and_unsigned_or_wrong_keys_are_rejected() -> None:
             obs = vehicle.reset()
             assert obs.info["signing"] is True and obs.info["target_system"] == 1
             assert _wait_for(lambda: len(peer.heartbeats) > 0)  # the peer accepts only signed messages
-        wrong = make_vehicle(peer, signing_key="b2" * 32, heartbeat_timeout_s=0.5)
+        wrong = make_vehicle(peer, signing_key="b2" * 32, heartbeat_timeout_s=1.0)
         with pytest.raises(VehicleTimeoutError):
             wrong.reset()
-        assert wrong._observation().info["rejected_messages"] > 0
+        # The peer's signed heartbeats go on arriving; a loaded machine may not have read one yet.
+        assert _wait_for(lambda: wrong._observation().info["rejected_messages"] > 0)
         wrong.close()
     with MavlinkPeer(heartbeat_hz=10.0) as unsigned_peer:
         vehicle = make_vehicle(unsigned_peer, signing_key=KEY_HEX, heartbeat_timeout_s=0.5)

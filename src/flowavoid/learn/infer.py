@@ -45,9 +45,10 @@ class SegmenterModel:
         elif runtime == "onnxruntime":
             try:
                 import onnxruntime as ort
-            except ImportError as exc:
-                raise MissingDependencyError(f"runtime 'onnxruntime' needs the package onnxruntime ({exc}); "
-                                             f"pip install onnxruntime, or use runtime 'opencv'") from None
+            except ImportError:
+                raise MissingDependencyError("onnxruntime", "onnxruntime",
+                                             "the segmenter's runtime 'onnxruntime' (the default 'opencv' needs "
+                                             "nothing more)") from None
             opts = ort.SessionOptions()
             opts.intra_op_num_threads = threads
             self._session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
