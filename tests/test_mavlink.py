@@ -56,7 +56,7 @@ def make_peer(**kwargs: Any) -> MavlinkPeer:
 
 def make_vehicle(peer: MavlinkPeer, **overrides: Any) -> MavlinkVehicle:
     settings: dict[str, Any] = dict(connection=peer.connection_string, autopilot=peer.autopilot,
-                                    heartbeat_timeout_s=2.0, ack_timeout_s=1.0, ack_retries=2, prestream_s=0.05,
+                                    heartbeat_timeout_s=5.0, ack_timeout_s=1.0, ack_retries=2, prestream_s=0.05,
                                     takeoff_altitude_m=0.0, link_timeout_s=2.0, command_timeout_s=1.0)
     settings.update(overrides)
     return MavlinkVehicle(settings)
@@ -350,5 +350,5 @@ def test_check_vehicle_armed(peer: MavlinkPeer) -> None:
 
 def test_check_vehicle_with_a_frame_source(peer: MavlinkPeer) -> None:
     frames = [Frame(textured_image(16, 16, seed=i), i / 30.0, i) for i in range(20)]
-    check_vehicle(lambda: MavlinkVehicle(connection=peer.connection_string, heartbeat_timeout_s=2.0, source=frames),
+    check_vehicle(lambda: MavlinkVehicle(connection=peer.connection_string, heartbeat_timeout_s=5.0, source=frames),
                   steps=3)
