@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import subprocess
@@ -340,15 +341,25 @@ def test_publish_obstacle_distance_fields(peer: MavlinkPeer) -> None:
 # ------------------------------------------------------------------ conformance
 
 
-def test_check_vehicle_unarmed(peer: MavlinkPeer) -> None:
-    check_vehicle(lambda: make_vehicle(peer), steps=3, needs_frames=False)
+def _one_peer_each(stack: contextlib.ExitStack, make: Callable[[MavlinkPeer], MavlinkVehicle]) -> Callable[[], MavlinkVehicle]:
+    """A vehicle factory that gives every adapter an autopilot of its own, as on a real link (check_vehicle
+    builds several; a second adapter on one peer, after the first closed, missed its heartbeats in CI)."""
+    return lambda: make(stack.enter_context(make_peer()))
 
 
-def test_check_vehicle_armed(peer: MavlinkPeer) -> None:
-    check_vehicle(lambda: make_vehicle(peer, arm=True), steps=3, needs_frames=False)
+def test_check_vehicle_unarmed() -> None:
+    with contextlib.ExitStack() as stack:
+        check_vehicle(_one_peer_each(stack, make_vehicle), steps=3, needs_frames=False)
 
 
-def test_check_vehicle_with_a_frame_source(peer: MavlinkPeer) -> None:
+def test_check_vehicle_armed() -> None:
+    with contextlib.ExitStack() as stack:
+        check_vehicle(_one_peer_each(stack, lambda peer: make_vehicle(peer, arm=True)), steps=3, needs_frames=False)
+
+
+def test_check_vehicle_with_a_frame_source() -> None:
     frames = [Frame(textured_image(16, 16, seed=i), i / 30.0, i) for i in range(20)]
-    check_vehicle(lambda: MavlinkVehicle(connection=peer.connection_string, heartbeat_timeout_s=5.0, source=frames),
-                  steps=3)
+    with contextlib.ExitStack() as stack:
+        check_vehicle(_one_peer_each(stack, lambda peer: MavlinkVehicle(connection=peer.connection_string,
+                                                                        heartbeat_timeout_s=5.0, source=frames)),
+                      steps=3)

@@ -100,6 +100,8 @@ def test_signed_link_works_and_unsigned_or_wrong_keys_are_rejected() -> None:
             obs = vehicle.reset()
             assert obs.info["signing"] is True and obs.info["target_system"] == 1
             assert _wait_for(lambda: len(peer.heartbeats) > 0)  # the peer accepts only signed messages
+    # A second adapter on a peer whose first one closed missed the peer's messages in CI: a fresh peer.
+    with MavlinkPeer(heartbeat_hz=10.0, signing_key=key) as peer:
         wrong = make_vehicle(peer, signing_key="b2" * 32, heartbeat_timeout_s=1.0)
         with pytest.raises(VehicleTimeoutError):
             wrong.reset()
