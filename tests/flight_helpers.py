@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from flowavoid.config import PipelineConfig, merge_config
@@ -85,3 +86,13 @@ class SpyTello(TelloVehicle, _Spy):
         result = super()._step(command)
         self._spy_observe(result.observation)
         return result
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float = 2.0) -> bool:
+    """Poll ``predicate`` every 10 ms until it holds or ``timeout_s`` passes; its last value."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.01)
+    return predicate()

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from flight_helpers import wait_for
 
 pytest.importorskip("pymavlink", reason="the MAVLink vehicle needs the optional extra flowavoid[mavlink]")
 
@@ -39,15 +40,6 @@ MAV_FRAME_BODY_OFFSET_NED = 9
 MAV_FRAME_BODY_FRD = 12
 
 FORWARD = Command(forward_mps=0.5, lateral_mps=-0.25, vertical_mps=0.1, yaw_rate_dps=30.0, label=CommandLabel.FORWARD)
-
-
-def _wait_for(predicate: Callable[[], bool], timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def make_peer(**kwargs: Any) -> MavlinkPeer:
@@ -133,7 +125,7 @@ def test_heartbeat_wait_and_our_heartbeat(peer: MavlinkPeer) -> None:
     with make_vehicle(peer) as vehicle:
         obs = vehicle.reset()
         assert obs.info["target_system"] == 1 and obs.info["heartbeat_age_s"] < 1.0
-        assert _wait_for(lambda: len(peer.heartbeats) >= 1)
+        assert wait_for(lambda: len(peer.heartbeats) >= 1)
         beat = peer.heartbeats[0]
         assert (beat["type"], beat["autopilot"]) == (18, 8)  # onboard controller, not an autopilot
 
@@ -162,7 +154,7 @@ def test_telemetry_parsed_exactly(autopilot: str, mode: str) -> None:
             vehicle.reset()
             # Every message type must have arrived (a loaded machine reads them one by one); a parser that
             # got a field wrong never reaches the peer's values, and the assertions below then fail.
-            assert _wait_for(lambda: _has_every_message(vehicle.step(Command.hover()).observation.telemetry), 5.0)
+            assert wait_for(lambda: _has_every_message(vehicle.step(Command.hover()).observation.telemetry), 5.0)
             t = vehicle.step(Command.hover()).observation.telemetry
     assert (t.roll_deg, t.pitch_deg, t.yaw_deg) == pytest.approx((math.degrees(0.1), math.degrees(-0.2), 90.0))
     assert t.position_m == pytest.approx((1.0, 2.0, 3.0))
@@ -186,7 +178,7 @@ def test_armed_px4_sets_offboard_arms_and_streams_exact_setpoints(peer: MavlinkP
         # PX4 needs a setpoint stream before it accepts OFFBOARD.
         assert peer.setpoints and peer.setpoints[0].received_s < mode_cmd.received_s
         vehicle.step(FORWARD)
-        assert _wait_for(lambda: peer.setpoints[-1]["vx"] == 0.5)
+        assert wait_for(lambda: peer.setpoints[-1]["vx"] == 0.5)
         sp = peer.setpoints[-1]
     assert (sp["coordinate_frame"], sp["type_mask"]) == (MAV_FRAME_BODY_OFFSET_NED, 1479)
     assert (sp["target_system"], sp["target_component"]) == (1, 1)
@@ -197,7 +189,7 @@ def test_armed_px4_sets_offboard_arms_and_streams_exact_setpoints(peer: MavlinkP
 def test_body_ned_frame_option(peer: MavlinkPeer) -> None:
     with make_vehicle(peer, arm=True, body_frame="body_ned") as vehicle:
         vehicle.reset()
-        assert _wait_for(lambda: len(peer.setpoints) > 0)
+        assert wait_for(lambda: len(peer.setpoints) > 0)
         assert peer.setpoints[-1]["coordinate_frame"] == MAV_FRAME_BODY_NED
 
 
@@ -217,7 +209,7 @@ def test_streaming_stops_on_close_and_lands(peer: MavlinkPeer) -> None:
     vehicle = make_vehicle(peer, arm=True, takeoff_altitude_m=0.3, takeoff_speed_mps=2.0)
     vehicle.reset()
     vehicle.step(FORWARD)
-    assert _wait_for(lambda: len(peer.setpoints) > 3)
+    assert wait_for(lambda: len(peer.setpoints) > 3)
     vehicle.close()
     closed_s = time.monotonic()
     time.sleep(0.3)
@@ -236,7 +228,7 @@ def test_stale_commands_stop_the_stream_and_a_new_one_resumes(peer: MavlinkPeer)
         count = len(peer.setpoints)
         obs = vehicle.step(Command.hover()).observation
         assert obs.info["streaming"] and not obs.info["stale"]
-        assert _wait_for(lambda: len(peer.setpoints) > count)
+        assert wait_for(lambda: len(peer.setpoints) > count)
         assert peer.setpoints[-1]["vx"] == 0.0
 
 
@@ -292,7 +284,7 @@ def test_px4_offboard_takeoff_climbs_with_velocity() -> None:
         with make_vehicle(peer, arm=True, takeoff_altitude_m=0.5, takeoff_speed_mps=2.0) as vehicle:
             assert vehicle.reset().telemetry.height_m >= 0.45
             assert any(sp["vz"] == pytest.approx(-2.0) for sp in peer.setpoints)
-            assert _wait_for(lambda: peer.setpoints[-1]["vz"] == 0.0)  # then it holds
+            assert wait_for(lambda: peer.setpoints[-1]["vz"] == 0.0)  # then it holds
 
 
 def test_refused_and_unanswered_commands() -> None:
@@ -330,7 +322,7 @@ def test_publish_obstacle_distance_fields(peer: MavlinkPeer) -> None:
         vehicle.reset()
         vehicle.publish_obstacle_distance([100, math.inf, math.nan, 5, 2000], 5.0, angle_offset_deg=-40.0,
                                           min_distance_cm=20, max_distance_cm=1000)
-        assert _wait_for(lambda: len(peer.obstacle_distances) == 1)
+        assert wait_for(lambda: len(peer.obstacle_distances) == 1)
     msg = peer.obstacle_distances[0]
     assert list(msg["distances"][:5]) == [100, 1001, 65535, 20, 1000] and len(msg["distances"]) == 72
     assert set(msg["distances"][5:]) == {65535}

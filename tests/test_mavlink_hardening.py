@@ -7,10 +7,10 @@ import math
 import socket
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import pytest
+from flight_helpers import wait_for
 
 pytest.importorskip("pymavlink", reason="the MAVLink vehicle needs the optional extra flowavoid[mavlink]")
 
@@ -21,15 +21,6 @@ from flowavoid.vehicles.mavlink_guard import UdpPeerLock, signing_key_bytes  # n
 from flowavoid.vehicles.mavlink_peer import MavlinkPeer  # noqa: E402
 
 KEY_HEX = "a1" * 32
-
-
-def _wait_for(predicate: Callable[[], bool], timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def make_vehicle(peer: MavlinkPeer, **overrides: Any) -> MavlinkVehicle:
@@ -84,10 +75,10 @@ def test_spoofed_heartbeats_cannot_keep_a_silent_autopilot_alive(system_id: int)
 def test_non_finite_attitude_and_position_are_rejected() -> None:
     with MavlinkPeer(heartbeat_hz=10.0, attitude_rad=(0.1, 0.2, 0.3)) as peer, make_vehicle(peer) as vehicle:
         vehicle.reset()
-        assert _wait_for(lambda: math.isfinite(vehicle._observation().telemetry.roll_deg))
+        assert wait_for(lambda: math.isfinite(vehicle._observation().telemetry.roll_deg))
         peer.attitude_rad = (math.nan, 0.2, 0.3)
         peer.position_ned_m = [math.inf, 0.0, 0.0]
-        assert _wait_for(lambda: vehicle._observation().info["rejected_messages"] >= 4)
+        assert wait_for(lambda: vehicle._observation().info["rejected_messages"] >= 4)
         telemetry = vehicle.step(Command.hover()).observation.telemetry
     assert telemetry.roll_deg == pytest.approx(math.degrees(0.1), abs=1e-3)
     assert telemetry.position_m is None or all(math.isfinite(v) for v in telemetry.position_m)
@@ -99,14 +90,14 @@ def test_signed_link_works_and_unsigned_or_wrong_keys_are_rejected() -> None:
         with make_vehicle(peer, signing_key=KEY_HEX) as vehicle:
             obs = vehicle.reset()
             assert obs.info["signing"] is True and obs.info["target_system"] == 1
-            assert _wait_for(lambda: len(peer.heartbeats) > 0)  # the peer accepts only signed messages
+            assert wait_for(lambda: len(peer.heartbeats) > 0)  # the peer accepts only signed messages
     # A second adapter on a peer whose first one closed missed the peer's messages in CI: a fresh peer.
     with MavlinkPeer(heartbeat_hz=10.0, signing_key=key) as peer:
         wrong = make_vehicle(peer, signing_key="b2" * 32, heartbeat_timeout_s=1.0)
         with pytest.raises(VehicleTimeoutError):
             wrong.reset()
         # The peer's signed heartbeats go on arriving; a loaded machine may not have read one yet.
-        assert _wait_for(lambda: wrong._observation().info["rejected_messages"] > 0)
+        assert wait_for(lambda: wrong._observation().info["rejected_messages"] > 0)
         wrong.close()
     with MavlinkPeer(heartbeat_hz=10.0) as unsigned_peer:
         vehicle = make_vehicle(unsigned_peer, signing_key=KEY_HEX, heartbeat_timeout_s=0.5)
@@ -140,7 +131,7 @@ def test_udp_peer_lock_drops_other_senders_and_replies_only_to_the_locked_addres
             s.bind(("127.0.0.1", 0))
             s.settimeout(0.3)
         a.sendto(b"first", ("127.0.0.1", port))
-        assert _wait_for(lambda: conn.recv() == b"first")
+        assert wait_for(lambda: conn.recv() == b"first")
         lock.lock()
         assert lock.address == a.getsockname()
         b.sendto(b"spoofed", ("127.0.0.1", port))
@@ -177,7 +168,7 @@ def test_a_datagram_from_another_sender_cannot_redirect_a_listening_adapters_rep
                 impostor.close()
             spoofer.sendto(b"\xfd\x09\x00\x00\x00\x01\x01" + bytes(12), ("127.0.0.1", port))
             before = len(peer.heartbeats)
-            assert _wait_for(lambda: len(peer.heartbeats) >= before + 3)  # the autopilot still hears us
+            assert wait_for(lambda: len(peer.heartbeats) >= before + 3)  # the autopilot still hears us
             with pytest.raises(TimeoutError):
                 spoofer.recv(1000)  # and the other sender hears nothing
         info = vehicle.step(Command.hover()).observation.info

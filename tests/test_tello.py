@@ -11,12 +11,13 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from flight_helpers import wait_for
 
 from flowavoid.errors import ConfigError, FormatError, ShapeError, VehicleError, VehicleTimeoutError
 from flowavoid.types import Command, CommandLabel
@@ -35,15 +36,6 @@ from flowavoid.vehicles.tello_emulator import TelloEmulator, draw_marker, read_m
 
 KNOWN_PACKET = ("pitch:-2;roll:3;yaw:-45;vgx:5;vgy:-4;vgz:-3;templ:60;temph:63;tof:95;h:80;bat:76;"
                 "baro:123.45;time:12;agx:-1.00;agy:2.50;agz:-998.00;\r\n")
-
-
-def _wait_for(predicate: Callable[[], bool], timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 def make_vehicle(emulator: TelloEmulator, **overrides: Any) -> TelloVehicle:
@@ -188,7 +180,7 @@ def test_state_values_parsed_exactly_and_malformed_ignored(emulator: TelloEmulat
         assert emulator.commands == ["command", f"port {vehicle.state_port} {TELLO_VIDEO_PORT}"]
         emulator.state_overrides = {"pitch": "-2", "roll": "3", "yaw": "-45", "vgx": "5", "vgy": "-4", "vgz": "-3",
                                     "h": "80", "bat": "76", "tof": "95"}
-        assert _wait_for(lambda: vehicle.step(Command.hover()).observation.telemetry.battery_pct == 76.0)
+        assert wait_for(lambda: vehicle.step(Command.hover()).observation.telemetry.battery_pct == 76.0)
         t = vehicle.step(Command.hover()).observation
         tel = t.telemetry
         assert (tel.pitch_deg, tel.roll_deg, tel.yaw_deg, tel.height_m) == (-2.0, 3.0, -45.0, 0.8)
@@ -198,7 +190,7 @@ def test_state_values_parsed_exactly_and_malformed_ignored(emulator: TelloEmulat
         before = t.info["malformed_state_packets"]
         emulator.send_state_packet(b"\xff\xfenot a state packet")
         emulator.send_state_packet(b"pitch:;roll:;")
-        assert _wait_for(lambda: vehicle.step(Command.hover()).observation.info["malformed_state_packets"] == before + 2)
+        assert wait_for(lambda: vehicle.step(Command.hover()).observation.info["malformed_state_packets"] == before + 2)
         assert vehicle.step(Command.hover()).observation.telemetry.battery_pct == 76.0
 
 
@@ -210,7 +202,7 @@ def test_video_frames_are_decoded_in_order(emulator: TelloEmulator) -> None:
         # The emulator draws its frame number into each picture: decoded index and content agree.
         assert read_marker(first.image) == first.index
         assert obs.info["decode_errors"] == 0
-        assert _wait_for(lambda: vehicle.step(Command.hover()).observation.frame.index >= first.index + 5)
+        assert wait_for(lambda: vehicle.step(Command.hover()).observation.frame.index >= first.index + 5)
         frame = vehicle.step(Command.hover()).observation.frame
         assert read_marker(frame.image) == frame.index
         assert frame.timestamp_s > first.timestamp_s
@@ -263,10 +255,10 @@ def test_armed_takes_off_sends_rc_and_lands_on_close(emulator: TelloEmulator) ->
         assert obs.info["sent"] == "takeoff" and vehicle.flying
         result = vehicle.step(FORWARD)
         assert result.info["sent"] == "rc -25 50 10 30"
-        assert _wait_for(lambda: emulator.last_rc == (-25, 50, 10, 30))
+        assert wait_for(lambda: emulator.last_rc == (-25, 50, 10, 30))
         vehicle.step(Command(forward_mps=1.0, label=CommandLabel.BRAKE))
-        assert _wait_for(lambda: emulator.last_rc == (0, 0, 0, 0))
-        assert _wait_for(lambda: vehicle.step(Command.hover()).observation.telemetry.flying is True)
+        assert wait_for(lambda: emulator.last_rc == (0, 0, 0, 0))
+        assert wait_for(lambda: vehicle.step(Command.hover()).observation.telemetry.flying is True)
     assert emulator.commands[-1] == "land"  # no video here, so no streamoff after it
     assert not emulator.flying
 
@@ -298,7 +290,7 @@ def test_keepalive_schedule_and_content(emulator: TelloEmulator) -> None:
     with make_vehicle(emulator, video=False, arm=True) as vehicle:
         vehicle.reset()
         vehicle.keepalive()
-        assert _wait_for(lambda: emulator.commands[-1] == "rc 0 0 0 0")
+        assert wait_for(lambda: emulator.commands[-1] == "rc 0 0 0 0")
 
 
 # ------------------------------------------------------------------ replies, timeouts, loss
@@ -605,7 +597,7 @@ def test_decoder_skips_a_backlog_to_the_newest_key_frame() -> None:
                 payload = bytes(packet)
                 for i in range(0, len(payload), 1460):
                     sender.sendto(payload[i:i + 1460], receiver_sock.getsockname())
-        assert _wait_for(lambda: read_marker(receiver.latest()[0].image) >= n_frames - 1)
+        assert wait_for(lambda: read_marker(receiver.latest()[0].image) >= n_frames - 1)
         assert receiver.bytes_discarded > 0
         assert receiver.frames_decoded < n_frames  # frames before a later key frame were never decoded
     finally:
