@@ -22,6 +22,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from flowavoid.evaluation.visible import MIN_VISIBLE_MOTION_PX
+
 __all__ = ["eval_app", "bench_command", "flow_command", "detect_command", "ttc_command"]
 
 eval_app = typer.Typer(
@@ -101,6 +103,9 @@ def detect_command(
     every: int = typer.Option(1, "--every", min=1, help="score every N-th annotated frame (the pipeline sees all)"),
     sequences: Optional[str] = typer.Option(None, "--sequences", help="comma-separated sequences (default: all)"),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=2, help="stop each sequence after N frames"),
+    min_visible_motion: float = typer.Option(MIN_VISIBLE_MOTION_PX, "--min-visible-motion", min=0.0,
+                                             help="simulator exports: objects whose own image motion is below this "
+                                                  "(px/frame) are don't care in that frame (0 = score every object)"),
     json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
     rerun: Optional[str] = typer.Option(None, "--rerun", help="Rerun log, one entity tree per sequence: FILE.rrd "
                                                                "or 'viewer' (needs flowavoid[rerun])"),
@@ -121,7 +126,7 @@ def detect_command(
         result = evaluate_detection(path, format, config=cfg, every=every,
                                     sequences=parse_names(sequences, "--sequences"), max_frames=max_frames,
                                     progress=sys.stderr.isatty(),  # a bar on a terminal only
-                                    log=logs if logs.logs else None)
+                                    log=logs if logs.logs else None, min_visible_motion_px=min_visible_motion)
     from flowavoid.detection.base import DETECTORS
 
     image_only = getattr(DETECTORS.get(cfg.detection.name), "needs", "dense") == "image"

@@ -20,6 +20,14 @@ an empty prediction on an empty frame would flatter are kept apart from those it
   one-to-one matching against the objects' boxes; how often a frame without an object gets a
   detection anyway (``empty_frame_false_alarm``); fragmentation (detections lying on one
   object, median and p90; :mod:`~flowavoid.evaluation.objects`).
+* Folder data sets label object identities: an object's box covers all its pixels, however an
+  occluder splits it (DAVIS and CDnet: one box per connected component, as before).
+* Simulator exports (a folder data set with ``truth.jsonl``, depth and exact flow): an object
+  whose own motion moves its image by less than ``min_visible_motion_px`` in a frame (stopped,
+  waiting to be thrown, or walking straight at the camera far away; see
+  :mod:`~flowavoid.evaluation.visible`) is *don't care* there: not a miss, a detection on it no
+  false alarm, its pixels left out of J.  ``precision_all_objects`` / ``recall_all_objects``
+  keep the old count (every labelled object, one box per component) beside them.
 * DAVIS / folder (which label object identities): ID switches per object per 100 frames, IDF1,
   and the time from an object's first frame to its first identified detection, the identities
   being the pipeline's confirmed tracks (without a tracker every detection is a new identity).
@@ -40,9 +48,10 @@ import numpy as np
 
 from flowavoid.config import PipelineConfig
 from flowavoid.evaluation.feed import feed_sequence, vehicle_motion
-from flowavoid.evaluation.metrics import BoxScore, CDnetScore, boxes_from_labels, mask_iou
+from flowavoid.evaluation.metrics import BoxScore, CDnetScore, box_iou, boxes_from_labels, mask_iou
 from flowavoid.evaluation.objects import FragmentationScore, IdentityScore, object_boxes
 from flowavoid.evaluation.stats import spread
+from flowavoid.evaluation.visible import MIN_VISIBLE_MOTION_PX, open_sim_motion
 
 __all__ = ["evaluate_detection", "identified_obstacles", "DETECT_FORMATS", "vehicle_motion"]
 
@@ -54,7 +63,8 @@ IDENTITY_FORMATS = ("davis", "folder")
 def evaluate_detection(path: str | Path, format: str | None = None, *, config: PipelineConfig | None = None,
                        every: int = 1, sequences: Sequence[str] | None = None, max_frames: int | None = None,
                        gt_min_area_frac: float = 0.001, progress: bool = False,
-                       vehicle_state: bool = True, pipeline: Any = None, log: Any = None) -> dict[str, Any]:
+                       vehicle_state: bool = True, pipeline: Any = None, log: Any = None,
+                       min_visible_motion_px: float = MIN_VISIBLE_MOTION_PX) -> dict[str, Any]:
     """Run the configured pipeline on a mask data set and score it.
 
     Parameters
@@ -82,6 +92,9 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
     log:
         A :class:`flowavoid.logs.ResultLog` (Rerun, MCAP) that gets every frame's result, each
         sequence under its own name.
+    min_visible_motion_px:
+        Simulator exports only: objects whose independent image motion is below this (source
+        pixels per frame) are don't care in that frame; 0 scores every labelled object.
 
     Returns
     -------
@@ -89,12 +102,17 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
     ``sequence``, ``J`` (frames with an object; None for CDnet and for a sequence without
     objects), ``J_all_frames``, ``F`` (CDnet only), ``precision``, ``recall``, ``frames_scored``,
     ``frames_with_object``, ``no_object``, ``empty_frame_false_alarm``, the fragmentation and
-    identity numbers and ``fps``; the summary pools them (J: mean over sequences, with
+    identity numbers, ``fps`` and (simulator exports) ``dont_care_object_frames``,
+    ``precision_all_objects`` and ``recall_all_objects``; the summary pools them (J: mean over sequences, with
     ``J_spread``; box and identity counts summed over sequences).
     """
     from flowavoid.io.datasets import open_mask_dataset
 
     fmt = _checked_format(path, format, every=every, config=config, pipeline=pipeline)
+    if not min_visible_motion_px >= 0:
+        from flowavoid.errors import ConfigError
+
+        raise ConfigError(f"--min-visible-motion: expected pixels per frame >= 0, got {min_visible_motion_px}")
     dataset = open_mask_dataset(path, fmt, **({"sequences": list(sequences)} if sequences else {}))
     if pipeline is None:
         pipeline = _build_pipeline(config)
@@ -106,7 +124,8 @@ def evaluate_detection(path: str | Path, format: str | None = None, *, config: P
     with ProgressBar(progress, total, f"eval detect ({fmt})") as advance:
         for seq in dataset:
             score = _score_sequence(pipeline, seq, fmt, gt_min_area_frac, every=every, max_frames=max_frames,
-                                    vehicle_state=vehicle_state, log=log, advance=advance)
+                                    vehicle_state=vehicle_state, log=log, advance=advance,
+                                    min_visible_motion_px=min_visible_motion_px)
             scores.append(score)
             if progress:
                 _print_row(score)
@@ -137,9 +156,10 @@ def _build_pipeline(config: PipelineConfig) -> Any:
 
 
 def _score_sequence(pipeline: Any, seq: Any, fmt: str, gt_min_area_frac: float, *, every: int,
-                    max_frames: int | None, vehicle_state: bool, log: Any, advance: Any) -> _SequenceScore:
+                    max_frames: int | None, vehicle_state: bool, log: Any, advance: Any,
+                    min_visible_motion_px: float = MIN_VISIBLE_MOTION_PX) -> _SequenceScore:
     """Feed one sequence through ``pipeline`` and score every ``every``-th evaluated frame."""
-    score = _SequenceScore(seq, fmt, gt_min_area_frac)
+    score = _SequenceScore(seq, fmt, gt_min_area_frac, min_visible_motion_px)
     timing: dict[str, float] = {}
     scored = 0
     for fed in feed_sequence(pipeline, seq, max_frames=max_frames, vehicle_state=vehicle_state, timing=timing):
@@ -184,13 +204,19 @@ def identified_obstacles(result: Any) -> tuple[np.ndarray, np.ndarray]:
 class _SequenceScore:
     """Every score of one sequence, frame by frame."""
 
-    def __init__(self, seq: Any, fmt: str, gt_min_area_frac: float) -> None:
+    def __init__(self, seq: Any, fmt: str, gt_min_area_frac: float,
+                 min_visible_motion_px: float = MIN_VISIBLE_MOTION_PX) -> None:
         self.seq = seq
         self.shape = tuple(seq.frame_shape)
         self.min_area = gt_min_area_frac * self.shape[0] * self.shape[1]
         self.evaluated = frozenset(seq.evaluated_indices)
         self.cdnet = CDnetScore() if fmt == "cdnet" else None
         self.identity = IdentityScore(0.5) if fmt in IDENTITY_FORMATS else None
+        self.per_object_boxes = fmt == "folder"  # instance ids: an object split by an occluder is one object
+        self.motion = open_sim_motion(seq) if fmt == "folder" and min_visible_motion_px > 0 else None
+        self.min_visible_motion_px = float(min_visible_motion_px)
+        self.dont_care = 0
+        self.boxes_all = BoxScore(0.5)  # the old count: every labelled object, one box per component
         self.boxes = BoxScore(0.5)
         self.fragments = FragmentationScore()
         self.iou_object: list[float] = []
@@ -207,7 +233,15 @@ class _SequenceScore:
         moving = result.obstacles("moving")
         pred = _mask_at(moving, result, self.shape)
         instances = gt_instances if gt_instances is not None else gt_mask.astype(np.int32)
-        gt_boxes = boxes_from_labels(instances, min_area_px=self.min_area)
+        pred_boxes = moving.xyxy * np.float32(result.scale)
+        self.boxes_all.add(pred_boxes, boxes_from_labels(instances, min_area_px=self.min_area))
+        instances, ignored, ignored_boxes = self._visible(idx, instances)
+        if ignored is not None:
+            gt_mask = gt_mask & ~ignored
+            gt_valid = ~ignored if gt_valid is None else gt_valid & ~ignored
+        gt_ids, gt_obj_boxes = object_boxes(instances, min_area_px=self.min_area)
+        gt_boxes = (gt_obj_boxes if self.per_object_boxes
+                    else boxes_from_labels(instances, min_area_px=self.min_area))
         if self.cdnet is not None:
             self.cdnet.add(pred, self.seq.labels_for(idx), self.seq.roi)
         else:
@@ -215,15 +249,30 @@ class _SequenceScore:
             self.iou_all.append(iou)
             if len(gt_boxes):
                 self.iou_object.append(iou)
-        pred_boxes = moving.xyxy * np.float32(result.scale)
+        pred_boxes = pred_boxes[_outside_keep(pred_boxes, ignored_boxes, gt_boxes)]
         if not len(gt_boxes):
             self.empty_frames += 1
             self.empty_alarms += int(len(pred_boxes) > 0)
         self.boxes.add(pred_boxes, gt_boxes)
         self.fragments.add(pred_boxes, gt_boxes)
         if self.identity is not None:
-            gt_ids, gt_obj_boxes = object_boxes(instances, min_area_px=self.min_area)
-            self.identity.add(idx, gt_ids, gt_obj_boxes, *identified_obstacles(result))
+            track_ids, track_boxes = identified_obstacles(result)
+            keep = _outside_keep(track_boxes, ignored_boxes, gt_boxes)
+            self.identity.add(idx, gt_ids, gt_obj_boxes, track_ids[keep], track_boxes[keep])
+
+    def _visible(self, idx: int, instances: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """``(instances without the objects that do not visibly move, their pixels, their boxes)``;
+        ``(instances, None, None)`` where every object moves or the data have no motion truth."""
+        if self.motion is None:
+            return instances, None, None
+        motion = self.motion.visible_motion(idx, instances)
+        still = [g for g, px in (motion or {}).items() if px < self.min_visible_motion_px]
+        if not still:
+            return instances, None, None
+        ignored = np.isin(instances, still)
+        ignored_boxes = object_boxes(np.where(ignored, instances, 0))[1]
+        self.dont_care += len(object_boxes(np.where(ignored, instances, 0), min_area_px=self.min_area)[0])
+        return np.where(ignored, 0, instances), ignored, ignored_boxes
 
     def finish(self, timing: dict[str, float]) -> None:
         self.frames = int(timing.get("frames", 0))
@@ -246,6 +295,9 @@ class _SequenceScore:
             **_identity_dict(self.identity, getattr(self.seq, "fps_hz", None)),
             "fps": _round(self.frames / self.seconds if self.seconds > 0 else float("nan"), 2),
         }
+        if self.motion is not None:
+            row.update(dont_care_object_frames=self.dont_care, precision_all_objects=_round(self.boxes_all.precision),
+                       recall_all_objects=_round(self.boxes_all.recall))
         return row
 
 
@@ -284,6 +336,16 @@ def _summary(scores: list[_SequenceScore], fmt: str) -> dict[str, Any]:
         **_pooled_identity([s.identity for s in scores if s.identity is not None], fmt),
         "fps": _round(frames / seconds if seconds > 0 else float("nan"), 2),
     }
+    with_motion = [s for s in scores if s.motion is not None]
+    if with_motion:
+        every_object = BoxScore(0.5)
+        for s in with_motion:
+            every_object.tp += s.boxes_all.tp
+            every_object.fp += s.boxes_all.fp
+            every_object.fn += s.boxes_all.fn
+        summary.update(dont_care_object_frames=sum(s.dont_care for s in with_motion),
+                       precision_all_objects=_round(every_object.precision),
+                       recall_all_objects=_round(every_object.recall))
     return summary
 
 
@@ -302,6 +364,22 @@ def _pooled_identity(identities: list[IdentityScore], fmt: str) -> dict[str, Any
             "objects": len(delays), "objects_tracked": len(found),
             "first_track_frames_median": float(np.median(found)) if found else None,
             "first_track_s_median": None}
+
+
+def _outside_keep(pred_boxes: np.ndarray, ignored_boxes: np.ndarray | None, gt_boxes: np.ndarray) -> np.ndarray:
+    """Which predictions count: all but those lying mostly on a don't-care object (at least half
+    of the prediction's box inside the object's box, as for fragmentation) that match no scored
+    object (IoU >= 0.5)."""
+    keep = np.ones(len(pred_boxes), bool)
+    if ignored_boxes is None or not len(ignored_boxes) or not len(pred_boxes):
+        return keep
+    P, G = np.asarray(pred_boxes, np.float64), np.asarray(ignored_boxes, np.float64)
+    iw = np.minimum(P[:, None, 2], G[None, :, 2]) - np.maximum(P[:, None, 0], G[None, :, 0]) + 1.0
+    ih = np.minimum(P[:, None, 3], G[None, :, 3]) - np.maximum(P[:, None, 1], G[None, :, 1]) + 1.0
+    area = (P[:, 2] - P[:, 0] + 1.0) * (P[:, 3] - P[:, 1] + 1.0)
+    on_ignored = (np.clip(iw, 0, None) * np.clip(ih, 0, None) / area[:, None] >= 0.5).any(axis=1)
+    matches = (box_iou(P, gt_boxes) >= 0.5).any(axis=1) if len(gt_boxes) else np.zeros(len(P), bool)
+    return ~on_ignored | matches
 
 
 def _mask_at(detections: Any, result: Any, shape: tuple[int, int]) -> np.ndarray:
