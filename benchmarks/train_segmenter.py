@@ -39,6 +39,31 @@ def _commit() -> str:
         return f"unknown ({exc})"
 
 
+#: Generator variants a data part can use: the first round's settings and the richer ones
+#: (every camera-motion kind, image-space distractors: water, sway, shadows; nearer, larger movers).
+VARIANTS = ("base", "rich")
+
+
+def generator_settings(variant: str):  # type: ignore[no-untyped-def]
+    from flowavoid.learn.datagen import ALL_CAMERA_MOTIONS, DatagenSettings
+
+    if variant == "base":
+        return DatagenSettings()
+    if variant == "rich":
+        # Movers nearer and larger than the base's (DAVIS objects cover ~5-30 % of the frame, the
+        # base's a median 2 %), every camera-motion kind, distractors.
+        return DatagenSettings(camera_motions=ALL_CAMERA_MOTIONS, distractor_prob=0.5, mover_size_m=(0.4, 2.5),
+                               mover_distance_m=(1.0, 6.0))
+    raise SystemExit(f"unknown generator variant {variant!r}; expected one of {VARIANTS}")
+
+
+def parse_part(text: str) -> tuple[range, str]:
+    """``"100-459"`` or ``"460-859:rich"`` -> (seeds, variant)."""
+    seeds, _, variant = text.partition(":")
+    a, _, b = seeds.partition("-")
+    return range(int(a), int(b or a) + 1), variant or "base"
+
+
 def _dataset(seeds: range, cache: Path | None, settings) -> dict:  # type: ignore[no-untyped-def]
     from flowavoid.learn.datagen import generate_dataset
 
@@ -48,6 +73,7 @@ def _dataset(seeds: range, cache: Path | None, settings) -> dict:  # type: ignor
             if str(z["key"]) == key:
                 print(f"data: cached {cache}", flush=True)
                 return {"features": z["features"], "masks": z["masks"]}
+        print(f"data: {cache} holds other settings or seeds; regenerating", flush=True)
     t0 = time.perf_counter()
     done = [0]
 
@@ -60,6 +86,23 @@ def _dataset(seeds: range, cache: Path | None, settings) -> dict:  # type: ignor
     if cache is not None:
         np.savez(cache, features=d["features"], masks=d["masks"], key=key)
     return d
+
+
+def load_parts(parts: list[str], cache_dir: Path | None) -> tuple[dict, list[dict]]:
+    """Every part's samples (cached per part), concatenated; and the parts as the card lists them."""
+    feats, masks, card = [], [], []
+    for text in parts:
+        seeds, variant = parse_part(text)
+        gen = generator_settings(variant)
+        cache = None if cache_dir is None else cache_dir / f"flowavoid_segmenter_{variant}_{seeds.start}-{seeds.stop - 1}.npz"
+        d = _dataset(seeds, cache, gen)
+        feats.append(d["features"])
+        masks.append(d["masks"])
+        card.append({"seeds": [seeds.start, seeds.stop - 1], "variant": variant, "generator": asdict(gen),
+                     "samples": int(len(d["masks"])), "moving_pixel_fraction": float(d["masks"].mean())})
+    if len(feats) == 1:
+        return {"features": feats[0], "masks": masks[0]}, card
+    return {"features": np.concatenate(feats), "masks": np.concatenate(masks)}, card
 
 
 def _validation(n_clips: int, settings) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
@@ -112,44 +155,62 @@ def _plot(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def _validation_sets(n_clips: int, variants: tuple[str, ...], result, onnx_path: Path) -> dict:  # type: ignore[no-untyped-def]
+    out = {}
+    for variant in variants:
+        vf, vm = _validation(n_clips, generator_settings(variant))
+        metrics = _metrics(onnx_path, result.model, vf, vm)
+        print(f"validation (simulator seeds 1000-{1000 + n_clips - 1}, {variant} generator):", json.dumps(metrics),
+              flush=True)
+        out[variant] = {"split": "simulator validation seeds", "seeds": [1000, 1000 + n_clips - 1],
+                        "generator_variant": variant, **metrics}
+    return out
+
+
+def _args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", action="append", default=None,
+                    help="training data: seeds A-B with a generator variant (base or rich), e.g. 460-859:rich; "
+                         "repeat for several parts (default 100-459:base)")
+    ap.add_argument("--val-clips", type=int, default=24, help="validation clips (seeds 1000, 1001, ...)")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--budget-s", type=float, default=1200.0, help="training wall-clock budget")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--augment", action="store_true", help="zoom, channel gains and noise besides mirroring")
+    ap.add_argument("--cache-dir", type=Path, default=Path("/tmp"), help="one .npz per data part")
+    ap.add_argument("--gen-only", action="store_true", help="generate (and cache) the data parts, do not train")
+    ap.add_argument("--out", type=Path, default=ROOT / "src" / "flowavoid" / "models")
+    ap.add_argument("--plot", type=Path, default=ROOT / "docs" / "img" / "segmenter_loss.png")
+    return ap.parse_args(argv)
+
+
 def main(argv: list[str] | None = None) -> int:
-    from flowavoid.learn.datagen import DatagenSettings
     from flowavoid.learn.features import FEATURE_CHANNELS, FEATURE_SIZE
     from flowavoid.learn.model import count_parameters, export_onnx
     from flowavoid.learn.train import TrainSettings, train_segmenter
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--clips", type=int, default=360, help="training clips (seeds 100, 101, ...)")
-    ap.add_argument("--val-clips", type=int, default=24, help="validation clips (seeds 1000, 1001, ...)")
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--budget-s", type=float, default=1200.0, help="training wall-clock budget")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--cache", type=Path, default=Path("/tmp/flowavoid_segmenter_data.npz"))
-    ap.add_argument("--out", type=Path, default=ROOT / "src" / "flowavoid" / "models")
-    ap.add_argument("--plot", type=Path, default=ROOT / "docs" / "img" / "segmenter_loss.png")
-    args = ap.parse_args(argv)
-
-    gen = DatagenSettings()
-    seeds = range(100, 100 + args.clips)
-    data = _dataset(seeds, args.cache, gen)
+    args = _args(argv)
+    data, parts = load_parts(args.part or ["100-459:base"], args.cache_dir)
     print(f"data: {data['features'].shape[0]} samples, moving pixels {data['masks'].mean():.3f}", flush=True)
-    ts = TrainSettings(seed=args.seed, steps=args.steps, batch=args.batch, time_budget_s=args.budget_s)
+    if args.gen_only:
+        return 0
+    ts = TrainSettings(seed=args.seed, steps=args.steps, batch=args.batch, time_budget_s=args.budget_s,
+                       threads=args.threads, augment=args.augment)
     result = train_segmenter(data["features"], data["masks"], ts,
                              on_log=lambda e: print(f"step {e['step']}: loss {e['loss']:.4f} ({e['wall_s']:.0f} s)",
                                                     flush=True))
+    del data
     onnx_path = export_onnx(result.model, args.out / "segmenter.onnx", len(FEATURE_CHANNELS), FEATURE_SIZE)
-    vf, vm = _validation(args.val_clips, gen)
-    metrics = _metrics(onnx_path, result.model, vf, vm)
-    print("validation (simulator seeds 1000+):", json.dumps(metrics), flush=True)
+    validation = _validation_sets(args.val_clips, VARIANTS, result, onnx_path)
     card = {
         "model": "segmenter", "file": onnx_path.name, "bytes": onnx_path.stat().st_size,
         "parameters": count_parameters(result.model), "input": {"channels": list(FEATURE_CHANNELS),
                                                                   "size_wh": list(FEATURE_SIZE)},
         "output": "logits (1, 1, h/2, w/2) of independent motion",
-        "data": {"generator": asdict(gen), "train_seeds": [seeds.start, seeds.stop - 1],
-                 "samples": int(data["features"].shape[0]), "moving_pixel_fraction": float(data["masks"].mean())},
-        "validation": {"split": "simulator validation seeds", "seeds": [1000, 1000 + args.val_clips - 1], **metrics},
+        "data": {"parts": parts, "samples": int(sum(p["samples"] for p in parts))},
+        "validation": validation["base"], "validation_by_generator": validation,
         "command": "python benchmarks/train_segmenter.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "commit": _commit(), **result.card(),
     }

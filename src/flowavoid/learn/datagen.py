@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from flowavoid.errors import ConfigError
+from flowavoid.learn.distractors import apply_distractors, random_distractors
 from flowavoid.learn.features import FEATURE_SIZE, segmenter_features
 from flowavoid.types import Command, Frame
 
@@ -40,6 +41,8 @@ __all__ = ["DatagenSettings", "Clip", "random_scene", "generate_clip", "generate
 
 BASE_SCENARIOS = ("crossing", "park", "kite", "thrown_ball", "forest", "open", "wall_gap", "pole")
 CAMERA_MOTIONS = ("shake", "drift", "forward", "yaw", "strafe", "mix")
+#: All camera-motion kinds :func:`_flight` knows (the default settings draw from the first six).
+ALL_CAMERA_MOTIONS = CAMERA_MOTIONS + ("handheld", "orbit")
 MOVER_MOTIONS = ("crossing", "approaching", "stop_and_go", "erratic")
 
 
@@ -64,6 +67,10 @@ class DatagenSettings:
     flicker: float = 0.03
     blur_prob: float = 0.2
     preset: str = "default"
+    #: Camera-motion kinds drawn from (uniformly), a subset of :data:`ALL_CAMERA_MOTIONS`.
+    camera_motions: tuple[str, ...] = CAMERA_MOTIONS
+    #: Probability of each image-space distractor (water, sway, shadow; :mod:`flowavoid.learn.distractors`).
+    distractor_prob: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,6 +179,11 @@ def _flight(rng: np.random.Generator, kind: str) -> Callable[[int, float], Comma
             return Command(0.2 * fwd, 0.0, 0.0, yaw * math.sin(2 * math.pi * hz * t + 1.0))
         if kind == "strafe":
             return Command(0.1 * jitter[0], lat, 0.05 * jitter[2], 3.0 * jitter[3])
+        if kind == "handheld":  # a tremor plus strong jitter on every axis
+            tremor = math.sin(2 * math.pi * 3.0 * hz * t)
+            return Command(0.5 * jitter[0] + 0.2 * tremor, 0.5 * jitter[1], 0.4 * jitter[2], 35.0 * jitter[3] + 10 * tremor)
+        if kind == "orbit":  # strafe while yawing back toward the scene
+            return Command(0.1 * jitter[0], lat, 0.05 * jitter[2], -25.0 * lat + 3.0 * jitter[3])
         return Command(fwd * 0.6, lat * math.sin(2 * math.pi * hz * t), 0.1 * jitter[2],
                        0.5 * yaw * math.sin(2 * math.pi * hz * t * 0.7) + 10.0 * jitter[3])
 
@@ -217,11 +229,16 @@ def generate_clip(seed: int, settings: DatagenSettings = DatagenSettings()) -> C
     rng = np.random.default_rng([seed, 23])
     hfov, fps = _uniform(rng, settings.hfov_deg), _uniform(rng, settings.fps)
     duration = settings.frames_per_clip / fps
-    motion = CAMERA_MOTIONS[int(rng.integers(len(CAMERA_MOTIONS)))]
+    bad = [m for m in settings.camera_motions if m not in ALL_CAMERA_MOTIONS]
+    if bad or not settings.camera_motions:
+        raise ConfigError(f"datagen: camera_motions must be some of {ALL_CAMERA_MOTIONS}, got {bad}", key="camera_motions")
+    motion = settings.camera_motions[int(rng.integers(len(settings.camera_motions)))]
     env = SimEnv(width=settings.render_width, height=settings.render_height, hfov_deg=hfov, fps=fps,
                  camera_pitch_deg=_uniform(rng, settings.pitch_deg), flow_truth=False, texture_size=128,
                  max_time_s=duration + 5.0, scene_factory=lambda s: random_scene(s, settings, duration, hfov))
     law, camera_response = _flight(rng, motion), _exposure(rng, settings)
+    layers = [] if settings.distractor_prob <= 0 else random_distractors(  # own stream: the rest stays as it was
+        np.random.default_rng([seed, 31]), (settings.render_height, settings.render_width), settings.distractor_prob, seed)
     pipeline = _pipeline(settings)
     feats, masks = [], []
     w, h = settings.feature_size
@@ -229,7 +246,9 @@ def generate_clip(seed: int, settings: DatagenSettings = DatagenSettings()) -> C
         obs = env.reset(seed=seed)
         prev_truth = None
         for i in range(settings.frames_per_clip):
-            frame = Frame(camera_response(obs.frame.image), obs.frame.timestamp_s, i)
+            truth = env.truth()
+            image = apply_distractors(obs.frame.image, layers, i, truth.moving_labels > 0)
+            frame = Frame(camera_response(image), obs.frame.timestamp_s, i)
             result = pipeline.process(frame)
             if result is not None and prev_truth is not None and i > settings.skip_frames:
                 inp = DetectorInput(result.frame, result.next_frame, result.camera, result.flow, result.sparse,
@@ -238,13 +257,13 @@ def generate_clip(seed: int, settings: DatagenSettings = DatagenSettings()) -> C
                 moving = _moving_now(prev_truth, env.spec, i - 1, fps)
                 target = cv2.resize(moving.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
                 masks.append(target.astype(np.uint8))
-            prev_truth = env.truth()
+            prev_truth = truth
             step = env.step(law(i, i / fps))
             obs = step.observation
             if step.terminated or step.truncated:
                 break
         info = {"seed": seed, "camera_motion": motion, "hfov_deg": round(hfov, 2), "fps": round(fps, 2),
-                "scene": env.spec.description}
+                "scene": env.spec.description, "distractors": [type(d).__name__.lower() for d in layers]}
     if not feats:
         return Clip(seed, np.zeros((0, 7, h, w), np.float16), np.zeros((0, h, w), np.uint8), info)
     return Clip(seed, np.stack(feats), np.stack(masks), info)

@@ -1,7 +1,10 @@
 """Seeded training of the segmenter on CPU (torch), with a wall-clock budget.
 
 Loss: binary cross-entropy plus soft Dice on the logits upsampled (bilinear) to the target's
-size.  Augmentation: horizontal mirroring (x channels change sign).  Adam with a cosine
+size.  Augmentation (``augment=True``): horizontal mirroring (x channels change sign), a random
+zoom (a crop of 55-100 % of the side, resized back: simulator objects are small next to real
+footage's), per-sample gains on the residual, flow and photometric channel groups (0.75-1.33:
+the per-frame normalisation's own error) and a little Gaussian noise.  Adam with a cosine
 learning-rate schedule over the planned steps or the wall-clock budget, whichever ends first
 (so a run cut by the budget still ends at a low rate; the history says how many steps ran).
 """
@@ -19,7 +22,7 @@ from flowavoid.errors import ShapeError
 from flowavoid.learn.features import FEATURE_CHANNELS
 from flowavoid.learn.model import build_segmenter, import_torch
 
-__all__ = ["TrainSettings", "TrainResult", "train_segmenter", "mask_iou", "predict_logits"]
+__all__ = ["TrainSettings", "TrainResult", "train_segmenter", "augment_batch", "mask_iou", "predict_logits"]
 
 #: Channels whose sign flips when the image is mirrored left-right.
 X_CHANNELS = tuple(i for i, n in enumerate(FEATURE_CHANNELS) if n.endswith("_x"))
@@ -36,6 +39,7 @@ class TrainSettings:
     threads: int = 2
     time_budget_s: float = 1200.0
     log_every: int = 50
+    augment: bool = False
 
 
 @dataclass
@@ -60,7 +64,37 @@ def _loss(torch: Any, logits: Any, target: Any) -> Any:
     return bce + dice.mean()
 
 
-def _batch(torch: Any, features: np.ndarray, masks: np.ndarray, idx: np.ndarray, rng: np.random.Generator) -> tuple:
+def _zoom(x: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """One sample ``x (C, h, w)``, ``y (1, h, w)``: a random crop of 55-100 % of the side, resized back."""
+    import cv2
+
+    _, h, w = x.shape
+    f = float(rng.uniform(0.55, 1.0))
+    cw, ch = max(8, int(round(w * f))), max(8, int(round(h * f)))
+    x0, y0 = int(rng.integers(0, w - cw + 1)), int(rng.integers(0, h - ch + 1))
+    crop = np.ascontiguousarray(x[:, y0:y0 + ch, x0:x0 + cw].transpose(1, 2, 0))
+    xs = cv2.resize(crop, (w, h), interpolation=cv2.INTER_LINEAR).transpose(2, 0, 1)
+    ys = cv2.resize(np.ascontiguousarray(y[0, y0:y0 + ch, x0:x0 + cw]), (w, h), interpolation=cv2.INTER_NEAREST)
+    return xs, ys[None]
+
+
+def augment_batch(x: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> None:
+    """In place: zoom (half the samples), channel-group gains, noise (see the module doc)."""
+    from flowavoid.learn.features import CLIP
+
+    for i in np.nonzero(rng.random(len(x)) < 0.5)[0]:
+        x[i], y[i] = _zoom(x[i], y[i], rng)
+    n = len(x)
+    for group in ((0, 1, 2), (3, 4), (5, 6)):
+        gain = np.exp(rng.uniform(np.log(0.75), np.log(1.33), n)).astype(np.float32)
+        x[:, list(group)] *= gain[:, None, None, None]
+    x += rng.normal(0.0, 0.05, x.shape).astype(np.float32)
+    np.clip(x[:, :5], -CLIP, CLIP, out=x[:, :5])
+    np.clip(x[:, 5:], 0.0, CLIP / 2, out=x[:, 5:])
+
+
+def _batch(torch: Any, features: np.ndarray, masks: np.ndarray, idx: np.ndarray, rng: np.random.Generator,
+           augment: bool = False) -> tuple:
     x = features[idx].astype(np.float32)
     y = masks[idx].astype(np.float32)[:, None]
     flip = rng.random(len(idx)) < 0.5
@@ -68,6 +102,8 @@ def _batch(torch: Any, features: np.ndarray, masks: np.ndarray, idx: np.ndarray,
     y[flip] = y[flip][..., ::-1]
     for c in X_CHANNELS:
         x[flip, c] *= -1.0
+    if augment:
+        augment_batch(x, y, rng)
     return torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(np.ascontiguousarray(y))
 
 
@@ -92,7 +128,7 @@ def train_segmenter(features: np.ndarray, masks: np.ndarray, settings: TrainSett
         progress = min(1.0, max(step / settings.steps, (time.perf_counter() - t0) / settings.time_budget_s))
         for g in opt.param_groups:
             g["lr"] = settings.lr * 0.5 * (1 + math.cos(math.pi * progress))
-        x, y = _batch(torch, features, masks, rng.integers(0, len(features), settings.batch), rng)
+        x, y = _batch(torch, features, masks, rng.integers(0, len(features), settings.batch), rng, settings.augment)
         loss = _loss(torch, model(x), y)
         opt.zero_grad()
         loss.backward()
