@@ -105,13 +105,22 @@ def load_parts(parts: list[str], cache_dir: Path | None) -> tuple[dict, list[dic
     return {"features": np.concatenate(feats), "masks": np.concatenate(masks)}, card
 
 
-def _validation(n_clips: int, settings) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+def _validation(n_clips: int, settings, cache: Path | None = None) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+    """Samples of ``SIM_VALIDATION_SEEDS[:n_clips]`` (never trained on), cached like the training parts."""
     from flowavoid.learn.datagen import generate_clip
     from flowavoid.splits import SIM_VALIDATION_SEEDS
 
+    key = json.dumps({"settings": asdict(settings), "validation_seeds": n_clips}, sort_keys=True)
+    if cache is not None and cache.exists():
+        with np.load(cache) as z:
+            if str(z["key"]) == key:
+                return z["features"], z["masks"]
     clips = [generate_clip(s, settings) for s in SIM_VALIDATION_SEEDS[:n_clips]]
     clips = [c for c in clips if len(c.features)]
-    return np.concatenate([c.features for c in clips]), np.concatenate([c.masks for c in clips])
+    feats, masks = np.concatenate([c.features for c in clips]), np.concatenate([c.masks for c in clips])
+    if cache is not None:
+        np.savez(cache, features=feats, masks=masks, key=key)
+    return feats, masks
 
 
 def _metrics(model_path: Path, torch_model, feats: np.ndarray, masks: np.ndarray) -> dict:  # type: ignore[no-untyped-def]
@@ -155,15 +164,23 @@ def _plot(history: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def _validation_sets(n_clips: int, variants: tuple[str, ...], result, onnx_path: Path) -> dict:  # type: ignore[no-untyped-def]
+def _validation_data(n_clips: int, cache_dir: Path | None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Validation samples per generator variant, made before training (so that a later failure of the
+    simulator or pipeline cannot lose a finished run)."""
     out = {}
-    for variant in variants:
-        vf, vm = _validation(n_clips, generator_settings(variant))
+    for variant in VARIANTS:
+        cache = None if cache_dir is None else cache_dir / f"flowavoid_segmenter_val_{variant}_1000-{999 + n_clips}.npz"
+        out[variant] = _validation(n_clips, generator_settings(variant), cache)
+        print(f"validation data ({variant}): {len(out[variant][1])} samples", flush=True)
+    return out
+
+
+def _validation_sets(data: dict, result, onnx_path: Path) -> dict:  # type: ignore[no-untyped-def]
+    out = {}
+    for variant, (vf, vm) in data.items():
         metrics = _metrics(onnx_path, result.model, vf, vm)
-        print(f"validation (simulator seeds 1000-{1000 + n_clips - 1}, {variant} generator):", json.dumps(metrics),
-              flush=True)
-        out[variant] = {"split": "simulator validation seeds", "seeds": [1000, 1000 + n_clips - 1],
-                        "generator_variant": variant, **metrics}
+        print(f"validation (simulator validation seeds, {variant} generator):", json.dumps(metrics), flush=True)
+        out[variant] = {"split": "simulator validation seeds", "generator_variant": variant, **metrics}
     return out
 
 
@@ -194,6 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _args(argv)
     data, parts = load_parts(args.part or ["100-459:base"], args.cache_dir)
     print(f"data: {data['features'].shape[0]} samples, moving pixels {data['masks'].mean():.3f}", flush=True)
+    val_data = _validation_data(args.val_clips, args.cache_dir)
     if args.gen_only:
         return 0
     ts = TrainSettings(seed=args.seed, steps=args.steps, batch=args.batch, time_budget_s=args.budget_s,
@@ -203,7 +221,9 @@ def main(argv: list[str] | None = None) -> int:
                                                     flush=True))
     del data
     onnx_path = export_onnx(result.model, args.out / "segmenter.onnx", len(FEATURE_CHANNELS), FEATURE_SIZE)
-    validation = _validation_sets(args.val_clips, VARIANTS, result, onnx_path)
+    validation = _validation_sets(val_data, result, onnx_path)
+    for v in validation.values():
+        v["seeds"] = [1000, 999 + args.val_clips]
     card = {
         "model": "segmenter", "file": onnx_path.name, "bytes": onnx_path.stat().st_size,
         "parameters": count_parameters(result.model), "input": {"channels": list(FEATURE_CHANNELS),
