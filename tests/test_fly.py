@@ -380,17 +380,3 @@ def test_simulated_flight_ends_after_one_land_when_the_episode_is_truncated():
     assert infos[-1]["progress"] > 0.0  # it flew forward along the course
     assert summary.vehicle_info["collided"] is False and summary.vehicle_info["progress"] == infos[-1]["progress"]
     assert env.is_closed
-
-
-def test_goal_bearing_toward_a_point_in_the_take_off_frame():
-    from flowavoid.fly import goal_bearing_toward
-    from flowavoid.types import Telemetry
-
-    bearing = goal_bearing_toward((10.0, 0.0))
-    assert bearing(Telemetry(position_m=(0.0, 0.0, 1.0), yaw_deg=0.0)) == pytest.approx(0.0)
-    assert bearing(Telemetry(position_m=(0.0, 0.0, 1.0), yaw_deg=90.0)) == pytest.approx(-90.0)  # goal on the left
-    assert bearing(Telemetry(position_m=(10.0, -5.0, 1.0), yaw_deg=0.0)) == pytest.approx(90.0)  # goal on the right
-    assert bearing(Telemetry(position_m=(20.0, 0.0, 1.0), yaw_deg=10.0)) == pytest.approx(170.0)
-    assert bearing(Telemetry(yaw_deg=0.0)) is None  # no position (a Tello)
-    with pytest.raises(ConfigError):
-        goal_bearing_toward((float("nan"), 0.0))

@@ -60,7 +60,8 @@ from flowavoid.vehicles.base import Observation, StepResult, Vehicle
 
 log = logging.getLogger(__name__)
 
-__all__ = ["GS_LAYERS", "FlightLoop", "FlightOptions", "FlightStep", "FlightSummary", "fly", "goal_bearing_toward", "watch_keyboard"]
+__all__ = ["GS_LAYERS", "FlightLoop", "FlightOptions", "FlightStep", "FlightSummary", "GoalBearing", "fly",
+           "goal_bearing_toward", "watch_keyboard"]
 
 #: What the ground station's annotated view draws.
 GS_LAYERS = ("sparse", "detections", "tracks", "threats", "foe", "command")
@@ -350,6 +351,9 @@ class FlightLoop:
         warm_up(self.pipeline)  # lazy imports and first allocations before the first frame, not at step 1
         self.pipeline.reset()
         self.supervisor.reset(armed=self.armed)
+        goal_reset = getattr(self.options.goal_bearing_deg, "reset", None)
+        if callable(goal_reset):
+            goal_reset()
         log.info("fly: resetting %s (%s)", self.name, "ARMED" if self.armed else "dry run: motors off")
         obs = self.vehicle.reset(seed=self.options.seed)
         self._flight_start = self.clock()  # flight time counts from the end of the take-off
@@ -389,6 +393,9 @@ class FlightLoop:
         """Run the pipeline on the observation's frame when it is new."""
         frame = obs.frame
         seen = _Perception(frame, _is_new(frame, self._last_frame))
+        observe = getattr(self.options.goal_bearing_deg, "observe", None)
+        if callable(observe):  # dead reckoning takes every telemetry report, not only those with a frame
+            observe(obs.telemetry)
         if seen.new and frame is not None:
             self._prev_frame, self._last_frame = self._last_frame, frame
             if self.recorder is not None:
@@ -652,27 +659,73 @@ def _gs_state(summary: FlightSummary, status: str, step: int, t_s: float, frame:
     })
 
 
-def goal_bearing_toward(goal_m: tuple[float, float]) -> Callable[[Telemetry], float | None]:
-    """A ``goal_bearing_deg`` function for ``fly``: the bearing of a point in the take-off frame.
+class GoalBearing:
+    """A ``goal_bearing_deg`` callable for ``fly``: the bearing of a point in the take-off frame.
 
-    ``goal_m`` is ``(x, y)`` in ``Telemetry.position_m`` coordinates (x forward at take-off / north,
-    y right / east).  The function returns degrees from the nose, positive right, or None when
-    the telemetry has no position or heading (the planner then flies straight on).
+    ``goal_m`` is ``(x, y)`` in ``Telemetry.position_m`` coordinates (x forward at take-off /
+    north, y right / east).  Where the vehicle reports a position it is used as it is.  Where
+    it does not (a Tello: body velocity in whole dm/s and yaw only), the position comes from
+    dead reckoning of the reported velocity from the take-off point
+    (:class:`~flowavoid.sim.navigation.DeadReckoning`), with the yaw of the first report as the
+    take-off heading, as it would on the drone; it drifts with the velocity's quantisation and
+    delay.  :class:`FlightLoop` calls :meth:`observe` with every telemetry report (not only
+    with frames) and :meth:`reset` at take-off.
+
+    Returns degrees from the nose, positive right, or None when neither a position nor a usable
+    velocity and heading are reported (the planner then flies straight on).
     """
-    gx, gy = (float(v) for v in goal_m)
-    if not (math.isfinite(gx) and math.isfinite(gy)):
-        raise ConfigError(f"goal_bearing_toward: expected a finite (x, y), got {goal_m!r}", key="goal_m")
 
-    def bearing(telemetry: Telemetry) -> float | None:
-        if telemetry.position_m is None or not math.isfinite(telemetry.yaw_deg):
-            return None
-        x, y = float(telemetry.position_m[0]), float(telemetry.position_m[1])
-        if math.hypot(gx - x, gy - y) < 1e-6:
-            return None
-        b = math.degrees(math.atan2(gy - y, gx - x)) - telemetry.yaw_deg
-        return (b + 180.0) % 360.0 - 180.0
+    def __init__(self, goal_m: tuple[float, float]) -> None:
+        from flowavoid.sim.navigation import DeadReckoning
 
-    return bearing
+        gx, gy = (float(v) for v in goal_m)
+        if not (math.isfinite(gx) and math.isfinite(gy)):
+            raise ConfigError(f"goal_bearing_toward: expected a finite (x, y), got {goal_m!r}", key="goal_m")
+        self.goal_m = (gx, gy)
+        self.nav = DeadReckoning()
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the flight so far: the next report is at the take-off point."""
+        self.nav.reset()
+        self._yaw0: float | None = None
+        #: ``"position"`` (reported), ``"dead reckoning"`` or None (nothing usable yet).
+        self.source: str | None = None
+
+    def observe(self, telemetry: Telemetry) -> None:
+        """Take one telemetry report (integrates the velocity when there is no position)."""
+        from dataclasses import replace
+
+        if telemetry.position_m is not None:
+            self.nav.update(telemetry)
+            self.source = "position"
+            return
+        usable = all(math.isfinite(v) for v in (telemetry.timestamp_s, telemetry.yaw_deg, telemetry.forward_mps,
+                                                telemetry.lateral_mps))
+        if not usable:
+            return
+        if self._yaw0 is None:
+            self._yaw0 = float(telemetry.yaw_deg)
+        self.nav.update(replace(telemetry, yaw_deg=float(telemetry.yaw_deg) - self._yaw0))
+        self.source = "dead reckoning"
+
+    def __call__(self, telemetry: Telemetry) -> float | None:
+        from flowavoid.sim.navigation import bearing_deg
+
+        self.observe(telemetry)
+        if self.source is None or not math.isfinite(telemetry.yaw_deg):
+            return None
+        yaw = float(telemetry.yaw_deg) - (self._yaw0 if self.source == "dead reckoning" and self._yaw0 is not None
+                                          else 0.0)
+        x, y = (float(v) for v in self.nav.position_m)
+        if math.hypot(self.goal_m[0] - x, self.goal_m[1] - y) < 1e-6:
+            return None
+        return bearing_deg((x, y), yaw, self.goal_m)
+
+
+def goal_bearing_toward(goal_m: tuple[float, float]) -> GoalBearing:
+    """A ``goal_bearing_deg`` callable for ``fly`` toward ``goal_m`` (see :class:`GoalBearing`)."""
+    return GoalBearing(goal_m)
 
 
 def watch_keyboard(estop: EmergencyStop, stream: IO[str] | None = None) -> threading.Thread:

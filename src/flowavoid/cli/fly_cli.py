@@ -117,7 +117,7 @@ def fly_command(
     no_groundstation: bool = typer.Option(False, "--no-groundstation", help="do not start the ground-station web page"),
     max_time: Optional[float] = typer.Option(None, "--max-time", min=0.1, max=86_400.0, help="land after S seconds"),
     goal_bearing: Optional[float] = typer.Option(None, "--goal-bearing", help="head this many degrees right of the nose when clear"),
-    goal: Optional[str] = typer.Option(None, "--goal", help="head for X,Y metres from take-off (x forward / north, y right / east); needs a vehicle that reports its position"),
+    goal: Optional[str] = typer.Option(None, "--goal", help="head for X,Y metres from take-off (x forward / north, y right / east); without a reported position (Tello, sim --sensors tello) by dead reckoning of the reported velocity"),
     rate: float = typer.Option(30.0, "--rate", min=1.0, max=200.0, help="control loop rate, Hz"),
     rerun: Optional[str] = typer.Option(None, "--rerun", help="Rerun log of the flight: FILE.rrd, or 'viewer' "
                                                                "(needs flowavoid[rerun])"),
