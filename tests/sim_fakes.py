@@ -11,26 +11,43 @@ from flowavoid.types import Command, CommandLabel
 
 
 class Result:
+    """What a pipeline returns: the command (and no ego-motion or debug state, for the flight loop)."""
+
     def __init__(self, command: Command) -> None:
         self.command = command
+        self.ego = None
+        self.debug: dict = {}
 
 
 class Forward:
-    """Forward at ``speed_mps`` (turning toward the goal bearing when given); nothing on the first frame."""
+    """Forward at ``speed_mps``, turning toward the goal bearing when given (``goal_gain`` deg/s per
+    degree); nothing on the first frame, like the real pipeline.  Keeps every bearing it was given."""
 
-    def __init__(self, speed_mps: float = 1.0) -> None:
+    def __init__(self, speed_mps: float = 1.0, goal_gain: float = 1.5) -> None:
         self.speed_mps = speed_mps
+        self.goal_gain = goal_gain
         self.frames = 0
+        self.bearings: list[float | None] = []
 
     def reset(self) -> None:
         self.frames = 0
+        self.bearings = []
 
     def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
         self.frames += 1
+        self.bearings.append(goal_bearing_deg)
         if self.frames == 1:
             return None
-        yaw = 0.0 if goal_bearing_deg is None else 1.5 * goal_bearing_deg
+        yaw = 0.0 if goal_bearing_deg is None else self.goal_gain * goal_bearing_deg
         return Result(Command(forward_mps=self.speed_mps, yaw_rate_dps=yaw, label=CommandLabel.FORWARD))
+
+
+class Hover(Forward):
+    """Hovers on the spot from the first frame."""
+
+    def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
+        self.bearings.append(goal_bearing_deg)
+        return Result(Command.hover())
 
 
 class Spy(Forward):

@@ -16,47 +16,9 @@ from flowavoid.errors import ConfigError, UnknownNameError  # noqa: E402
 from flowavoid.sim.cli import make_pipeline_factory, sim_app  # noqa: E402
 from flowavoid.sim.batch import run_batch  # noqa: E402
 from flowavoid.sim.closed_loop import benchmark_scenarios, run_episode  # noqa: E402
-from flowavoid.types import Command, CommandLabel  # noqa: E402
+from sim_fakes import Forward, Hover  # noqa: E402
 
 SMALL = {"width": 96, "height": 72}
-
-
-class _Result:
-    def __init__(self, command: Command) -> None:
-        self.command = command
-
-
-class Forward:
-    """Always forward at 1 m/s; says nothing on the first frame, like the real pipeline."""
-
-    def __init__(self) -> None:
-        self.frames = 0
-
-    def reset(self) -> None:
-        self.frames = 0
-
-    def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
-        self.frames += 1
-        if self.frames == 1:
-            return None
-        return _Result(Command(forward_mps=1.0, label=CommandLabel.FORWARD))
-
-
-class Hover(Forward):
-    def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
-        return _Result(Command.hover())
-
-
-class GoalSeeker(Forward):
-    """Steers to the goal bearing the runner gives it."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.bearings: list[float] = []
-
-    def process(self, frame, telemetry=None, *, rotation=None, goal_bearing_deg=None):
-        self.bearings.append(goal_bearing_deg)
-        return _Result(Command(forward_mps=1.0, yaw_rate_dps=2.0 * goal_bearing_deg, label=CommandLabel.FORWARD))
 
 
 def test_forward_into_a_pole_collides():
@@ -74,7 +36,7 @@ def test_hover_does_not_collide_and_makes_no_progress():
 
 
 def test_goal_bearing_is_given_to_the_pipeline():
-    seeker = GoalSeeker()
+    seeker = Forward(goal_gain=2.0)
     r = run_episode("open", 0, seeker, max_time_s=25.0, env_settings={**SMALL, "scenario_settings": {}})
     assert r.success and r.goal_reached
     assert seeker.bearings[0] == pytest.approx(0.0, abs=1e-9)
@@ -160,3 +122,26 @@ def test_cli_run_without_the_vision_pipeline_fails_clearly(monkeypatch):
         factory("default")
     result = runner.invoke(sim_app, ["run", "--scenario", "pole", "--episodes", "1", "--max-time", "0.5"])
     assert result.exit_code != 0 and isinstance(result.exception, ConfigError)
+
+
+def test_cli_export_appends_scenarios_to_one_folder(tmp_path):
+    small = ["--frames", "2", "--width", "64", "--height", "48", "--pilot", "hover"]
+    assert runner.invoke(sim_app, ["export", "pole", "--out", str(tmp_path), *small]).exit_code == 0
+    again = runner.invoke(sim_app, ["export", "open", "--seeds", "3", "--out", str(tmp_path), *small])
+    assert again.exit_code != 0 and "manifest.json" in str(again.exception)  # an earlier export is kept
+    result = runner.invoke(sim_app, ["export", "open", "--seeds", "3", "--out", str(tmp_path), "--append", *small])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert [s["name"] for s in manifest["sequences"]] == ["open_s3", "pole_s0"] and manifest["scenario"] == "mixed"
+    assert {s["pilot"] for s in manifest["sequences"]} == {"hover"}
+    assert (tmp_path / "pole_s0" / "frames" / "00001.png").exists() and (tmp_path / "open_s3" / "flow").is_dir()
+    # a sequence already there is replaced only with --overwrite as well
+    clash = runner.invoke(sim_app, ["export", "pole", "--out", str(tmp_path), "--append", *small])
+    assert clash.exit_code != 0 and "pole_s0" in str(clash.exception) and "--overwrite" in str(clash.exception)
+    assert runner.invoke(sim_app, ["export", "pole", "--out", str(tmp_path), "--append", "--overwrite",
+                                   *small]).exit_code == 0
+    # one manifest describes one camera
+    other = runner.invoke(sim_app, ["export", "kite", "--out", str(tmp_path), "--append", "--frames", "2",
+                                    "--width", "96", "--height", "72"])
+    assert other.exit_code != 0 and "one camera" in str(other.exception)
+    assert len(json.loads((tmp_path / "manifest.json").read_text())["sequences"]) == 2

@@ -78,20 +78,37 @@ def export(
     hfov: float = typer.Option(82.6, "--hfov", help="horizontal field of view, degrees"),
     sensors: str = typer.Option("ideal", "--sensors", help="sensor profile the frames go through: ideal, tello"),
     overwrite: bool = typer.Option(False, "--overwrite", help="replace an earlier export in --out"),
+    append: bool = typer.Option(False, "--append", help="add these sequences to the export in --out (same camera; "
+                                                        "a sequence already there needs --overwrite)"),
 ) -> None:
     """Write frames, exact .flo flow, occlusions, masks, depth and truth.jsonl for each seed."""
-    from flowavoid.io.paths import check_output_dir
     from flowavoid.sim.export import export_dataset
     from flowavoid.sim.scenarios import parse_seeds
 
     seed_list = parse_seeds(seeds)
-    check_output_dir(out, overwrite=overwrite, names=["manifest.json"])  # an earlier export is kept
+    _check_export_target(out, scenario, seed_list, overwrite=overwrite, append=append)
     console = _console()
     manifest = export_dataset(
         scenario, seed_list, out, frames=frames, pilot=pilot, speed_mps=speed, fps=fps, width=width,
         height=height, hfov_deg=hfov, sensors=_profiles(sensors)[0],
         on_sequence=lambda name, n: console.print(f"  {name}: {n} frames"))
     console.print(f"wrote {len(seed_list)} sequence(s); manifest: {manifest}")
+
+
+def _check_export_target(out: Path, scenario: str, seeds: list[int], *, overwrite: bool, append: bool) -> None:
+    """An earlier export in ``out`` is kept unless ``overwrite``; ``append`` adds to it, but
+    replaces a sequence already there only with ``overwrite`` too."""
+    from flowavoid.io.paths import check_output_dir
+    from flowavoid.sim.export import existing_sequences, sequence_name
+    from flowavoid.sim.scenarios import SCENARIOS
+
+    check_output_dir(out, overwrite=overwrite or append, names=["manifest.json"])
+    if append and not overwrite:
+        name = SCENARIOS.resolve(scenario)
+        clash = sorted({sequence_name(name, s) for s in seeds} & set(existing_sequences(out)))
+        if clash:
+            raise ConfigError(f"--append: {', '.join(clash)} already in {out / 'manifest.json'}; "
+                              f"add --overwrite to replace them")
 
 
 def _profiles(text: str) -> list[str]:

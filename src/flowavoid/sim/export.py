@@ -33,7 +33,7 @@ from flowavoid.io.flo import write_flo
 
 log = logging.getLogger(__name__)
 
-__all__ = ["export_dataset", "LAYOUT", "MANIFEST_VERSION"]
+__all__ = ["export_dataset", "LAYOUT", "MANIFEST_VERSION", "sequence_name", "existing_sequences"]
 
 MANIFEST_VERSION = 1
 DEPTH_SCALE_MM = 1000.0
@@ -78,8 +78,9 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
     scenario, seeds:
         Which worlds.
     out_dir:
-        Root folder (created); an existing manifest there is extended, sequences of the same
-        name are replaced.
+        Root folder (created); an existing manifest there is extended (it must describe the same
+        camera: size, field of view and frame rate), sequences of the same name are replaced.
+        Each sequence records its own scenario, pilot, sensor profile and scenario settings.
     frames:
         Frames per sequence (fewer when the flight ends first: goal or collision).
     pilot, speed_mps:
@@ -104,11 +105,13 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
     if frames < 2:
         raise ConfigError(f"export: expected frames >= 2 (flow needs pairs), got {frames}", key="frames")
     root = Path(out_dir)
+    _check_same_camera(_read_manifest(root / "manifest.json"), root, width=width, height=height, hfov_deg=hfov_deg,
+                       fps=fps)
     root.mkdir(parents=True, exist_ok=True)
     sequences = []
     camera_json: dict[str, float] = {}
     for seed in seeds:
-        name = f"{scenario}_s{seed}"
+        name = sequence_name(scenario, seed)
         seq = root / name
         _empty_sequence_folders(seq)
         env = SimEnv(scenario=scenario, scenario_settings=scenario_settings or {}, width=width, height=height,
@@ -117,13 +120,36 @@ def export_dataset(scenario: str, seeds: Sequence[int], out_dir: str | Path, *, 
         camera_json = _camera_json(env.camera)
         written, ended_by = _fly_sequence(env, seq, seed, frames=frames, pilot=pilot, speed_mps=speed_mps)
         sequences.append({"name": name, "path": name, "scenario": scenario, "seed": seed, "frames": written,
-                          "ended_by": ended_by})
+                          "ended_by": ended_by, "pilot": pilot, "speed_mps": speed_mps, "sensors": sensors,
+                          "scenario_settings": dict(scenario_settings or {})})
         log.info("exported %s: %d frames (%s)", name, written, ended_by)
         if on_sequence is not None:
             on_sequence(name, written)
     return _write_manifest(root / "manifest.json", sequences, scenario, {
         "frames": frames, "size": [width, height], "fps": fps, "hfov_deg": hfov_deg, "camera": camera_json,
         "pilot": pilot, "speed_mps": speed_mps, "sensors": sensors})
+
+
+def sequence_name(scenario: str, seed: int) -> str:
+    """The folder (and manifest) name of one exported sequence."""
+    return f"{scenario}_s{int(seed)}"
+
+
+def existing_sequences(out_dir: str | Path) -> list[str]:
+    """Names of the sequences the manifest in ``out_dir`` lists ([] without one)."""
+    return [s["name"] for s in _read_manifest(Path(out_dir) / "manifest.json").get("sequences", [])]
+
+
+def _check_same_camera(manifest: dict[str, Any], root: Path, *, width: int, height: int, hfov_deg: float,
+                       fps: float) -> None:
+    """One manifest describes one camera: refuse to extend it with another size, field of view or rate."""
+    if not manifest:
+        return
+    want = {"size": [int(width), int(height)], "hfov_deg": float(hfov_deg), "fps": float(fps)}
+    have = {k: manifest.get(k) for k in want}
+    if have != want:
+        raise ConfigError(f"{root / 'manifest.json'}: the export there has camera {have}, this one {want}; "
+                          f"one manifest describes one camera: export to another folder")
 
 
 def _empty_sequence_folders(seq: Path) -> None:
