@@ -193,6 +193,7 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--width", type=int, default=16, help="the network's first-stage channels (16: ~390k parameters)")
     ap.add_argument("--budget-s", type=float, default=1200.0, help="training wall-clock budget")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--augment", action="store_true", help="zoom, channel gains and noise besides mirroring")
@@ -215,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.gen_only:
         return 0
     ts = TrainSettings(seed=args.seed, steps=args.steps, batch=args.batch, time_budget_s=args.budget_s,
-                       threads=args.threads, augment=args.augment)
+                       threads=args.threads, augment=args.augment, width=args.width)
     result = train_segmenter(data["features"], data["masks"], ts,
                              on_log=lambda e: print(f"step {e['step']}: loss {e['loss']:.4f} ({e['wall_s']:.0f} s)",
                                                     flush=True))

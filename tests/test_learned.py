@@ -195,3 +195,33 @@ def test_onnxruntime_runtime_without_the_package_names_the_extra(monkeypatch: py
     monkeypatch.setitem(sys.modules, "onnxruntime", None)  # makes `import onnxruntime` raise ImportError
     with pytest.raises(MissingDependencyError, match=r"flowavoid\[onnxruntime\]"):
         SegmenterModel(runtime="onnxruntime")
+
+
+def test_carry_probability_moves_the_mask_along_the_flow() -> None:
+    from flowavoid.detection.learned import carry_probability
+
+    prob = np.zeros((48, 64), np.float32)
+    prob[10:20, 10:20] = 1.0
+    flow = np.zeros((96, 128, 2), np.float32)
+    flow[..., 0] = 8.0  # 8 px at 128 wide = 4 cells of the 64-wide grid
+    flow[..., 1] = -4.0  # -2 cells
+    out = carry_probability(prob, flow)
+    assert np.array_equal(out > 0.5, np.roll(np.roll(prob > 0.5, 4, axis=1), -2, axis=0))
+
+
+def test_network_every_other_frame_runs_it_half_the_time_and_reset_restarts() -> None:
+    from flowavoid.learn.infer import packaged_model_path
+
+    if not packaged_model_path().is_file():
+        pytest.skip("no packaged segmenter weights (run benchmarks/train_segmenter.py)")
+    det = DETECTORS.create("learned", {"network_every": 2})
+    calls = []
+    real = det.probability
+    det.probability = lambda inp: calls.append(1) or real(inp)  # count the network's runs
+    inp, _ = layered_pair(3, square_px=36)
+    for _ in range(5):
+        det.update(inp)
+    assert len(calls) == 3  # frames 0, 2, 4
+    det.reset()
+    det.update(inp)
+    assert len(calls) == 4

@@ -8,6 +8,8 @@ Per frame pair:
 2. **Network**: a small U-Net trained only on domain-randomised simulator clips
    (``benchmarks/train_segmenter.py``; weights and model card in ``flowavoid/models``), run with
    OpenCV's DNN module (no torch), gives the probability that each pixel moves independently.
+   With ``network_every = n > 1`` it runs on every n-th frame only; between runs the last
+   probability is carried one frame along the current flow (:func:`carry_probability`).
 3. **Objects**: the probability, upsampled (bilinear) to the working size, thresholded; small
    specks opened away, holes filled; connected components above a minimum area (and a fraction of
    the largest).  Components whose gap is small and whose mean residual flow agrees are merged
@@ -31,7 +33,23 @@ from flowavoid.detection.residual import expansion_ttc_frames
 from flowavoid.settings import Settings
 from flowavoid.types import Detections
 
-__all__ = ["LearnedDetector", "group_components"]
+__all__ = ["LearnedDetector", "group_components", "carry_probability"]
+
+
+def carry_probability(prob: np.ndarray, flow: np.ndarray) -> np.ndarray:
+    """``prob`` (h, w) of the previous frame moved one frame along ``flow`` (H, W, 2) of the current one.
+
+    Constant velocity: what is at ``x`` now was at ``x - flow(x)`` a frame ago (the flow is
+    resized to the probability's grid with its vectors scaled).
+    """
+    import cv2
+
+    from flowavoid.learn.features import resize_flow
+
+    h, w = prob.shape
+    f = resize_flow(flow, (w, h))
+    gx, gy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return cv2.remap(prob, gx - f[..., 0], gy - f[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
 
 
 def group_components(mask: np.ndarray, flow: np.ndarray, *, min_area_px: int, keep_frac: float, gap_px: float,
@@ -96,11 +114,18 @@ class LearnedDetector(Detector):
         merge_gap_frac: float = Field(0.03, ge=0, le=1, description="merge components whose boxes come this close (fraction of the width) ...")
         merge_flow_px: float = Field(1.5, ge=0, description="... and whose mean flow differs by less than this (pixels per frame at the processing resolution)")
         fill_holes: bool = Field(True, description="fill holes inside objects")
+        network_every: int = Field(1, ge=1, le=4, description="run the network every n-th frame; between, its last probability is carried along the flow")
 
     def __init__(self, settings: Any = None, **overrides: Any) -> None:
         super().__init__(settings, **overrides)
         self._model: Any = None
         self.debug: dict[str, Any] = {}
+        self._last_prob: np.ndarray | None = None
+        self._since_network = 0
+
+    def reset(self) -> None:
+        self._last_prob = None
+        self._since_network = 0
 
     @property
     def model(self) -> Any:
@@ -118,6 +143,16 @@ class LearnedDetector(Detector):
 
         return self.model.probability(segmenter_features(inp))
 
+    def _probability_now(self, inp: DetectorInput) -> np.ndarray:
+        """The network's probability, or (between ``network_every`` runs) the last one carried forward."""
+        last = self._last_prob
+        if last is None or self._since_network + 1 >= self.settings.network_every:
+            self._last_prob, self._since_network = self.probability(inp), 0
+            return self._last_prob
+        self._since_network += 1
+        self._last_prob = carry_probability(last, inp.flow.flow)  # type: ignore[union-attr]
+        return self._last_prob
+
     def update(self, inp: DetectorInput) -> Detections:
         import cv2
 
@@ -130,7 +165,7 @@ class LearnedDetector(Detector):
             raise ShapeError("learned detector: expected a dense flow, got None; use a dense flow backend")
         H, W = inp.flow.shape
         w, h = max(8, int(round(W * s.work_scale))), max(8, int(round(H * s.work_scale)))
-        prob = cv2.resize(self.probability(inp), (w, h), interpolation=cv2.INTER_LINEAR)
+        prob = cv2.resize(self._probability_now(inp), (w, h), interpolation=cv2.INTER_LINEAR)
         self.debug = {"probability": prob}
         fg = (prob > s.threshold).astype(np.uint8)
         k = max(1, int(round(s.morph_frac * w)))
