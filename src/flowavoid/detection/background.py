@@ -223,13 +223,21 @@ def lbsp(gray: np.ndarray, reference: np.ndarray, relative_threshold: float) -> 
     return out
 
 
-_POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], np.uint8)
-
-
 def hamming16(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Bits that differ between two uint16 arrays (uint8, 0..16)."""
-    x = np.bitwise_xor(a, b)
-    return _POPCOUNT8[x & 0xFF] + _POPCOUNT8[x >> 8]
+    """Bits that differ between two uint16 arrays (uint8, 0..16); broadcasts like ``a ^ b``."""
+    return np.bitwise_count(np.bitwise_xor(a, b)).astype(np.uint8, copy=False)
+
+
+def _masked_copy(planes: np.ndarray, desc: np.ndarray, where: np.ndarray, colors: np.ndarray,
+                 descriptors: np.ndarray) -> None:
+    """``colors[c][where] = planes[c][where]`` and ``descriptors[where] = desc[where]``, in place
+    (OpenCV's masked copy: far faster than numpy's boolean scatter)."""
+    import cv2
+
+    mask = where.view(np.uint8)
+    for c in range(planes.shape[0]):
+        cv2.copyTo(planes[c], mask, colors[c])
+    cv2.copyTo(desc, mask, descriptors)
 
 
 @DETECTORS.register("subsense", aliases=("adaptive",))
@@ -261,6 +269,7 @@ class AdaptiveConsensusDetector(Detector):
         r_step: float = Field(0.01, gt=0, description="threshold-factor step of the feedback")
         t_lower: float = Field(2.0, ge=1, description="fastest update interval (frames)")
         t_upper: float = Field(256.0, ge=1, description="slowest update interval (frames)")
+        work_scale: float = Field(1.0, gt=0.1, le=1.0, description="keep the model at this fraction of the processing resolution (fewer pixels to compare; the foreground is scaled back up before the median filter)")
         median_px: int = Field(9, ge=0, le=31, description="median filter of the raw segmentation (odd; 0 = none)")
         seed: int = Field(0, ge=0, description="seed of the random sample updates")
         open_kernel_px: int = Field(3, ge=0, le=31, description="side of the square opening that removes speckle; 0 = none")
@@ -273,31 +282,29 @@ class AdaptiveConsensusDetector(Detector):
         self.reset()
 
     def reset(self) -> None:
-        self._colors: np.ndarray | None = None   # (N, H, W, 3) int16
+        self._colors: np.ndarray | None = None   # (N, 3, H, W) uint8: colour planes of every sample
         self._lbsp: np.ndarray | None = None     # (N, H, W) uint16
         self._r: np.ndarray | None = None
         self._t: np.ndarray | None = None
         self._v: np.ndarray | None = None
         self._d_min: np.ndarray | None = None
         self._last_fg: np.ndarray | None = None
+        self._tiled: np.ndarray | None = None   # scratch: the frame's planes once per sample
         self._rng = np.random.default_rng(self.settings.seed)
         self.frames_seen = 0
         self.debug = {}
 
-    def _init_model(self, image: np.ndarray, gray: np.ndarray) -> None:
+    def _init_model(self, planes: np.ndarray, desc: np.ndarray) -> None:
         """Every sample from the first frame, jittered by a pixel (the spatial prior of ViBe)."""
-        import cv2
-
         s = self.settings
-        h, w = gray.shape
-        desc = lbsp(gray, gray, s.lbsp_relative)
-        pad_c = cv2.copyMakeBorder(image, 1, 1, 1, 1, cv2.BORDER_REPLICATE).astype(np.int16)
-        pad_d = cv2.copyMakeBorder(desc, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
-        self._colors = np.empty((s.samples, h, w, 3), np.int16)
+        h, w = desc.shape
+        pad_c = np.pad(planes, ((0, 0), (1, 1), (1, 1)), mode="edge")
+        pad_d = np.pad(desc, 1, mode="edge")
+        self._colors = np.empty((s.samples, 3, h, w), np.uint8)
         self._lbsp = np.empty((s.samples, h, w), np.uint16)
         for n in range(s.samples):
             dx, dy = (int(v) for v in self._rng.integers(0, 3, 2)) if n else (1, 1)
-            self._colors[n] = pad_c[dy:dy + h, dx:dx + w]
+            self._colors[n] = pad_c[:, dy:dy + h, dx:dx + w]
             self._lbsp[n] = pad_d[dy:dy + h, dx:dx + w]
         self._r = np.ones((h, w), np.float32)
         self._t = np.full((h, w), s.t_lower, np.float32)
@@ -305,10 +312,20 @@ class AdaptiveConsensusDetector(Detector):
         self._d_min = np.zeros((h, w), np.float32)
         self._last_fg = np.zeros((h, w), bool)
 
-    def _distances(self, image: np.ndarray, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-sample colour (L1, gray levels) and texture (Hamming bits) distances, ``(N, H, W)`` each."""
+    def _distances(self, planes: np.ndarray, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-sample colour (L1 over BGR, uint16 gray levels) and texture (Hamming bits, uint8)
+        distances, ``(N, H, W)`` each; integer arithmetic throughout."""
+        import cv2
+
         assert self._colors is not None and self._lbsp is not None
-        color = np.abs(self._colors - image.astype(np.int16)[None]).sum(axis=3, dtype=np.int16)
+        n, _, h, w = self._colors.shape
+        if self._tiled is None or self._tiled.shape != self._colors.shape:
+            self._tiled = np.empty_like(self._colors)
+        self._tiled[:] = planes[None]
+        diff = cv2.absdiff(self._colors.reshape(n * 3 * h, w), self._tiled.reshape(n * 3 * h, w)).reshape(n, 3, h, w)
+        color = diff[:, 0].astype(np.uint16)
+        color += diff[:, 1]
+        color += diff[:, 2]
         return color, hamming16(self._lbsp, desc[None])
 
     def segment(self, image: np.ndarray) -> np.ndarray:
@@ -317,21 +334,27 @@ class AdaptiveConsensusDetector(Detector):
 
         s = self.settings
         gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        if self._colors is None:
-            self._init_model(image, gray)
-        assert self._colors is not None and self._r is not None and self._d_min is not None
-        if self._colors.shape[1:3] != gray.shape:
-            raise ShapeError(f"{self.registry_name}: frame is {gray.shape[1]}x{gray.shape[0]} but the background "
-                             f"model was learnt at {self._colors.shape[2]}x{self._colors.shape[1]}; call reset() first")
+        planes = np.ascontiguousarray(np.moveaxis(image, 2, 0))
         desc = lbsp(gray, gray, s.lbsp_relative)
-        color, texture = self._distances(image, desc)
-        color_thr = self._r * np.float32(s.color_threshold)
-        texture_thr = np.exp2(np.rint(self._r)) + np.float32(s.lbsp_threshold)
-        matches = np.count_nonzero((color <= color_thr[None]) & (texture <= texture_thr[None]), axis=0)
-        fg = matches < s.min_matches
-        norm = np.minimum(1.0, 0.5 * (color / np.float32(3 * 255 * 0.25) + texture / np.float32(16.0)))
-        self._feedback(fg, norm.min(axis=0).astype(np.float32))
-        self._update_samples(~fg, image, desc)
+        if self._colors is None:
+            self._init_model(planes, desc)
+        assert self._colors is not None and self._r is not None and self._d_min is not None
+        if self._colors.shape[2:] != gray.shape:
+            raise ShapeError(f"{self.registry_name}: frame is {gray.shape[1]}x{gray.shape[0]} but the background "
+                             f"model was learnt at {self._colors.shape[3]}x{self._colors.shape[2]}; call reset() first")
+        color, texture = self._distances(planes, desc)
+        # Integer distances against integer thresholds: d <= thr is d <= floor(thr).
+        color_thr = np.minimum(np.floor(self._r * np.float32(s.color_threshold)), 65535).astype(np.uint16)
+        texture_thr = np.minimum(np.floor(np.exp2(np.rint(self._r)) + s.lbsp_threshold), 255).astype(np.uint8)
+        ok = color <= color_thr[None]
+        ok &= texture <= texture_thr[None]
+        fg = ok.sum(axis=0, dtype=np.uint8) < s.min_matches
+        # Normalised distance 0.5 (colour / (3 * 255 / 4) + texture / 16), times 24480: integers.
+        combined = color * np.uint16(64)
+        combined += texture.astype(np.uint16) * np.uint16(765)
+        d_now = np.minimum(1.0, combined.min(axis=0) / np.float32(24480.0)).astype(np.float32)
+        self._feedback(fg, d_now)
+        self._update_samples(~fg, planes, desc)
         self.frames_seen += 1
         return fg
 
@@ -342,39 +365,53 @@ class AdaptiveConsensusDetector(Detector):
         alpha = np.float32(1.0 / min(self.frames_seen + 1, 100))
         self._d_min += alpha * (d_now - self._d_min)
         blink = fg ^ self._last_fg if self._last_fg is not None else np.zeros_like(fg)
-        self._v = np.maximum(1.0, self._v + np.where(blink, 1.0, -0.1)).astype(np.float32)
+        self._v = np.maximum(np.float32(1.0), self._v + np.where(blink, np.float32(1.0), np.float32(-0.1)))
         grow = self._r < (1.0 + 2.0 * self._d_min) ** 2
-        self._r = np.maximum(1.0, np.where(grow, self._r + self._v * s.r_step, self._r - s.r_step / self._v))
-        self._r = self._r.astype(np.float32)
-        d = np.maximum(self._d_min, 1e-3)
-        self._t = np.clip(np.where(fg, self._t + 1.0 / (self._v * d), self._t - self._v / d), s.t_lower, s.t_upper)
-        self._t = self._t.astype(np.float32)
+        step = np.float32(s.r_step)
+        self._r = np.maximum(np.float32(1.0), np.where(grow, self._r + self._v * step, self._r - step / self._v))
+        d = np.maximum(self._d_min, np.float32(1e-3))
+        self._t = np.clip(np.where(fg, self._t + 1.0 / (self._v * d), self._t - self._v / d),
+                          np.float32(s.t_lower), np.float32(s.t_upper))
         self._last_fg = fg
 
-    def _update_samples(self, background: np.ndarray, image: np.ndarray, desc: np.ndarray) -> None:
-        """Each background pixel replaces a random sample with probability 1/T, here and at a neighbour."""
+    def _update_samples(self, background: np.ndarray, planes: np.ndarray, desc: np.ndarray) -> None:
+        """Each background pixel replaces a sample with probability 1/T, here and at a neighbour.
+
+        The sample slot (and the neighbour's direction) is drawn once per frame for every pixel
+        updated in it: each pixel still replaces a uniformly random slot at each of its updates
+        (the slots of successive frames are independent), and the replacement is two masked
+        copies instead of a scatter over random indices.
+        """
         assert self._colors is not None and self._lbsp is not None and self._t is not None
         h, w = background.shape
-        chosen = background & (self._rng.random((h, w)) * self._t < 1.0)
-        ys, xs = np.nonzero(chosen)
-        if not len(ys):
+        chosen = background & (self._rng.random((h, w), np.float32) * self._t < 1.0)
+        if not chosen.any():
             return
-        n = self._rng.integers(0, self._colors.shape[0], len(ys))
-        self._colors[n, ys, xs] = image[ys, xs]
-        self._lbsp[n, ys, xs] = desc[ys, xs]
+        n_here, n_there = (int(v) for v in self._rng.integers(0, self._colors.shape[0], 2))
+        _masked_copy(planes, desc, chosen, self._colors[n_here], self._lbsp[n_here])
         # Spatial diffusion (ViBe): the same observation also becomes a neighbour's sample.
-        ny = np.clip(ys + self._rng.integers(-1, 2, len(ys)), 0, h - 1)
-        nx = np.clip(xs + self._rng.integers(-1, 2, len(xs)), 0, w - 1)
-        n2 = self._rng.integers(0, self._colors.shape[0], len(ys))
-        self._colors[n2, ny, nx] = image[ys, xs]
-        self._lbsp[n2, ny, nx] = desc[ys, xs]
+        dy, dx = (int(v) for v in self._rng.integers(-1, 2, 2))
+        src = (slice(max(0, -dy), h - max(0, dy)), slice(max(0, -dx), w - max(0, dx)))
+        dst = (slice(max(0, dy), h - max(0, -dy)), slice(max(0, dx), w - max(0, -dx)))
+        moved_planes, moved_desc = np.zeros_like(planes), np.zeros_like(desc)
+        moved_chosen = np.zeros_like(chosen)
+        moved_planes[:, dst[0], dst[1]] = planes[:, src[0], src[1]]
+        moved_desc[dst] = desc[src]
+        moved_chosen[dst] = chosen[src]
+        _masked_copy(moved_planes, moved_desc, moved_chosen, self._colors[n_there], self._lbsp[n_there])
 
     def foreground(self, image: np.ndarray) -> np.ndarray:
         """Learn from ``image`` and return the post-processed ``(H, W)`` bool foreground."""
         import cv2
 
         s = self.settings
-        fg = self.segment(image).astype(np.uint8) * 255
+        h, w = image.shape[:2]
+        if s.work_scale < 1.0:
+            small = (max(8, round(w * s.work_scale)), max(8, round(h * s.work_scale)))
+            fg = self.segment(cv2.resize(image, small, interpolation=cv2.INTER_AREA)).astype(np.uint8) * 255
+            fg = np.where(cv2.resize(fg, (w, h), interpolation=cv2.INTER_LINEAR) >= 128, np.uint8(255), np.uint8(0))
+        else:
+            fg = self.segment(image).astype(np.uint8) * 255
         if s.median_px >= 3:
             fg = cv2.medianBlur(fg, s.median_px | 1)
         if s.open_kernel_px > 0:
