@@ -30,9 +30,11 @@ if str(HERE.parent / "src") not in sys.path:
 
 SIM_SCENARIOS = ("crossing", "park", "thrown_ball")
 SIM_SEEDS = (1000, 1001, 1002)
-PIPELINES = (("residual (default)", None), ("learned", "learned"))
+#: (label, detector, --set options) of each pipeline compared.
+PIPELINES = (("residual (default)", None, ()), ("learned", "learned", ()),
+             ("learned, network every 2nd frame", "learned", ("detection.params.network_every=2",)))
 #: Static-camera background models, on CDnet only.
-STATIC_CAMERA = (("subsense", "subsense"),)
+STATIC_CAMERA = (("subsense", "subsense", ()),)
 
 
 def measure_runtimes(repeats: int = 50) -> dict[str, Any]:
@@ -74,11 +76,12 @@ def measure_runtimes(repeats: int = 50) -> dict[str, Any]:
     return out
 
 
-def _evaluate(path: Path, fmt: str, detector: str | None, max_frames: int | None) -> dict[str, Any]:
+def _evaluate(path: Path, fmt: str, detector: str | None, max_frames: int | None,
+              sets: tuple[str, ...] = ()) -> dict[str, Any]:
     from flowavoid.cli.app import build_overrides, make_pipeline
     from flowavoid.evaluation.detect import evaluate_detection
 
-    config = make_pipeline(None, "default", build_overrides(detector=detector)).config
+    config = make_pipeline(None, "default", build_overrides(detector=detector, sets=list(sets))).config
     return evaluate_detection(path, fmt, config=config, max_frames=max_frames)
 
 
@@ -111,16 +114,17 @@ def run_learned(suite: Any) -> None:
     results: dict[str, Any] = {}
     for key, path, fmt in datasets:
         runs = []
-        for label, detector in PIPELINES + (STATIC_CAMERA if fmt == "cdnet" else ()):
+        for label, detector, sets in PIPELINES + (STATIC_CAMERA if fmt == "cdnet" else ()):
             print(f"learned: {key} {label}", flush=True)
             shown = "$SIM_DATA" if fmt == "folder" else str(path)
             commands.append(f"flowavoid eval detect {shown} --format {fmt} --pipeline default"
                             + (f" --detector {detector}" if detector else "")
+                            + "".join(f" --set {x}" for x in sets)
                             + (f" --max-frames {max_frames}" if max_frames else ""))
             image_only = detector == "subsense"
             runs.append({"label": label, "detector": detector or "residual",
                          "flow": None if image_only else "dis_fast (default)",
-                         "result": _evaluate(path, fmt, detector, max_frames)})
+                         "result": _evaluate(path, fmt, detector, max_frames, sets)})
         results[key] = {"runs": runs}
     results["runtimes_ms"] = measure_runtimes(20 if suite.quick else 50)
     suite.write("learned", "learned", "Learned motion segmenter against the residual detector (validation data)",
@@ -128,8 +132,19 @@ def run_learned(suite: Any) -> None:
                            "sim_scenarios": list(SIM_SCENARIOS), "sim_seeds": list(SIM_SEEDS)},
                 results, split="validation",
                 split_detail="DAVIS sample (8 sequences), CDnet highway, simulator seeds 1000-1002; "
-                             "the network was trained on simulator seeds 100-459 only (for the residual "
-                             "detector, four DAVIS sequences and CDnet highway are tuning data)")
+                             f"the network was trained on simulator seeds {_trained_seeds()} only (for the "
+                             "residual detector, four DAVIS sequences and CDnet highway are tuning data)")
+
+
+def _trained_seeds() -> str:
+    """The packaged network's training seeds, from its model card."""
+    import json
+
+    from flowavoid.learn.infer import packaged_model_path
+
+    card = json.loads(packaged_model_path().with_name("segmenter.card.json").read_text(encoding="utf-8"))
+    parts = card["data"].get("parts") or [{"seeds": card["data"]["train_seeds"]}]
+    return ", ".join(f"{p['seeds'][0]}-{p['seeds'][1]}" for p in parts)
 
 
 def main(argv: list[str] | None = None) -> int:
