@@ -20,6 +20,13 @@ microseconds):
 3. **Expanding region.**  When the corridor as a whole does not loom (an object approaching a
    hovering camera covers only part of it), the local divergence of the smoothed grid marks
    expanding cells; the largest group inside the corridor is fitted the same way.
+4. **Collision course.**  Something the camera will hit expands about a point inside its own
+   image (its bearing holds still); traffic passing by, or a cluster of cars coming down a road
+   toward a static camera, expands about a point beside it (the road's vanishing point).  So a
+   looming surface must *surround* its focus of expansion: in every direction from the FOE the
+   nearest cells where the motion is measurable must move with the expansion (region: belong to
+   the region).  An open arc of 180 degrees or more (:func:`open_arc_deg`) means the FOE lies
+   outside the surface, and the result is reported with its TTC but does not loom.
 
 The result is a :class:`~flowavoid.types.Looming` (``ttc_s``, ``confidence``, ``valid``,
 ``why``, ``region``); :func:`looming_detection` turns a short, confident one into a
@@ -38,7 +45,8 @@ from pydantic import Field
 from flowavoid.settings import Configurable, Settings
 from flowavoid.types import CameraModel, Detections, EgoMotion, FlowField, Looming, Telemetry
 
-__all__ = ["AffineFlowFit", "fit_affine_flow", "LoomingEstimator", "looming_detection", "corridor_box", "with_detection"]
+__all__ = ["AffineFlowFit", "fit_affine_flow", "LoomingEstimator", "looming_detection", "corridor_box", "with_detection",
+           "open_arc_deg"]
 
 
 @dataclass(frozen=True)
@@ -203,6 +211,8 @@ class LoomingEstimator(Configurable):
         min_isotropy: float = Field(0.35, ge=0, le=1, description="an expanding region must grow in both directions: the smaller of du/dx and dv/dy at least this fraction of the larger")
         region_max_residual: float = Field(0.25, gt=0, le=1, description="an expanding region's fit must explain its flow to within this fraction of the expansion flow at its edge")
         foe_margin_frac: float = Field(0.0, ge=0, le=5, description="an expanding region looms only when its expansion's centre lies within its box grown by this fraction")
+        max_open_arc_deg: float = Field(180.0, ge=30, le=360, description="collision course: a looming surface surrounds its expansion's centre (FOE); an arc this wide around the FOE whose nearest cells are not the surface means the FOE lies outside it: motion past the camera, not toward it (360: off)")
+        surround_min_flow_px: float = Field(0.75, gt=0, description="frame-wide: the cells around the FOE are judged where the expansion predicts at least this flow (a still cell then misses the fit's tolerance)")
         min_cells: int = Field(24, ge=6, description="fewer usable cells: no estimate")
         min_flow_px: float = Field(0.05, ge=0, description="expansion whose flow at the region's edge is below this is not timed (pixels per frame)")
         corridor_half_width_deg: float = Field(18.0, gt=0, le=90, description="flight corridor searched for expanding regions, horizontal half-angle")
@@ -213,6 +223,7 @@ class LoomingEstimator(Configurable):
         self._cells: tuple[tuple[int, int, int, int], np.ndarray] | None = None  # cell centres per size
         self._corridor: tuple[Any, np.ndarray] | None = None  # corridor cells per grid
         self._uniform = True  # this frame's cells all weigh the same
+        self.debug: dict[str, Any] = {}
 
     def reset(self) -> None:
         """Nothing carries over between frames (the cell-centre memo is only a cache)."""
@@ -220,6 +231,7 @@ class LoomingEstimator(Configurable):
     def estimate(self, flow: FlowField | None, camera: CameraModel, *, dt_s: float, ego: EgoMotion | None = None,
                  rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> Looming:
         """The frame-wide looming of one flow field (``dt_s`` seconds between its frames)."""
+        self.debug = {}
         if flow is None:
             return Looming.invalid("no dense flow (looming needs a flow field)")
         if not (0.0 < dt_s < 1.0) or not math.isfinite(dt_s):
@@ -353,13 +365,24 @@ class LoomingEstimator(Configurable):
                 judged = inside
             inlier_frac = min(inlier_frac, _weighted_mean(explained[judged], wts[judged]))
             sel = _component_through(explained, grid, np.flatnonzero(inside))
+            # Where the expansion predicts real motion, a still cell misses the tolerance above.
+            judged_around = (wts > 0) & (speed >= s.surround_min_flow_px)
         out = self._looming_of(fit, sel, pts, inlier_frac, dt_s, grid, "frame", "frame-wide",
                                min_inlier_frac=s.frame_inlier_frac)
         if out.source == "frame":
             from dataclasses import replace
 
+            arc = self._open_arc(pts[judged_around], explained[judged_around], out.foe)
+            if s.max_open_arc_deg < 360.0 and arc >= s.max_open_arc_deg:
+                return replace(out, source="", why=f"{out.why}; {_passing(out.foe, arc)}")
             out = replace(out, columns=_column_runs(explained, grid))  # every part of the plane, gaps between
         return out
+
+    def _open_arc(self, cells: np.ndarray, holds: np.ndarray, foe: tuple[float, float] | None) -> float:
+        """:func:`open_arc_deg` of ``cells`` ``(N, 2)`` about ``foe`` (360 without one); kept in ``debug``."""
+        arc = 360.0 if foe is None else open_arc_deg(cells - np.asarray(foe), holds)
+        self.debug["open_arc_deg"] = arc
+        return arc
 
     def _region(self, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray, grid: tuple[int, int, float, float],
                 camera: CameraModel, dt_s: float, frame_divergence: float) -> Looming | None:
@@ -425,7 +448,61 @@ class LoomingEstimator(Configurable):
         mx, my = s.foe_margin_frac * (rx1 - rx0), s.foe_margin_frac * (ry1 - ry0)
         if not (rx0 - mx <= out.foe[0] <= rx1 + mx and ry0 - my <= out.foe[1] <= ry1 + my):
             return None
+        # ... and the region itself surrounds that point, not merely its bounding box.
+        usable = wts > 0
+        if s.max_open_arc_deg < 360.0 and self._open_arc(pts[usable], sel[usable], out.foe) >= s.max_open_arc_deg:
+            return None
         return out
+
+
+def open_arc_deg(offsets: np.ndarray, holds: np.ndarray, *, sectors: int = 12, nearest: int = 3) -> float:
+    """The widest arc (degrees) about a point in which the nearest cells do not belong to the surface.
+
+    ``offsets`` ``(N, 2)`` are cells relative to the point (pixels), ``holds`` ``(N,)`` whether
+    each belongs to the surface.  The directions are binned into ``sectors`` equal sectors; a
+    sector holds when at least half of its ``nearest`` cells closest to the point do.  A sector
+    with no cell at all (outside the image) is open.  The result is the longest circular run
+    of open sectors, in degrees: 0 when the surface surrounds the point, at least 180 when the
+    point surely lies outside the surface (beside it, or beyond its edge), 360 with no cell.
+
+    Examples
+    --------
+    A ring of cells around the point; the surface all around it, then only below it.
+
+    >>> import numpy as np
+    >>> t = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    >>> ring = 30.0 * np.column_stack([np.cos(t), np.sin(t)])
+    >>> open_arc_deg(ring, np.ones(48, bool)), open_arc_deg(ring, ring[:, 1] > 0)
+    (0.0, 180.0)
+    """
+    q = np.asarray(offsets, np.float64)
+    flags = np.asarray(holds, bool)
+    if not len(q):
+        return 360.0
+    sector = np.floor((np.arctan2(q[:, 1], q[:, 0]) + math.pi) / (2 * math.pi) * sectors).astype(int) % sectors
+    order = np.lexsort((np.hypot(q[:, 0], q[:, 1]), sector))
+    sector, flags = sector[order], flags[order]
+    first = np.searchsorted(sector, np.arange(sectors))  # where each sector's run starts
+    rank = np.arange(len(sector)) - first[sector]
+    near = rank < nearest
+    total = np.bincount(sector[near], minlength=sectors)
+    held = np.bincount(sector[near], weights=flags[near].astype(np.float64), minlength=sectors)
+    is_open = ~((total > 0) & (2.0 * held >= total))
+    if not is_open.any():
+        return 0.0
+    if is_open.all():
+        return 360.0
+    run = best = 0
+    for flag in np.concatenate([is_open, is_open]):
+        run = run + 1 if flag else 0
+        best = max(best, run)
+    return float(best * 360.0 / sectors)
+
+
+def _passing(foe: tuple[float, float] | None, arc_deg: float) -> str:
+    where = "none" if foe is None else f"({foe[0]:.0f}, {foe[1]:.0f})"
+    return (f"not a collision course: the expanding surface leaves a {arc_deg:.0f} deg arc around its FOE {where} "
+            "(motion past the camera)")
 
 
 def _column_runs(cells: np.ndarray, grid: tuple[int, int, float, float], *,
