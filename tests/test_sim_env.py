@@ -152,3 +152,28 @@ def test_step_before_reset_and_after_close():
         env.step(Command.hover())
     with pytest.raises(EnvironmentStateError):
         env.reset(seed=0)
+
+
+def test_truth_is_built_on_demand_and_is_the_same_whenever_it_is_asked_for():
+    """The truth of a frame is computed when asked (a closed loop never asks): asking every step,
+    once at the end, or after close gives the same truth and changes nothing else."""
+
+    def fly(ask_every_step: bool):
+        env = SimEnv(scenario="crossing", width=64, height=48, flow_truth=False, max_time_s=2.0)
+        env.reset(seed=1000)
+        infos, truths = [], []
+        for i in range(12):
+            r = env.step(Command(forward_mps=1.5, yaw_rate_dps=20.0 * math.sin(i), label=CommandLabel.FORWARD))
+            infos.append(r.info)
+            if ask_every_step:
+                truths.append(env.truth())
+        env.close()
+        return infos, truths, env.truth()
+
+    infos_a, truths, last_a = fly(True)
+    infos_b, _, last_b = fly(False)  # built after close, from the last frame
+    assert infos_a == infos_b
+    assert last_a is truths[-1]  # asked twice for one frame: built once
+    assert last_a.index == last_b.index == 12 and last_a.to_json() == last_b.to_json()
+    assert np.array_equal(last_a.depth_m, last_b.depth_m) and np.array_equal(last_a.segmentation, last_b.segmentation)
+    assert min(o.distance_m for o in last_b.objects) == pytest.approx(infos_b[-1]["clearance_m"])

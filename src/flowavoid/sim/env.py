@@ -125,6 +125,8 @@ class SimEnv(Vehicle):
 
         self.sensors = SensorModel(sensor_settings(s.sensors, s.sensor_settings), self.camera, s.fps)
         self._truth: FrameTruth | None = None
+        # The arguments of _frame_truth for the newest frame, until truth() asks for it.
+        self._pending_truth: tuple[Any, ...] | None = None
         self._flow_truth: FlowTruth | None = None
         self._last_info: dict[str, Any] = {}
 
@@ -157,23 +159,28 @@ class SimEnv(Vehicle):
 
         This is the door to ground truth: the observation the flight loop and the pipeline get
         holds only what a drone reports (see :mod:`flowavoid.sim.sensors`); evaluation, dataset
-        export and the privileged pilots ask here.
+        export and the privileged pilots ask here.  It is computed on the first call for a
+        frame (a closed-loop flight that never asks pays nothing for masks, boxes and times to
+        contact); the contact distances behind ``episode_info`` are computed every step.
         """
         if self._truth is None:
-            raise EnvironmentStateError("SimEnv.truth: call reset() first")
+            if self._pending_truth is None:
+                raise EnvironmentStateError("SimEnv.truth: call reset() first")
+            self._truth = self._frame_truth(*self._pending_truth)
+            self._pending_truth = None
         return self._truth
 
     def flow_truth(self) -> FlowTruth | None:
         """The exact flow from the previous rendered frame to the newest (None after reset or
         with ``flow_truth = False``)."""
-        if self._truth is None:
+        if self._truth is None and self._pending_truth is None:
             raise EnvironmentStateError("SimEnv.flow_truth: call reset() first")
         return self._flow_truth
 
     def episode_info(self) -> dict[str, Any]:
         """Evaluation scalars now: ``collided``, ``collided_with``, ``goal_reached``,
         ``clearance_m``, ``min_clearance_m``, ``progress``, ``time_s``, ``scenario``, ``seed``."""
-        if self._truth is None:
+        if self._truth is None and self._pending_truth is None:
             raise EnvironmentStateError("SimEnv.episode_info: call reset() first")
         return dict(self._last_info)
 
@@ -199,10 +206,11 @@ class SimEnv(Vehicle):
         self._collided_with: str | None = None
         self._scene.set_time(0.0)
         self._render = self._scene.render(*self._camera_pose(self._drone))
-        truth = self._frame_truth(self._render, self._drone)
-        self._min_clearance = self._clearance(truth)
+        poses = self._poses_around(np.array([0.0]))
+        clearance, dist = self._contact(self._drone, poses)
+        self._min_clearance = clearance
         self.sensors.reset(self._seed)
-        return self._observation(truth, None)
+        return self._observation((self._scene, self._render, self._drone, poses, dist, self._index), clearance, None)
 
     def _close(self) -> None:
         if self._scene is not None:
@@ -224,10 +232,10 @@ class SimEnv(Vehicle):
         self._drone = new
         self._render = render
         self._index += 1
-        truth = self._frame_truth(render, new, poses)
-        self._min_clearance = min(self._min_clearance, sweep_min, self._clearance(truth))
+        clearance, dist = self._contact(new, poses)
+        self._min_clearance = min(self._min_clearance, sweep_min, clearance)
         self._collided_with = hit
-        obs = self._observation(truth, flow)
+        obs = self._observation((scene, render, new, poses, dist, self._index), clearance, flow)
         goal = bool(self._last_info["goal_reached"])
         # LAND and STOP end the flight: the simulated drone sets down where it is.
         landed = command.label in (CommandLabel.LAND, CommandLabel.STOP)
@@ -298,41 +306,43 @@ class SimEnv(Vehicle):
                             self.camera, self._rays, part_motion=motion, changed_parts=r1.lod_changed,
                             from_index=self._index, to_index=self._index + 1)
 
-    def _frame_truth(self, render: RenderOutput, state: DroneState,
-                     poses: tuple[np.ndarray, np.ndarray] | None = None) -> FrameTruth:
-        """Truth of the frame just rendered; ``poses``: part poses at ``t``, ``t - dt``, ``t + dt``."""
+    def _contact(self, state: DroneState, poses: tuple[np.ndarray, np.ndarray]) -> tuple[float, np.ndarray]:
+        """What every step needs of the truth: the clearance now (metres from the drone's
+        sphere to the nearest obstacle surface) and each part's signed distance ``(P,)``.
+
+        ``poses``: part poses at ``t``, ``t - dt``, ``t + dt`` (from :meth:`_poses_around`); the
+        parts' speeds bound the next step's contact sweep.
+        """
         scene = self.scene
+        rot, pos = poses
+        self._poses_now = (rot[:, :1], pos[:, :1])
+        if not scene.n_parts:
+            self._max_part_speed = 0.0
+            return math.inf, np.zeros(0)
+        part_vel = (pos[:, 2] - pos[:, 1]) / (2 * _VEL_DT_S)
+        self._max_part_speed = float(np.max(np.linalg.norm(part_vel, axis=1)))
+        drone_pos = np.asarray(state.position_m, np.float64)
+        dist = scene.shapes.distance(rot[:, 0], pos[:, 0], drone_pos) - self.kinematics.limits.radius_m
+        return float(dist.min()), dist
+
+    def _frame_truth(self, scene: Scene, render: RenderOutput, state: DroneState,
+                     poses: tuple[np.ndarray, np.ndarray], dist: np.ndarray, index: int) -> FrameTruth:
+        """Truth of a frame rendered in ``scene`` (built when :meth:`truth` asks, which may be
+        after :meth:`close`); ``poses``: part poses at ``t``, ``t - dt``, ``t + dt``; ``dist``:
+        each part's distance from :meth:`_contact`."""
         spec = scene.spec
         t = state.time_s
-        radius = self.kinematics.limits.radius_m
         drone_pos = np.asarray(state.position_m, np.float64)
         drone_vel = state.velocity_world_mps
         seg = scene.object_ids(render.part)
-        labels = self._moving_label_lut()[seg + 1]
+        labels = self._moving_label_lut(spec)[seg + 1]
         n = len(spec.objects)
         boxes, counts = object_boxes(seg, n)
         objects: list[ObjectTruth] = []
-        if poses is None:
-            poses = self._poses_around(np.array([t]))
-        rot, pos = poses
-        self._poses_now = (rot[:, :1], pos[:, :1])
         if n:
-            part_vel = (pos[:, 2] - pos[:, 1]) / (2 * _VEL_DT_S)
-            self._max_part_speed = float(np.max(np.linalg.norm(part_vel, axis=1))) if part_vel.size else 0.0
-            dist = scene.shapes.distance(rot[:, 0], pos[:, 0], drone_pos) - radius
-            rel = drone_vel[None, :] - part_vel
-            speed = np.linalg.norm(rel, axis=1)
-            ttc = np.full(scene.n_parts, np.inf)
-            moving = speed > 1e-6
-            if moving.any():
-                direction = np.where(moving[:, None], rel / np.maximum(speed, 1e-12)[:, None], np.array([1.0, 0.0, 0.0]))
-                hit = scene.shapes.ray_cast(rot[:, 0], pos[:, 0], np.broadcast_to(drone_pos, (scene.n_parts, 3)),
-                                            direction, inflate_m=radius, max_range_m=self.settings.far_m)
-                ttc = np.where(moving, hit / np.maximum(speed, 1e-12), np.inf)
-            ttc = np.where(dist <= 0.0, 0.0, ttc)
-            first = scene.object_first_part
-            obj_dist = np.minimum.reduceat(dist, first)
-            obj_ttc = np.minimum.reduceat(ttc, first)
+            rot, pos = poses
+            obj_dist = np.minimum.reduceat(dist, scene.object_first_part)
+            obj_ttc = np.minimum.reduceat(self._ttc(scene, rot, pos, drone_pos, drone_vel, dist), scene.object_first_part)
             opos, ovel = scene.object_states(t)
             label_of = self._label_of
             for k, obj in enumerate(spec.objects):
@@ -340,16 +350,29 @@ class SimEnv(Vehicle):
                     object_id=k + 1, name=obj.name, kind=obj.kind, moving=obj.moving, label=label_of[k],
                     box=boxes[k], pixels=int(counts[k]), distance_m=float(obj_dist[k]), ttc_s=float(obj_ttc[k]),
                     position_m=tuple(float(v) for v in opos[k]), velocity_mps=tuple(float(v) for v in ovel[k])))
-        else:
-            self._max_part_speed = 0.0
         rot_wc, cam_pos = self._camera_pose(state)
-        return FrameTruth(index=self._index, timestamp_s=float(t), camera=self.camera, camera_position_m=cam_pos,
+        return FrameTruth(index=index, timestamp_s=float(t), camera=self.camera, camera_position_m=cam_pos,
                           camera_rotation=rot_wc, depth_m=render.depth_m, segmentation=seg, moving_labels=labels,
                           objects=tuple(objects), drone_position_m=drone_pos.copy(), drone_velocity_mps=drone_vel)
 
-    def _moving_label_lut(self) -> np.ndarray:
+    def _ttc(self, scene: Scene, rot: np.ndarray, pos: np.ndarray, drone_pos: np.ndarray, drone_vel: np.ndarray,
+             dist: np.ndarray) -> np.ndarray:
+        """Time to contact with each part ``(P,)`` if everything keeps its velocity (0 in contact)."""
+        part_vel = (pos[:, 2] - pos[:, 1]) / (2 * _VEL_DT_S)
+        rel = drone_vel[None, :] - part_vel
+        speed = np.linalg.norm(rel, axis=1)
+        ttc = np.full(scene.n_parts, np.inf)
+        moving = speed > 1e-6
+        if moving.any():
+            direction = np.where(moving[:, None], rel / np.maximum(speed, 1e-12)[:, None], np.array([1.0, 0.0, 0.0]))
+            hit = scene.shapes.ray_cast(rot[:, 0], pos[:, 0], np.broadcast_to(drone_pos, (scene.n_parts, 3)),
+                                        direction, inflate_m=self.kinematics.limits.radius_m,
+                                        max_range_m=self.settings.far_m)
+            ttc = np.where(moving, hit / np.maximum(speed, 1e-12), np.inf)
+        return np.where(dist <= 0.0, 0.0, ttc)
+
+    def _moving_label_lut(self, spec: SceneSpec) -> np.ndarray:
         """Instance label by object id + 1 (sky, ground, objects...): 1..254 for moving objects."""
-        spec = self.scene.spec
         if getattr(self, "_lut_spec", None) is not spec:
             label_of = [0] * len(spec.objects)
             next_label = 1
@@ -362,20 +385,17 @@ class SimEnv(Vehicle):
             self._lut_spec = spec
         return self._label_lut
 
-    @staticmethod
-    def _clearance(truth: FrameTruth) -> float:
-        return min((o.distance_m for o in truth.objects), default=math.inf)
-
-    def _observation(self, truth: FrameTruth, flow: FlowTruth | None) -> Observation:
-        """Keep the truth behind :meth:`truth`; hand out what the sensors report."""
+    def _observation(self, truth_args: tuple[Any, ...], clearance: float, flow: FlowTruth | None) -> Observation:
+        """Keep the truth (built lazily from ``truth_args``) behind :meth:`truth`; hand out what
+        the sensors report."""
         from flowavoid.sim.sensors import TrueState
 
         state = self._drone
         spec = self.spec
-        self._truth, self._flow_truth = truth, flow
+        self._truth, self._pending_truth, self._flow_truth = None, truth_args, flow
         self._last_info = {
             "collided": self._collided_with is not None, "collided_with": self._collided_with,
-            "goal_reached": spec.goal_reached(state.position_m), "clearance_m": self._clearance(truth),
+            "goal_reached": spec.goal_reached(state.position_m), "clearance_m": clearance,
             "min_clearance_m": self._min_clearance, "progress": spec.progress(state.position_m),
             "time_s": float(state.time_s), "scenario": spec.name, "seed": spec.seed,
         }

@@ -17,6 +17,7 @@ import math
 import os
 import sys
 from dataclasses import dataclass, field
+from functools import cached_property
 from types import ModuleType
 from typing import Any
 
@@ -104,20 +105,32 @@ class RenderOutput:
     ----------
     image:
         ``(H, W, 3)`` uint8 BGR.
-    depth_m:
-        ``(H, W)`` float32 depth ``Z`` along the optical axis in metres, ``inf`` on the sky.
+    depth_buffer:
+        ``(H, W)`` float32 PyBullet depth buffer, ``[0, 1]``.
     part:
         ``(H, W)`` int32 index of the scene part seen at each pixel (see :attr:`Scene.parts`);
         ``-1`` for the sky.  Parts from ``Scene.ground_part`` on are ground tiles.
     lod_changed:
         Indices of the parts whose texture level changed for this view (their appearance
         changed by more than motion explains).
+    near_m, far_m:
+        The clipping planes the view was rendered with.
     """
 
     image: np.ndarray
-    depth_m: np.ndarray
+    depth_buffer: np.ndarray
     part: np.ndarray
     lod_changed: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    near_m: float = 0.05
+    far_m: float = 150.0
+
+    @cached_property
+    def depth_m(self) -> np.ndarray:
+        """``(H, W)`` float32 depth ``Z`` along the optical axis in metres, ``inf`` on the sky
+        (computed on first use: a closed-loop flight without ground truth never needs it)."""
+        depth = linearize_depth(self.depth_buffer, self.near_m, self.far_m)
+        depth[self.part < 0] = np.inf
+        return depth
 
 
 class Scene:
@@ -387,19 +400,20 @@ class Scene:
             renderer=p.ER_TINY_RENDERER, shadow=0, lightDirection=LIGHT_DIRECTION,
             lightAmbientCoeff=LIGHT_AMBIENT, lightDiffuseCoeff=LIGHT_DIFFUSE, lightSpecularCoeff=0.0,
             physicsClientId=self._client)
+        import cv2
+
         rgba = np.asarray(rgba, np.uint8).reshape(cam.height, cam.width, 4)
-        image = np.ascontiguousarray(rgba[..., 2::-1])  # RGB(A) -> BGR
+        image = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
         seg = np.asarray(seg, np.int32).reshape(cam.height, cam.width)
         part = self._uid_to_part[np.clip(seg, -1, self._uid_to_part.shape[0] - 2) + 1]
-        depth = linearize_depth(np.asarray(depth_buf, np.float32).reshape(cam.height, cam.width), self.near_m, self.far_m)
+        depth_buffer = np.asarray(depth_buf, np.float32).reshape(cam.height, cam.width)
         sky = part < 0
-        depth[sky] = np.inf
         rows = np.flatnonzero(sky.any(axis=1))
         if rows.size:
             lo, hi = int(rows[0]), int(rows[-1]) + 1
             colors = self._sky_rows(np.asarray(rotation_wc, np.float64), lo, hi)
             np.copyto(image[lo:hi], colors, where=sky[lo:hi, :, None])
-        return RenderOutput(image, depth, part, changed)
+        return RenderOutput(image, depth_buffer, part, changed, self.near_m, self.far_m)
 
     def _sky_rows(self, rotation_wc: np.ndarray, lo: int, hi: int) -> np.ndarray:
         """Sky colours ``(hi - lo, W, 3)`` of image rows ``lo:hi``, looked up by ray direction.
