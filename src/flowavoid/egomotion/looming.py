@@ -354,11 +354,7 @@ class LoomingEstimator(Configurable):
         sel = explained = inside
         if inlier_frac >= s.frame_inlier_frac and fit.ttc_frames * dt_s < s.looming_ttc_s:
             # The region the expansion explains, over the whole frame (a wall wider than the corridor).
-            p = fit.predict(pts)
-            e = vec - p
-            err = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1])
-            speed = np.sqrt(p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1])
-            explained = (err <= 0.5 * speed + 0.25) & (wts > 0)
+            explained, speed = _moves_with(fit, pts, vec, wts)
             # Judged where the expansion predicts real motion: near its centre any still cell fits.
             judged = inside & (speed >= 0.4)
             if np.count_nonzero(judged) < s.min_cells // 2:
@@ -448,9 +444,10 @@ class LoomingEstimator(Configurable):
         mx, my = s.foe_margin_frac * (rx1 - rx0), s.foe_margin_frac * (ry1 - ry0)
         if not (rx0 - mx <= out.foe[0] <= rx1 + mx and ry0 - my <= out.foe[1] <= ry1 + my):
             return None
-        # ... and the region itself surrounds that point, not merely its bounding box.
-        usable = wts > 0
-        if s.max_open_arc_deg < 360.0 and self._open_arc(pts[usable], sel[usable], out.foe) >= s.max_open_arc_deg:
+        # ... and what moves with the region's expansion surrounds that point, not merely its box.
+        explained, speed = _moves_with(fit, pts, vec, wts)
+        judged = (wts > 0) & (speed >= s.surround_min_flow_px)
+        if s.max_open_arc_deg < 360.0 and self._open_arc(pts[judged], explained[judged], out.foe) >= s.max_open_arc_deg:
             return None
         return out
 
@@ -497,6 +494,15 @@ def open_arc_deg(offsets: np.ndarray, holds: np.ndarray, *, sectors: int = 12, n
         run = run + 1 if flag else 0
         best = max(best, run)
     return float(best * 360.0 / sectors)
+
+
+def _moves_with(fit: AffineFlowFit, pts: np.ndarray, vec: np.ndarray, wts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which cells move as ``fit`` predicts (within half the predicted flow plus a quarter pixel), and that flow's length."""
+    p = fit.predict(pts)
+    e = vec - p
+    err = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1])
+    speed = np.sqrt(p[:, 0] * p[:, 0] + p[:, 1] * p[:, 1])
+    return (err <= 0.5 * speed + 0.25) & (wts > 0), speed
 
 
 def _passing(foe: tuple[float, float] | None, arc_deg: float) -> str:
