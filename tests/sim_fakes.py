@@ -64,9 +64,11 @@ class Spy(Forward):
 
 @dataclass(frozen=True)
 class FakeFactory:
-    """``"fast"`` flies at 1.5 m/s, anything else at 1 m/s."""
+    """``"hover"`` hovers, ``"fast"`` flies at 1.5 m/s, anything else at 1 m/s."""
 
     def __call__(self, planner: str) -> Forward:
+        if planner == "hover":
+            return Hover()
         return Forward(1.5 if planner == "fast" else 1.0)
 
 

@@ -145,3 +145,18 @@ def test_cli_export_appends_scenarios_to_one_folder(tmp_path):
                                     "--width", "96", "--height", "72"])
     assert other.exit_code != 0 and "one camera" in str(other.exception)
     assert len(json.loads((tmp_path / "manifest.json").read_text())["sequences"]) == 2
+
+
+def test_stall_and_unreachable_times_are_recorded_and_the_stall_rule_ends_only_when_asked():
+    from flowavoid.sim.closed_loop import STALL_WINDOW_S
+
+    full = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=SMALL)
+    assert full.ended_by == "time" and full.time_s == pytest.approx(12.0)  # without the rule: the whole flight
+    assert full.stalled_at_s == pytest.approx(STALL_WINDOW_S, abs=1e-6)
+    # the goal is out of reach once the course left exceeds 3 m/s (the top speed) times the time left
+    assert full.unreachable_at_s == pytest.approx(12.0 - full.course_length_m / 3.0, abs=1.0 / 15.0 + 1e-6)
+    stalled = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=SMALL, stall_s=2.0)
+    assert stalled.ended_by == "stalled" and not stalled.success and stalled.time_s == pytest.approx(2.0)
+    assert stalled.to_json()["stalled_at_s"] == pytest.approx(2.0)
+    flying = run_episode("open", 0, Forward(goal_gain=2.0), max_time_s=25.0, env_settings=SMALL, stall_s=2.0)
+    assert flying.success and flying.stalled_at_s is None and flying.unreachable_at_s is None

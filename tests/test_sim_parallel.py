@@ -4,6 +4,7 @@ reported; failure videos; the benchmark protocol and its tables; `flowavoid sim 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
@@ -177,3 +178,16 @@ def test_pipeline_factory_is_picklable_and_builds_the_named_planners():
     factory = pickle.loads(pickle.dumps(PipelineFactory("default")))
     assert type(factory("baseline")).__name__ == "Pipeline"
     assert type(factory("oracle")).__name__ == "OraclePilot"
+
+
+def test_the_stall_rule_is_a_protocol_option_carried_to_every_episode():
+    assert PROTOCOLS["full"].stall_s is None  # the published protocol flies every episode to its limit
+    protocol = BenchProtocol("test", difficulties=(2,), trials=1, scenarios=("open",), max_time_s=3.0)
+    assert all(s.stall_s == 1.0 for s in replace(protocol, stall_s=1.0).specs(("hover",), ("ideal",)))
+    report = run_protocol(protocol, FakeFactory(), planners=("hover",), sensors=("ideal",), stall_s=1.0)
+    assert report["protocol"]["stall_s"] == 1.0
+    row = report["rows"][0]
+    assert row["ended_by"] == "stalled" and row["time_s"] == pytest.approx(1.0)
+    assert report["summary"]["overall"][0]["stalled"] == 1
+    with pytest.raises(ConfigError, match="stall_s"):
+        run_protocol(protocol, FakeFactory(), planners=("hover",), sensors=("ideal",), stall_s=0.0)

@@ -135,7 +135,7 @@ def _levels(text: str) -> list[int]:
 
 def _outcome(r: Any) -> str:
     return {"goal": "[green]ok[/green]", "collision": "[red]collision[/red]", "landed": "[yellow]landed[/yellow]",
-            "error": "[red]ERROR[/red]"}.get(r.ended_by, "[yellow]timeout[/yellow]")
+            "stalled": "[yellow]stalled[/yellow]", "error": "[red]ERROR[/red]"}.get(r.ended_by, "[yellow]timeout[/yellow]")
 
 
 def make_pipeline_factory(preset: str = "default", config: Path | None = None) -> Any:
@@ -242,6 +242,9 @@ def bench(
     failure_videos: Optional[Path] = typer.Option(None, "--failure-videos",
                                                   help="write every failed episode as an annotated video here"),
     json_out: Optional[Path] = typer.Option(None, "--json", help="write the protocol, rows and tables as JSON"),
+    stall_s: Optional[float] = typer.Option(None, "--stall-s", min=0.1, max=3600.0,
+                                            help="end an episode as stalled (a failure) after S seconds without "
+                                                 "0.5 m of progress: a change of the protocol (default: off)"),
 ) -> None:
     """The closed-loop benchmark protocol on validation seeds: success against difficulty, both planners."""
     from flowavoid.sim.protocol import run_protocol
@@ -257,7 +260,7 @@ def bench(
     report = run_protocol(protocol, make_pipeline_factory(preset, config), planners=planners,
                           sensors=_profiles(sensors), trials=trials, scenarios=names, workers=workers,
                           executor="ray" if ray_address else executor, ray_address=ray_address, retries=retries,
-                          failure_video_dir=failure_videos, on_episode=show)
+                          failure_video_dir=failure_videos, on_episode=show, stall_s=stall_s)
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n", encoding="utf-8")

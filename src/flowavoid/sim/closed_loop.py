@@ -45,7 +45,12 @@ from flowavoid.types import Command
 log = logging.getLogger(__name__)
 
 __all__ = ["EpisodeResult", "EpisodeSpec", "run_episode", "summarize", "benchmark_scenarios", "VideoWriter",
-           "failed_result", "check_pipeline"]
+           "failed_result", "check_pipeline", "STALL_PROGRESS_M", "STALL_WINDOW_S"]
+
+#: A flight *stalls* when its progress along the course has not grown by this many metres ...
+STALL_PROGRESS_M = 0.5
+#: ... for this many seconds (the window recorded when an episode runs without the stall rule).
+STALL_WINDOW_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -72,7 +77,8 @@ class EpisodeResult:
         Mean absolute commanded yaw rate.
     ended_by:
         ``"collision"``, ``"goal"``, ``"time"``, ``"landed"`` (the pipeline commanded a
-        landing or stop) or ``"error"`` (the episode could not be flown: see ``error``).
+        landing or stop), ``"stalled"`` (only with ``stall_s``) or ``"error"`` (the episode
+        could not be flown: see ``error``).
     wall_s:
         Real seconds the episode took (simulation and pipeline).
     difficulty, sensors:
@@ -89,6 +95,13 @@ class EpisodeResult:
         for ``ended_by == "error"``, why it could not be flown.
     failure_video:
         Path of the annotated video of a failed episode, when requested.
+    stalled_at_s, unreachable_at_s:
+        When the flight first *stalled* (its progress along the course had not grown by
+        :data:`STALL_PROGRESS_M` for the stall window: ``stall_s``, or :data:`STALL_WINDOW_S`
+        when the episode ran without the rule) and when the goal became *unreachable* (the
+        distance left exceeds the top speed times the time left); None if never.  Recorded in
+        every episode, so that a full-length run shows what an early ending would change;
+        only ``stall_s`` acts on it (``ended_by = "stalled"``).
     """
 
     scenario: str
@@ -118,6 +131,8 @@ class EpisodeResult:
     attempts: int = 1
     error: str | None = None
     failure_video: str | None = None
+    stalled_at_s: float | None = None
+    unreachable_at_s: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
@@ -144,7 +159,9 @@ class EpisodeResult:
 class EpisodeSpec:
     """One episode to fly: which world (scenario, difficulty, seed), which planner, which sensors.
 
-    ``env_settings`` are extra :class:`~flowavoid.sim.env.SimEnv` settings (``fps``...).
+    ``env_settings`` are extra :class:`~flowavoid.sim.env.SimEnv` settings (``fps``...);
+    ``stall_s`` ends the episode as ``"stalled"`` once its progress has not grown by
+    :data:`STALL_PROGRESS_M` for that long (a change of the protocol: off by default).
     """
 
     scenario: str
@@ -154,6 +171,7 @@ class EpisodeSpec:
     sensors: str = "ideal"
     max_time_s: float = 40.0
     env_settings: tuple[tuple[str, Any], ...] = ()
+    stall_s: float | None = None
 
     @property
     def key(self) -> tuple[str, int, int, str, str]:
@@ -220,19 +238,6 @@ class VideoWriter:
         self.close()
 
 
-def _overlay(image: np.ndarray, lines: Sequence[str]) -> np.ndarray:
-    import cv2
-
-    out = image.copy()
-    for i, text in enumerate(lines):
-        y = 14 + 14 * i
-        cv2.putText(out, text, (5, y), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(out, text, (5, y), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
-    return out
-
-
-
-
 def _overlay(image: np.ndarray, lines: Sequence[str], *, scale: float = 0.38) -> np.ndarray:
     import cv2
 
@@ -270,6 +275,8 @@ def _cause(info: dict[str, Any], ended_by: str) -> str:
         return "LANDED before the goal (the pipeline or supervisor commanded a landing)"
     if ended_by == "time":
         return f"TIMEOUT at {info.get('time_s', 0.0):.1f} s, progress {info.get('progress', 0.0):.2f}"
+    if ended_by == "stalled":
+        return f"STALLED at {info.get('time_s', 0.0):.1f} s, progress {info.get('progress', 0.0):.2f}"
     return ended_by.upper()
 
 
@@ -308,7 +315,37 @@ class _Flight:
             self.video.write(card)
 
 
-def _fly(env: Any, obs: Any, pipeline: Any, flight: _Flight) -> dict[str, Any]:
+class _EarlyEnd:
+    """When a flight first stalls and when its goal becomes unreachable (see :class:`EpisodeResult`).
+
+    ``stall_s``: end the episode when it stalls for that long (None: only record when it would
+    have, with the window :data:`STALL_WINDOW_S`).
+    """
+
+    def __init__(self, env: Any, stall_s: float | None) -> None:
+        self.course_m = float(env.spec.course_length_m)
+        self.max_speed_mps = float(env.settings.max_speed_mps)
+        self.max_time_s = float(env.settings.max_time_s)
+        self.stall_s = stall_s
+        self.window_s = STALL_WINDOW_S if stall_s is None else float(stall_s)
+        self.best_m, self.best_t = 0.0, 0.0
+        self.stalled_at_s: float | None = None
+        self.unreachable_at_s: float | None = None
+
+    def update(self, info: dict[str, Any]) -> bool:
+        """Take one step's info; True when the episode is to end now (stalled, with ``stall_s``)."""
+        t = float(info["time_s"])
+        done_m = float(info["progress"]) * self.course_m
+        if done_m >= self.best_m + STALL_PROGRESS_M:
+            self.best_m, self.best_t = done_m, t
+        if self.stalled_at_s is None and t - self.best_t >= self.window_s - 1e-9:
+            self.stalled_at_s = t
+        if self.unreachable_at_s is None and self.course_m - done_m > self.max_speed_mps * (self.max_time_s - t) + 1e-9:
+            self.unreachable_at_s = t
+        return self.stall_s is not None and self.stalled_at_s is not None
+
+
+def _fly(env: Any, obs: Any, pipeline: Any, flight: _Flight, early: _EarlyEnd) -> dict[str, Any]:
     """The loop: feed each newly delivered frame, step the drone, until the episode ends."""
     from flowavoid.sim.env import telemetry_position
     from flowavoid.sim.navigation import DeadReckoning, bearing_deg
@@ -334,14 +371,17 @@ def _fly(env: Any, obs: Any, pipeline: Any, flight: _Flight) -> dict[str, Any]:
         moved = float(np.linalg.norm(np.asarray(env.state.position_m, np.float64)[:2] - before))
         flight.record(command, result.info, obs.frame, moved)
         if result.terminated or result.truncated:
+            early.update(result.info)
             return result.info
+        if early.update(result.info):
+            return {**result.info, "stalled": True}
 
 
 def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = "default",
                 max_time_s: float = 60.0, video_path: str | Path | None = None,
                 env_settings: dict[str, Any] | None = None, video: VideoWriter | None = None,
                 difficulty: int = 2, sensors: str | None = None,
-                failure_video_dir: str | Path | None = None) -> EpisodeResult:
+                failure_video_dir: str | Path | None = None, stall_s: float | None = None) -> EpisodeResult:
     """Fly one episode of ``scenario`` with ``seed`` under ``pipeline``.
 
     Parameters
@@ -365,6 +405,10 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
     failure_video_dir:
         Write the episode, annotated and ending on a card with the cause, as
         ``<dir>/<scenario>_d<difficulty>_s<seed>_<planner>_<sensors>.mp4`` if it fails.
+    stall_s:
+        End the episode (``ended_by = "stalled"``, a failure) once its progress has not grown
+        by :data:`STALL_PROGRESS_M` for this long; None (default): fly to the time limit, only
+        recording when the rule would have ended it (a change of the protocol, so off unless asked).
     """
     from flowavoid.sim.difficulty import world_difficulty
     from flowavoid.sim.env import SimEnv
@@ -372,7 +416,7 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
     check_pipeline(pipeline)
     settings = _episode_settings(scenario, max_time_s, env_settings, sensors=sensors, difficulty=difficulty)
     sensors = str(settings.get("sensors", "ideal"))
-    spec = EpisodeSpec(scenario, int(seed), planner_name, int(difficulty), sensors)
+    spec = EpisodeSpec(scenario, int(seed), planner_name, int(difficulty), sensors, stall_s=stall_s)
     wall0 = time.perf_counter()
     with SimEnv(settings) as env:
         obs = env.reset(seed=seed)
@@ -385,7 +429,8 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
             if callable(getattr(pipeline, "bind", None)):
                 pipeline.bind(env)  # privileged pilots: their explicit door to the truth
             pipeline.reset()
-            info = _fly(env, obs, pipeline, flight)
+            early = _EarlyEnd(env, stall_s)
+            info = _fly(env, obs, pipeline, flight, early)
             ended_by = _ended_by(info)
             if failure_path is not None and ended_by != "goal":
                 flight.end_card(_cause(info, ended_by), fps)
@@ -395,7 +440,7 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
         world = world_difficulty(env.spec)
         course = env.spec.course_length_m
     return _finish_episode(spec, info, flight, ended_by, wall0=wall0, course_m=course, world=world,
-                           failure_path=failure_path)
+                           failure_path=failure_path, early=early)
 
 
 def _episode_settings(scenario: str, max_time_s: float, env_settings: dict[str, Any] | None, *,
@@ -422,7 +467,7 @@ def _open_own_video(env: Any, fps: float, spec: EpisodeSpec, *, video_path: str 
 
 
 def _finish_episode(spec: EpisodeSpec, info: dict[str, Any], flight: _Flight, ended_by: str, *, wall0: float,
-                    course_m: float, world: Any, failure_path: Path | None) -> EpisodeResult:
+                    course_m: float, world: Any, failure_path: Path | None, early: _EarlyEnd) -> EpisodeResult:
     """The :class:`EpisodeResult` of a flown episode (``wall0``: its start, ``time.perf_counter()``).
 
     A successful episode's failure video (``failure_path``) is deleted first.
@@ -442,6 +487,7 @@ def _finish_episode(spec: EpisodeSpec, info: dict[str, Any], flight: _Flight, en
         path_optimality=(course_m / flight.path_m) if success and flight.path_m > 0 else None,
         frames_delivered=flight.frames, frames_dropped=int(info.get("frames_dropped", 0)), world=world,
         failure_video=None if failure_path is None else str(failure_path),
+        stalled_at_s=early.stalled_at_s, unreachable_at_s=early.unreachable_at_s,
     )
 
 
@@ -450,6 +496,8 @@ def _ended_by(info: dict[str, Any]) -> str:
         return "collision"
     if info["goal_reached"]:
         return "goal"
+    if info.get("stalled"):
+        return "stalled"
     return "landed" if info.get("landed") else "time"
 
 

@@ -49,6 +49,10 @@ class BenchProtocol:
         Scenario names; empty = every benchmark scenario.
     max_time_s, fps:
         Episode time limit and camera rate.
+    stall_s:
+        End an episode as ``"stalled"`` (a failure) once its progress has not grown by
+        :data:`~flowavoid.sim.closed_loop.STALL_PROGRESS_M` for this long; None (the published
+        protocol): every episode flies to its time limit.  A change of the protocol, not a speed-up.
     """
 
     name: str
@@ -58,6 +62,7 @@ class BenchProtocol:
     first_seed: int = 1000
     max_time_s: float = 40.0
     fps: float = 15.0
+    stall_s: float | None = None
 
     def scenario_names(self) -> list[str]:
         return list(self.scenarios) or benchmark_scenarios()
@@ -75,7 +80,7 @@ class BenchProtocol:
         if not planners or not sensors:
             raise ConfigError("bench: expected at least one planner and one sensor profile")
         env = (("fps", self.fps),)
-        return [EpisodeSpec(scenario, seed, planner, level, profile, self.max_time_s, env)
+        return [EpisodeSpec(scenario, seed, planner, level, profile, self.max_time_s, env, self.stall_s)
                 for profile in sensors for scenario in self.scenario_names() for level in self.difficulties
                 for seed in self.seeds() for planner in planners]
 
@@ -109,6 +114,7 @@ def _stats(rows: list[EpisodeResult]) -> dict[str, Any]:
         "success": rate(sum(r.success for r in rows), len(rows)).as_dict(),
         "collision": rate(sum(r.collided for r in rows), len(rows)).as_dict(),
         "timeouts": sum(r.ended_by == "time" for r in rows),
+        "stalled": sum(r.ended_by == "stalled" for r in rows),
         "landed": sum(r.ended_by == "landed" for r in rows),
         "errors": len(rows) - len(flown),
         "mean_progress": mean(r.progress for r in flown),
@@ -156,10 +162,11 @@ def protocol_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:
 def run_protocol(protocol: str | BenchProtocol, pipeline_factory: Any, *, planners: Sequence[str] = ("default", "baseline"),
                  sensors: Sequence[str] = ("tello",), trials: int | None = None, scenarios: Sequence[str] | None = None,
                  workers: int = 1, executor: str = "process", ray_address: str | None = None, retries: int = 1,
-                 failure_video_dir: Any = None, on_episode: Any = None) -> dict[str, Any]:
+                 failure_video_dir: Any = None, on_episode: Any = None, stall_s: float | None = None
+                 ) -> dict[str, Any]:
     """Fly a protocol (a name from :data:`PROTOCOLS` or a :class:`BenchProtocol`); plain JSON.
 
-    ``trials`` and ``scenarios`` override the protocol's; the other arguments are those of
+    ``trials``, ``scenarios`` and ``stall_s`` override the protocol's; the other arguments are those of
     :func:`~flowavoid.sim.executors.execute`.  Returns ``{"protocol", "planners", "sensors",
     "split", "episodes", "wall_s", "workers", "executor", "rows", "summary"}``.
     """
@@ -178,6 +185,10 @@ def run_protocol(protocol: str | BenchProtocol, pipeline_factory: Any, *, planne
         protocol = replace(protocol, trials=int(trials))
     if scenarios:
         protocol = replace(protocol, scenarios=tuple(SCENARIOS.resolve(n) for n in scenarios))
+    if stall_s is not None:
+        if not stall_s > 0:
+            raise ConfigError(f"stall_s: expected > 0 seconds, got {stall_s}", key="stall_s")
+        protocol = replace(protocol, stall_s=float(stall_s))
     for planner in planners:
         check_pipeline(pipeline_factory(planner))  # fails before anything flies
     specs = protocol.specs(planners, sensors)
