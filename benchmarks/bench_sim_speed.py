@@ -3,7 +3,9 @@
 Flies each scenario with a cheap scripted command (forward with a yaw weave; on a collision
 the next seed starts) and times every step: the TinyRenderer render (with texture-level
 updates and the sky), the ground truth (flow with occlusions, masks, boxes, distances, time to
-contact) and the whole step (kinematics and contact sweep included).  Prints median
+contact: asked for every frame, as a dataset export does) and the whole step (kinematics and
+contact sweep included).  With ``--no-flow`` (the closed-loop setting) nothing asks for the
+truth, which the simulator then does not compute beyond the contact distances.  Prints median
 milliseconds and frames per second, and writes JSON with ``--json``.
 
     python benchmarks/bench_sim_speed.py --frames 120 --json bench_sim_speed.json
@@ -76,6 +78,8 @@ def bench(scenario: str, frames: int, width: int, height: int, fps: float, flow_
             cmd = Command(forward_mps=1.5, yaw_rate_dps=30.0 * math.sin(1.3 * t_s), label=CommandLabel.FORWARD)
             t, w = time.thread_time(), time.perf_counter()
             result = env.step(cmd)
+            if flow_truth:
+                env.truth()  # the dataset setting asks for every frame's truth; a closed loop (--no-flow) never does
             dt, dw = (time.thread_time() - t) * 1e3, (time.perf_counter() - w) * 1e3
             i += 1
             if i > warmup:
