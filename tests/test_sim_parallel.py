@@ -191,3 +191,21 @@ def test_the_stall_rule_is_a_protocol_option_carried_to_every_episode():
     assert report["summary"]["overall"][0]["stalled"] == 1
     with pytest.raises(ConfigError, match="stall_s"):
         run_protocol(protocol, FakeFactory(), planners=("hover",), sensors=("ideal",), stall_s=0.0)
+
+
+def test_the_summary_says_what_early_endings_would_have_changed():
+    from dataclasses import replace as with_
+
+    from flowavoid.sim.closed_loop import failed_result
+
+    base = with_(failed_result(EpisodeSpec("pole", 1000), "x", 1), ended_by="time", error=None, collided=False,
+                 progress=0.5, min_clearance_m=1.0, steps=10)
+    rows = [with_(base, success=True, goal_reached=True, ended_by="goal", time_s=20.0, stalled_at_s=5.0),
+            with_(base, time_s=40.0, stalled_at_s=10.0, unreachable_at_s=30.0),
+            with_(base, collided=True, ended_by="collision", time_s=20.0, unreachable_at_s=15.0),
+            with_(base, ended_by="error", time_s=float("nan"))]  # not flown: not counted
+    [effect] = protocol_summary(rows)["early_endings"]
+    assert effect["episodes"] == 3 and effect["stalled"] == 2 and effect["stalled_then_succeeded"] == 1
+    assert effect["stalled_then_collided"] == 0 and effect["time_after_stall_share"] == pytest.approx(45.0 / 80.0)
+    assert effect["unreachable"] == 2 and effect["unreachable_then_collided"] == 1
+    assert effect["time_after_unreachable_share"] == pytest.approx(15.0 / 80.0)

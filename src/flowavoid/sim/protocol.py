@@ -9,7 +9,8 @@ tuning seeds), every planner on the same worlds, under each sensor profile asked
 and 95 % Wilson interval, :func:`flowavoid.evaluation.stats.rate`), mean progress, time,
 minimum clearance and path-length optimality, per sensor profile and planner overall, per
 difficulty level, and per scenario and level; plus the measured difficulty of the worlds
-(:func:`~flowavoid.sim.difficulty.world_difficulty`) per scenario and level.
+(:func:`~flowavoid.sim.difficulty.world_difficulty`) per scenario and level, and what an early
+ending (a stall rule, or stopping once the goal is out of reach) would have changed.
 
 >>> PROTOCOLS["full"].episodes(planners=2) >= 300
 True
@@ -146,6 +147,36 @@ def _difficulty_table(results: Sequence[EpisodeResult]) -> list[dict[str, Any]]:
     return table
 
 
+def _early_endings(results: Sequence[EpisodeResult]) -> list[dict[str, Any]]:
+    """What ending episodes early would have changed, per sensor profile and planner.
+
+    From each episode's recorded ``stalled_at_s`` and ``unreachable_at_s``: how many stalled
+    (and of those, how many went on to succeed or to collide, outcomes a stall rule would have
+    turned into a stall), and the share of the flown time that came after the stall or after the
+    goal went out of reach (what each rule would save).
+    """
+    by: dict[tuple[str, str], list[EpisodeResult]] = {}
+    for r in results:
+        if r.ended_by != "error":
+            by.setdefault((r.sensors, r.planner), []).append(r)
+    table = []
+    for (sensors, planner), rows in sorted(by.items()):
+        flown = sum(r.time_s for r in rows)
+        stalled = [r for r in rows if r.stalled_at_s is not None and r.ended_by != "stalled"]
+        unreachable = [r for r in rows if r.unreachable_at_s is not None]
+        table.append({
+            "sensors": sensors, "planner": planner, "episodes": len(rows), "stalled": len(stalled),
+            "stalled_then_succeeded": sum(r.success for r in stalled),
+            "stalled_then_collided": sum(r.collided for r in stalled),
+            "time_after_stall_share": round(sum(r.time_s - r.stalled_at_s for r in stalled) / flown, 4) if flown else None,
+            "unreachable": len(unreachable),
+            "unreachable_then_collided": sum(r.collided for r in unreachable),
+            "time_after_unreachable_share": (round(sum(r.time_s - r.unreachable_at_s for r in unreachable) / flown, 4)
+                                             if flown else None),
+        })
+    return table
+
+
 def protocol_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:
     """Tables of a benchmark's rows (see the module notes)."""
     worlds: dict[tuple[str, int, int], EpisodeResult] = {}
@@ -156,6 +187,7 @@ def protocol_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:
         "by_difficulty": _group(results, ("sensors", "planner", "difficulty")),
         "by_scenario": _group(results, ("sensors", "planner", "scenario", "difficulty")),
         "difficulty_measures": _difficulty_table(list(worlds.values())),
+        "early_endings": _early_endings(results),
     }
 
 
