@@ -243,3 +243,85 @@ def test_subsense_registered_and_resets():
     det.reset()
     assert det.frames_seen == 0
     det.update(DetectorInput(Frame(frames[0][:60, :80].copy()), Frame(frames[0][:60, :80].copy()), CameraModel(80, 60)))
+
+
+def test_subsense_integer_distances_are_the_paper_definitions():
+    """Colour L1 over BGR, LBSP Hamming bits and the smallest normalised distance
+    0.5 (L1 / (3 * 255 / 4) + bits / 16), computed the slow way on random samples."""
+    from flowavoid.detection.background import AdaptiveConsensusDetector, hamming16, lbsp
+
+    rng = np.random.default_rng(3)
+    det = AdaptiveConsensusDetector(samples=6)
+    image = rng.integers(0, 256, (H, W, 3), dtype=np.uint8)
+    det.segment(image)  # builds the model
+    det._colors[:] = rng.integers(0, 256, det._colors.shape, dtype=np.uint8)
+    det._lbsp[:] = rng.integers(0, 1 << 16, det._lbsp.shape, dtype=np.uint16)
+    planes = np.ascontiguousarray(np.moveaxis(image, 2, 0))
+    gray = image.mean(axis=2).astype(np.uint8)
+    desc = lbsp(gray, gray, 0.3)
+    color, texture = det._distances(planes, desc, 6)
+    slow_color = np.abs(det._colors.astype(np.int32) - planes[None].astype(np.int32)).sum(axis=1)
+    slow_bits = np.array([[[bin(int(a) ^ int(b)).count("1") for a, b in zip(ra, rb)]
+                           for ra, rb in zip(det._lbsp[n], desc)] for n in range(6)])
+    np.testing.assert_array_equal(color, slow_color)
+    np.testing.assert_array_equal(texture, slow_bits)
+    np.testing.assert_array_equal(hamming16(det._lbsp, desc[None]), slow_bits)
+    det._r[:] = rng.uniform(1.0, 3.0, det._r.shape).astype(np.float32)
+    matches, closest = det._consensus(planes, desc)
+    thr_c = det._r * 30.0
+    thr_t = np.exp2(np.rint(det._r)) + 3
+    np.testing.assert_array_equal(matches, ((slow_color <= thr_c) & (slow_bits <= thr_t)).sum(axis=0))
+    slow_d = np.minimum(1.0, 0.5 * (slow_color / (3 * 255 * 0.25) + slow_bits / 16.0)).min(axis=0)
+    np.testing.assert_allclose(closest, slow_d, atol=1e-6)
+
+
+def test_subsense_sample_update_copies_only_where_chosen():
+    from flowavoid.detection.background import _masked_copy
+
+    rng = np.random.default_rng(1)
+    colors, descriptors = np.zeros((4, 3, 5, 6), np.uint8), np.zeros((4, 5, 6), np.uint16)
+    planes = rng.integers(1, 255, (3, 5, 6), dtype=np.uint8)
+    desc = rng.integers(1, 65535, (5, 6), dtype=np.uint16)
+    where = rng.random((5, 6)) < 0.5
+    _masked_copy(planes, desc, where, colors[2], descriptors[2])  # writes into the views, in place
+    assert (colors[2][:, where] == planes[:, where]).all() and not colors[2][:, ~where].any()
+    assert (descriptors[2][where] == desc[where]).all() and not descriptors[2][~where].any()
+    assert not colors[[0, 1, 3]].any() and not descriptors[[0, 1, 3]].any()
+
+
+def test_subsense_at_half_resolution_still_finds_the_object_at_full_size():
+    from flowavoid.detection.background import AdaptiveConsensusDetector
+
+    det = AdaptiveConsensusDetector(work_scale=0.5)
+    results = _run(det, StaticScene(), EMPTY_FRAMES + 20)
+    assert det._colors.shape[2:] == (H // 2, W // 2)  # the model lives at half size
+    ious = []
+    for t, (dets, truth) in enumerate(results):
+        if t > 20 and truth.any():
+            assert len(dets) == 1 and dets.masks[0].shape == (H, W)
+            ious.append((dets.masks[0] & truth).sum() / (dets.masks[0] | truth).sum())
+        elif t > 20:
+            assert len(dets) == 0
+    assert np.mean(ious) > 0.8
+
+
+def test_hover_preset_runs_subsense_without_flow_and_finds_the_mover():
+    from flowavoid.pipeline import Pipeline
+    from flowavoid.presets import PRESETS
+
+    assert PRESETS["hover"]["detection"]["name"] == "subsense"
+    pipe = Pipeline.from_preset("hover")
+    scene = StaticScene()
+    found = []
+    for t in range(EMPTY_FRAMES + 20):
+        result = pipe.process(Frame(scene.render(t)[0], t / 30.0, t))
+        if result is None:
+            continue
+        assert result.flow is None  # the background model looks at the images alone
+        truth = scene.render(result.source_index)[1]
+        if truth.any() and result.source_index > EMPTY_FRAMES + 4:
+            moving = result.obstacles("moving")
+            found.append(len(moving) == 1 and (moving.masks[0] & truth).sum() > 0.7 * truth.sum())
+        elif result.source_index > 22 and not truth.any():
+            assert len(result.obstacles()) == 0
+    assert found and all(found)

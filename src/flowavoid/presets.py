@@ -76,10 +76,28 @@ DEFAULT: dict[str, Any] = {
     "flow": {"name": "dis_fast", "params": {"finest_scale": 1, "patch_stride": 6, "variational_refinement_iterations": 0}},
     "egomotion": {"name": "auto"},
     "detection": {"name": "residual"},
-    "tracking": {"name": "kalman"},
+    # Held through a stop only after 8 matches (about 0.5 s at 15 fps): under a compressed,
+    # noisy stream, flickers confirmed by two frames were held 2 s each and filled the corridor
+    # (issue 12; BENCHMARKS.md, closed loop).
+    "tracking": {"name": "kalman", "params": {"hold_min_hits": 8}},
     "planner": {"name": "threat"},
 }
 
 DEFAULT = _with_tuned(DEFAULT, read_tuned(required=True))
 
-PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT}
+#: A hovering drone (a static camera): the SuBSENSE-style background model (``subsense``,
+#: images only, so no flow is computed) and the default tracker and planner.  Chosen on
+#: hovering simulator scenes (tuning seeds); CDnet highway is its validation clip (BENCHMARKS.md).
+#: The model needs the camera to hold still: ``flowavoid run --pipeline hover`` once hovering.
+HOVER: dict[str, Any] = {
+    "name": "hover",
+    "preprocess": dict(DEFAULT["preprocess"]),
+    "flow": dict(DEFAULT["flow"]),  # not computed: the detector looks at the images alone
+    "egomotion": {"name": "none"},
+    "detection": {"name": "subsense"},
+    "tracking": dict(DEFAULT["tracking"]),
+    "looming": {"enabled": False},  # no flow, no focus of expansion
+    "planner": dict(DEFAULT["planner"]),
+}
+
+PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT, "hover": HOVER}

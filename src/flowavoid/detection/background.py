@@ -240,6 +240,17 @@ def _masked_copy(planes: np.ndarray, desc: np.ndarray, where: np.ndarray, colors
     cv2.copyTo(desc, mask, descriptors)
 
 
+def _count_and_closest(color: np.ndarray, texture: np.ndarray, color_thr: np.ndarray,
+                       texture_thr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Over the first axis (samples): how many match in colour and texture (uint8), and the
+    smallest combined distance ``64 colour + 765 texture`` (uint16; 24480 = 1.0 normalised)."""
+    ok = color <= color_thr[None]
+    ok &= texture <= texture_thr[None]
+    combined = color * np.uint16(64)
+    combined += texture.astype(np.uint16) * np.uint16(765)
+    return ok.sum(axis=0, dtype=np.uint8), combined.min(axis=0)
+
+
 @DETECTORS.register("subsense", aliases=("adaptive",))
 class AdaptiveConsensusDetector(Detector):
     """Sample-consensus background model with per-pixel adaptive thresholds and feedback.
@@ -312,21 +323,34 @@ class AdaptiveConsensusDetector(Detector):
         self._d_min = np.zeros((h, w), np.float32)
         self._last_fg = np.zeros((h, w), bool)
 
-    def _distances(self, planes: np.ndarray, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-sample colour (L1 over BGR, uint16 gray levels) and texture (Hamming bits, uint8)
-        distances, ``(N, H, W)`` each; integer arithmetic throughout."""
+    def _distances(self, planes: np.ndarray, desc: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Colour (L1 over BGR, uint16 gray levels) and texture (Hamming bits, uint8) distances to
+        the first ``count`` samples, ``(count, H, W)`` each; integer arithmetic throughout."""
         import cv2
 
         assert self._colors is not None and self._lbsp is not None
-        n, _, h, w = self._colors.shape
-        if self._tiled is None or self._tiled.shape != self._colors.shape:
-            self._tiled = np.empty_like(self._colors)
+        _, _, h, w = self._colors.shape
+        if self._tiled is None or self._tiled.shape[0] != count or self._tiled.shape[2:] != (h, w):
+            self._tiled = np.empty((count, 3, h, w), np.uint8)
         self._tiled[:] = planes[None]
-        diff = cv2.absdiff(self._colors.reshape(n * 3 * h, w), self._tiled.reshape(n * 3 * h, w)).reshape(n, 3, h, w)
+        diff = cv2.absdiff(self._colors[:count].reshape(count * 3 * h, w),
+                           self._tiled.reshape(count * 3 * h, w)).reshape(count, 3, h, w)
         color = diff[:, 0].astype(np.uint16)
         color += diff[:, 1]
         color += diff[:, 2]
-        return color, hamming16(self._lbsp, desc[None])
+        return color, hamming16(self._lbsp[:count], desc[None])
+
+    def _consensus(self, planes: np.ndarray, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(matching samples (H, W) uint8, smallest normalised distance (H, W) float32)``."""
+        s = self.settings
+        assert self._colors is not None and self._r is not None
+        # Integer distances against integer thresholds: d <= thr is d <= floor(thr).
+        color_thr = np.minimum(np.floor(self._r * np.float32(s.color_threshold)), 65535).astype(np.uint16)
+        texture_thr = np.minimum(np.floor(np.exp2(np.rint(self._r)) + s.lbsp_threshold), 255).astype(np.uint8)
+        color, texture = self._distances(planes, desc, self._colors.shape[0])
+        matches, closest = _count_and_closest(color, texture, color_thr, texture_thr)
+        # Normalised distance 0.5 (colour / (3 * 255 / 4) + texture / 16) was scaled by 24480.
+        return matches, np.minimum(1.0, closest / np.float32(24480.0)).astype(np.float32)
 
     def segment(self, image: np.ndarray) -> np.ndarray:
         """Learn from ``image`` ((H, W, 3) uint8 BGR) and return its raw ``(H, W)`` bool foreground."""
@@ -342,17 +366,8 @@ class AdaptiveConsensusDetector(Detector):
         if self._colors.shape[2:] != gray.shape:
             raise ShapeError(f"{self.registry_name}: frame is {gray.shape[1]}x{gray.shape[0]} but the background "
                              f"model was learnt at {self._colors.shape[3]}x{self._colors.shape[2]}; call reset() first")
-        color, texture = self._distances(planes, desc)
-        # Integer distances against integer thresholds: d <= thr is d <= floor(thr).
-        color_thr = np.minimum(np.floor(self._r * np.float32(s.color_threshold)), 65535).astype(np.uint16)
-        texture_thr = np.minimum(np.floor(np.exp2(np.rint(self._r)) + s.lbsp_threshold), 255).astype(np.uint8)
-        ok = color <= color_thr[None]
-        ok &= texture <= texture_thr[None]
-        fg = ok.sum(axis=0, dtype=np.uint8) < s.min_matches
-        # Normalised distance 0.5 (colour / (3 * 255 / 4) + texture / 16), times 24480: integers.
-        combined = color * np.uint16(64)
-        combined += texture.astype(np.uint16) * np.uint16(765)
-        d_now = np.minimum(1.0, combined.min(axis=0) / np.float32(24480.0)).astype(np.float32)
+        matches, d_now = self._consensus(planes, desc)
+        fg = matches < s.min_matches
         self._feedback(fg, d_now)
         self._update_samples(~fg, planes, desc)
         self.frames_seen += 1
