@@ -150,6 +150,7 @@ class KalmanTracker(Tracker):
         measured_ttc_gain: float = Field(0.8, gt=0, le=1, description="smoothing gain for the detections' own time-to-contact measurements")
         trail_length: int = Field(20, ge=0, description="centres kept for drawing the trail")
         hold_s: float = Field(2.0, ge=0, description="a confirmed track missed beyond max_misses is held (stopped, still there) this long before it dies (0 = never held)")
+        hold_min_hits: int = Field(0, ge=0, description="only a track matched at least this many times is held (0: min_hits); a flicker confirmed by two noisy frames is not an object that stopped")
         hold_center_gate: float = Field(2.0, gt=0, description="a held track re-acquires a detection within this many box scales ...")
         hold_size_ratio: float = Field(2.0, ge=1, description="... whose size differs by at most this factor ...")
         min_appearance: float = Field(0.5, ge=0, le=1, description="... and whose colour histogram matches at least this well (Bhattacharyya similarity; needs the image)")
@@ -335,7 +336,7 @@ class KalmanTracker(Tracker):
         t.misses += 1
         t.detection_index = -1
         t.mask = None
-        if t.held_since is None and t.misses > s.max_misses and s.hold_s > 0 and t.hits >= s.min_hits:
+        if t.held_since is None and t.misses > s.max_misses and s.hold_s > 0 and t.hits >= max(s.min_hits, s.hold_min_hits):
             t.held_since = timestamp_s
             t.x[4:] = 0.0  # stopped: it stays where it was last seen
             if t.last_box is not None:
