@@ -250,3 +250,57 @@ def test_appearance_helpers():
     assert appearance_histogram(img, None, np.array([400, 400, 410, 410])) is None
     H = np.array([[2.0, 0, 1], [0, 2.0, 0], [0, 0, 1]])
     np.testing.assert_allclose(transform_box(np.array([0, 0, 10, 5]), H), [1, 0, 21, 10])
+
+
+def test_a_held_box_does_not_grow_under_a_jittering_camera_roll():
+    """A noisy gyro rolls the image +-3 degrees frame after frame (the tello profile): the held
+    box keeps its size instead of growing by the bounding box of its rotated corners (which
+    grew it 400-fold in 60 frames and then overflowed)."""
+    import math
+    import warnings
+
+    from flowavoid.tracking.kalman import transform_box
+
+    th = math.radians(3.0)
+    about_centre = np.array([[1, 0, -160], [0, 1, -120], [0, 0, 1.0]])
+    roll = np.array([[math.cos(th), -math.sin(th), 0], [math.sin(th), math.cos(th), 0], [0, 0, 1.0]])
+    H = np.linalg.inv(about_centre) @ roll @ about_centre
+    start = np.array([100, 100, 140, 180], np.float32)
+    b = start.copy()
+    for k in range(60):
+        b = transform_box(b, H if k % 2 == 0 else np.linalg.inv(H))
+    np.testing.assert_allclose(b, start, atol=1e-2)  # roll and roll back: the same box
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow or division warnings
+        to_infinity = np.array([[1, 0, 0], [0, 1, 0], [-1 / 120.0, 0, 1.0]])  # the centre's w = 0
+        np.testing.assert_array_equal(transform_box(start, to_infinity), start)
+        np.testing.assert_array_equal(transform_box(start, np.full((3, 3), np.nan)), start)
+        np.testing.assert_array_equal(transform_box(start, np.diag([1e40, 1e40, 1.0])), start)
+        zoom = transform_box(start, np.diag([3.0, 3.0, 1.0]))  # more than one frame's zoom: at most 2x
+        assert (zoom[2] - zoom[0]) == pytest.approx(2 * (start[2] - start[0]))
+
+
+def test_held_tracks_keep_their_size_through_a_noisy_ego_motion():
+    """A confirmed track held for 2 s while the ego-motion jitters (rotation and zoom noise):
+    its box stays within a factor 2 of the last seen size, and it is never infinite."""
+    import math
+
+    from flowavoid.types import EgoMotion
+
+    rng = np.random.default_rng(4)
+    tracker = KalmanTracker(hold_s=2.0)
+    seen = np.array([[100, 80, 130, 140]], np.float32)
+    for t in range(4):
+        tracker.update(Detections(seen, np.ones(1, np.float32)), t / 15.0)
+    for t in range(4, 34):
+        th, z = math.radians(rng.normal(0, 2.0)), math.exp(rng.normal(0, 0.03))
+        about = np.array([[1, 0, -160], [0, 1, -120], [0, 0, 1.0]])
+        H = np.linalg.inv(about) @ np.array([[z * math.cos(th), -z * math.sin(th), 0],
+                                            [z * math.sin(th), z * math.cos(th), 0], [0, 0, 1.0]]) @ about
+        tracks = tracker.update(Detections.empty((240, 320)), t / 15.0, ego=EgoMotion(model="homography", matrix=H, valid=True))
+        held = [tr for tr in tracks if tr.held]
+        assert len(held) == (1 if t >= 6 else 0)  # coasting for max_misses = 2 frames first
+        if not held:
+            continue
+        w, h = held[0].box[2] - held[0].box[0], held[0].box[3] - held[0].box[1]
+        assert np.isfinite(held[0].box).all() and 0.5 < math.sqrt(w * h / (30 * 60)) < 2.0

@@ -98,12 +98,38 @@ def appearance_similarity(a: np.ndarray | None, b: np.ndarray | None) -> float:
     return float(np.sum(np.sqrt(a * b)))
 
 
+#: Largest change of a box's size that one frame's camera motion may cause (factor per frame).
+MAX_BOX_SCALE_STEP = 2.0
+_FAR_PX = 1e6  # a corner mapped further than this from the origin: the homography is broken
+
+
 def transform_box(box: np.ndarray, H: np.ndarray) -> np.ndarray:
-    """The bounding box of ``box`` (xyxy) moved by the homography ``H``, float32."""
+    """``box`` (xyxy) moved by the homography ``H``: its centre mapped, its sides scaled by the
+    square root of the area change of its mapped corners, its aspect kept; float32.
+
+    Not the bounding box of the mapped corners: that grows under every rotation (a box rolled
+    by 3 degrees and back sixty times, as a noisy gyro does to a held track, grew 400-fold), and
+    it overflows where a corner maps to infinity.  The size changes by at most
+    :data:`MAX_BOX_SCALE_STEP` per call; where ``H`` maps the centre to infinity or behind the
+    camera or a million pixels away, or is not finite, the box stays where it was.
+    """
     x0, y0, x1, y1 = (float(v) for v in box)
-    pts = np.array([[x0, y0, 1.0], [x1, y0, 1.0], [x0, y1, 1.0], [x1, y1, 1.0]]) @ np.asarray(H, float).T
-    pts = pts[:, :2] / pts[:, 2:3]
-    return np.array([pts[:, 0].min(), pts[:, 1].min(), pts[:, 0].max(), pts[:, 1].max()], np.float32)
+    M = np.asarray(H, np.float64)
+    pts = np.array([[x0, y0, 1.0], [x1, y0, 1.0], [x1, y1, 1.0], [x0, y1, 1.0],
+                    [(x0 + x1) / 2.0, (y0 + y1) / 2.0, 1.0]]) @ M.T
+    if not np.isfinite(pts).all() or (pts[:, 2] <= 1e-9).any():
+        return np.array([x0, y0, x1, y1], np.float32)
+    xy = pts[:, :2] / pts[:, 2:3]
+    if np.abs(xy).max() > _FAR_PX:
+        return np.array([x0, y0, x1, y1], np.float32)
+    quad = xy[:4]
+    area = 0.5 * abs(float(np.dot(quad[:, 0], np.roll(quad[:, 1], -1)) - np.dot(quad[:, 1], np.roll(quad[:, 0], -1))))
+    before = max(1e-9, (x1 - x0) * (y1 - y0))
+    scale = math.sqrt(area / before) if area > 0 else 1.0
+    scale = min(MAX_BOX_SCALE_STEP, max(1.0 / MAX_BOX_SCALE_STEP, scale))
+    cx, cy = (float(v) for v in xy[4])
+    hw, hh = 0.5 * (x1 - x0) * scale, 0.5 * (y1 - y0) * scale
+    return np.array([cx - hw, cy - hh, cx + hw, cy + hh], np.float32)
 
 
 @dataclass
