@@ -6,7 +6,7 @@
     python benchmarks/bench_looming.py --quick        # fewer sequences, seeds and frames
     python benchmarks/run_all.py --only looming       # the same, from the suite
 
-Three parts, all through the default pipeline (``Pipeline.from_preset("default")``):
+Four parts, all through the default pipeline (``Pipeline.from_preset("default")``):
 
 * **Zoom sequences** (synthetic, exact answer): a camera approaching a frontal textured plane at
   constant speed (:func:`flowavoid.testing.zoom_sequence`), times to contact 0.5-5 s at 15 and
@@ -18,7 +18,17 @@ Three parts, all through the default pipeline (``Pipeline.from_preset("default")
   TTC from the simulator's truth), is there a looming detection over it?
 * **Static scenes** (nothing approaching): CDnet highway (static camera), DAVIS (every frame,
   and the frames where the camera holds nearly still), Middlebury pairs: the rate of frames with
-  any looming detection.
+  any looming detection; every frame that fires is listed (``fired``: its looming's source, TTC,
+  FOE, region and why).
+* **Generated scenes** (:mod:`flowavoid.evaluation.looming_scenes`, seeds 1000+): a static or
+  hovering camera with objects crossing, an object flying past toward the camera's plane, a
+  cluster of "traffic" passing below it, swaying foliage, hover jitter: false looming per kind,
+  reported apart from the shared samples; and the positive control, an object on a collision
+  course (how often it gets a looming detection, and a detection with a TTC under 3 s).
+
+``--looming-param KEY=VALUE`` (repeatable) overrides a looming setting for a comparison run
+(``--looming-param max_open_arc_deg=360`` is the release before the collision-course test);
+write such runs elsewhere with ``--out``.
 
 Rates come with 95 % Wilson intervals (:mod:`flowavoid.evaluation.stats`).
 """
@@ -53,15 +63,21 @@ def _texture(name: str, seed: int) -> np.ndarray:
     return textured_image(512, 512, seed=seed) if name == "noise" else make_texture(name, size=512, seed=seed)
 
 
-def run_zoom(quick: bool) -> dict[str, Any]:
-    """Frame-wide TTC on zoom sequences: median relative error and coverage per condition."""
+def _pipeline(overrides: dict[str, Any] | None) -> Any:
+    """The default pipeline, with ``overrides`` applied to its looming settings."""
     from flowavoid.pipeline import Pipeline
+
+    return Pipeline.from_preset("default", {"looming": {"params": dict(overrides)}} if overrides else None)
+
+
+def run_zoom(quick: bool, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Frame-wide TTC on zoom sequences: median relative error and coverage per condition."""
     from flowavoid.testing import zoom_sequence
     from flowavoid.types import Frame
 
     textures = ZOOM_TEXTURES[:2] if quick else ZOOM_TEXTURES
     rows, all_errors, timed, total = [], [], 0, 0
-    pipeline = Pipeline.from_preset("default")
+    pipeline = _pipeline(overrides)
     for ti, tex_name in enumerate(textures):
         texture = _texture(tex_name, 100 + ti)
         for fps in (15.0, 30.0):
@@ -109,17 +125,16 @@ def _looming_over(result: Any, box: tuple[float, float, float, float]) -> bool:
     return False
 
 
-def run_sim(quick: bool) -> dict[str, Any]:
+def run_sim(quick: bool, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Looming detections in frames whose exact TTC to the object ahead is below 2 s."""
     from flowavoid.evaluation.stats import rate
-    from flowavoid.pipeline import Pipeline
     from flowavoid.sim.env import SimEnv
     from flowavoid.splits import require_validation_seeds
     from flowavoid.types import Command, CommandLabel
 
     seeds = require_validation_seeds(range(1000, 1002 if quick else 1005))
     rows, hits, trials = [], 0, 0
-    pipeline = Pipeline.from_preset("default")
+    pipeline = _pipeline(overrides)
     forward = Command(forward_mps=1.0, label=CommandLabel.FORWARD, reason="benchmark: straight ahead")
     for scenario in SIM_SCENARIOS:
         s_hits, s_trials, errors, collided = 0, 0, [], 0
@@ -166,13 +181,30 @@ def _frames_from(paths: list[Path], size: tuple[int, int] | None = None) -> list
     return out
 
 
+MAX_FIRED_LISTED = 30
+
+
+def _fired(index: int, result: Any, estimator: Any) -> dict[str, Any]:
+    """What a frame with a looming detection saw: the frame-wide looming and the residual detector's part."""
+    looming = result.looming
+    entry: dict[str, Any] = {"frame": index}
+    if looming is not None:
+        entry.update({k: v for k, v in looming.to_json().items() if k in ("source", "ttc_s", "confidence", "foe", "region", "why")})
+    if estimator is not None and "open_arc_deg" in estimator.debug:
+        entry["open_arc_deg"] = estimator.debug["open_arc_deg"]
+    if looming is None or not looming.source:
+        entry["source"] = "residual detector (FOE-based looming)"
+    return entry
+
+
 def _static_rate(pipeline: Any, frames: list[np.ndarray], fps: float = 25.0, *,
-                 still_px: float | None = None) -> tuple[int, int, int, int]:
-    """(frames with looming, frames, still-camera frames with looming, still-camera frames)."""
+                 still_px: float | None = None) -> tuple[int, int, int, int, list[dict[str, Any]]]:
+    """(frames with looming, frames, still-camera frames with looming, still-camera frames, the frames that fired)."""
     from flowavoid.types import Frame
 
     pipeline.reset()
     loom = n = still_loom = still = 0
+    fired: list[dict[str, Any]] = []
     for i, image in enumerate(frames):
         result = pipeline.process(Frame(image, i / fps, i))
         if result is None:
@@ -180,6 +212,8 @@ def _static_rate(pipeline: Any, frames: list[np.ndarray], fps: float = 25.0, *,
         n += 1
         hit = "looming" in result.detections.kinds
         loom += int(hit)
+        if hit and len(fired) < MAX_FIRED_LISTED:
+            fired.append(_fired(i, result, pipeline.looming))
         if still_px is not None and result.ego.valid and result.ego.matrix is not None:
             h, w = result.frame.height, result.frame.width
             pts = np.array([[0, 0, 1], [w - 1, 0, 1], [0, h - 1, 1], [w - 1, h - 1, 1], [w / 2, h / 2, 1]], float).T
@@ -188,33 +222,34 @@ def _static_rate(pipeline: Any, frames: list[np.ndarray], fps: float = 25.0, *,
             if motion < still_px:
                 still += 1
                 still_loom += int(hit)
-    return loom, n, still_loom, still
+    return loom, n, still_loom, still, fired
 
 
-def run_static(data: Path | None, quick: bool) -> dict[str, Any]:
+def run_static(data: Path | None, quick: bool, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """False looming on footage where nothing approaches the camera."""
     from flowavoid.evaluation.stats import rate
-    from flowavoid.pipeline import Pipeline
 
     if data is None:
         return {"skipped": "no evaluation data"}
-    pipeline = Pipeline.from_preset("default")
+    pipeline = _pipeline(overrides)
     rows = []
     cdnet = sorted((data / "cdnet" / "highway" / "input").glob("in*.jpg"))
     if cdnet:
         step = 4 if quick else 1
         frames = _frames_from(cdnet[:1700:step][: 150 if quick else 600])
-        loom, n, _, _ = _static_rate(pipeline, frames, 25.0 / step)
-        rows.append({"sequence": "cdnet/highway", "camera": "static", "false_looming": rate(loom, n).as_dict()})
+        loom, n, _, _, fired = _static_rate(pipeline, frames, 25.0 / step)
+        rows.append({"sequence": "cdnet/highway", "camera": "static", "false_looming": rate(loom, n).as_dict(),
+                     "fired": fired})
     davis = data / "davis" / "JPEGImages" / "480p"
     if davis.is_dir():
         still_hits = still_n = 0
         for seq in sorted(p for p in davis.iterdir() if p.is_dir()):
             frames = _frames_from(sorted(seq.glob("*.jpg"))[: 30 if quick else None])
-            loom, n, sl, sn = _static_rate(pipeline, frames, 25.0, still_px=1.0)
+            loom, n, sl, sn, fired = _static_rate(pipeline, frames, 25.0, still_px=1.0)
             still_hits, still_n = still_hits + sl, still_n + sn
             rows.append({"sequence": f"davis/{seq.name}", "camera": "moving", "false_looming": rate(loom, n).as_dict(),
-                         "still_camera_frames": sn, "still_camera_false_looming": rate(sl, sn).as_dict()})
+                         "still_camera_frames": sn, "still_camera_false_looming": rate(sl, sn).as_dict(),
+                         "fired": fired})
         rows.append({"sequence": "davis (camera nearly still: median motion < 1 px/frame)", "camera": "static",
                      "false_looming": rate(still_hits, still_n).as_dict()})
     mb = data / "middlebury"
@@ -223,7 +258,7 @@ def run_static(data: Path | None, quick: bool) -> dict[str, Any]:
         for seq in sorted(p for p in mb.iterdir() if p.is_dir()):
             frames = _frames_from([seq / "frame10.png", seq / "frame11.png"])
             if len(frames) == 2:
-                loom, k, _, _ = _static_rate(pipeline, frames, 25.0)
+                loom, k, _, _, _ = _static_rate(pipeline, frames, 25.0)
                 hits, n = hits + loom, n + k
         rows.append({"sequence": "middlebury (4 pairs)", "camera": "static", "false_looming": rate(hits, n).as_dict()})
     static_rows = [r for r in rows if r["camera"] == "static" and "still_camera_frames" not in r]
@@ -236,29 +271,104 @@ def run_static(data: Path | None, quick: bool) -> dict[str, Any]:
             "target": "false looming < 1 % of frames on static scenes"}
 
 
-def run(suite: Any) -> None:
-    """The benchmark, written through ``run_all.Suite`` as ``looming.json``."""
+GENERATED_SEEDS = range(1000, 1008)
+GENERATED_FRAMES = 40
+GENERATED_FPS = 25.0
+
+
+def _overlapping(dets: Any, box: np.ndarray, *, kind: str | None = None, max_ttc_s: float = math.inf) -> bool:
+    """Whether a detection (of ``kind``, with a TTC under ``max_ttc_s``) overlaps ``box``."""
+    ttc = dets.ttc_s if dets.ttc_s is not None else np.full(len(dets), np.inf)
+    for j in range(len(dets)):
+        x0, y0, x1, y1 = (float(v) for v in dets.xyxy[j])
+        if (kind is None or dets.kinds[j] == kind) and float(ttc[j]) < max_ttc_s \
+                and x0 <= box[2] and x1 >= box[0] and y0 <= box[3] and y1 >= box[1]:
+            return True
+    return False
+
+
+def _generated_kind(pipeline: Any, kind: str, seeds: range) -> dict[str, Any]:
+    """One kind of generated scene over ``seeds``: false looming, or (head-on) how the approach is seen."""
+    from flowavoid.evaluation.looming_scenes import make_scene
+    from flowavoid.evaluation.stats import rate
+    from flowavoid.types import Frame
+
+    loom = n = pos = pos_loom = pos_timed = 0
+    fired: list[dict[str, Any]] = []
+    for seed in seeds:
+        scene = make_scene(kind, seed=seed, fps=GENERATED_FPS, n_frames=GENERATED_FRAMES)
+        pipeline.reset()
+        for i, image in enumerate(scene.frames):
+            result = pipeline.process(Frame(image, i / scene.fps, i))
+            if result is None:
+                continue
+            if scene.approaching:
+                box = scene.boxes[i]
+                if scene.ttc_s[i] < APPROACH_TTC_S and np.isfinite(box).all():
+                    pos += 1
+                    pos_loom += int(_overlapping(result.detections, box, kind="looming"))
+                    pos_timed += int(_overlapping(result.detections, box, max_ttc_s=3.0))
+                continue
+            n += 1
+            hit = "looming" in result.detections.kinds
+            loom += int(hit)
+            if hit and len(fired) < MAX_FIRED_LISTED:
+                fired.append({"seed": seed, **_fired(i, result, pipeline.looming)})
+    if pos:
+        return {"kind": kind, "seeds": [seeds.start, seeds.stop - 1], "frames_ttc_below_2s": pos,
+                "looming": rate(pos_loom, pos).as_dict(), "detected_with_ttc_below_3s": rate(pos_timed, pos).as_dict()}
+    return {"kind": kind, "seeds": [seeds.start, seeds.stop - 1], "false_looming": rate(loom, n).as_dict(), "fired": fired}
+
+
+def run_generated(quick: bool, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """False looming on generated scenes with nothing on a collision course, and the head-on control."""
+    from flowavoid.evaluation.looming_scenes import NEGATIVE_KINDS
+    from flowavoid.evaluation.stats import rate
+
+    seeds = range(GENERATED_SEEDS.start, GENERATED_SEEDS.start + 2) if quick else GENERATED_SEEDS
+    pipeline = _pipeline(overrides)
+    rows = [_generated_kind(pipeline, kind, seeds) for kind in NEGATIVE_KINDS]
+    control = _generated_kind(pipeline, "head_on", seeds)
+    hits = sum(r["false_looming"]["successes"] for r in rows)
+    n = sum(r["false_looming"]["trials"] for r in rows)
+    return {"rows": rows, "false_looming": rate(hits, n).as_dict(), "head_on": control,
+            "frames_per_scene": GENERATED_FRAMES, "fps": GENERATED_FPS,
+            "target": "false looming < 1 % of frames (nothing on a collision course)"}
+
+
+def run(suite: Any, overrides: dict[str, Any] | None = None) -> None:
+    """The benchmark, written through ``run_all.Suite`` as ``looming.json`` (``overrides``: looming settings)."""
     t0 = time.perf_counter()
     print("looming: zoom sequences", flush=True)
-    zoom = run_zoom(suite.quick)
+    zoom = run_zoom(suite.quick, overrides)
     print(f"looming: zoom median relative error {zoom['median_rel_error']:.3f}, coverage {zoom['coverage']:.3f}", flush=True)
     print("looming: simulator approaches (validation seeds)", flush=True)
-    sim = run_sim(suite.quick)
+    sim = run_sim(suite.quick, overrides)
     print(f"looming: simulator looming rate {sim['looming']['rate']:.3f} of {sim['looming']['trials']} frames", flush=True)
     print("looming: static scenes", flush=True)
-    static = run_static(suite.data, suite.quick)
+    static = run_static(suite.data, suite.quick, overrides)
     if "static_false_looming" in static:
         print(f"looming: static false looming {static['static_false_looming']['rate']:.4f}", flush=True)
-    cmd = "python benchmarks/bench_looming.py" + (" --quick" if suite.quick else "")
+    print("looming: generated scenes (seeds 1000+)", flush=True)
+    generated = run_generated(suite.quick, overrides)
+    print(f"looming: generated false looming {generated['false_looming']['rate']:.4f}; head-on control: looming "
+          f"{generated['head_on']['looming']['rate']:.3f}, detected with TTC < 3 s "
+          f"{generated['head_on']['detected_with_ttc_below_3s']['rate']:.3f}", flush=True)
+    cmd = "python benchmarks/bench_looming.py" + (" --quick" if suite.quick else "") + "".join(
+        f" --looming-param {k}={v}" for k, v in (overrides or {}).items())
     suite.write("looming", "looming", "Near-field safety: frame-wide looming (zooms, simulator approaches, static scenes)",
                 [cmd], {"pipeline": "default", "zoom_textures": list(ZOOM_TEXTURES), "zoom_ttc0_s": list(ZOOM_TTC0_S),
                         "zoom_conditions": {k: {"noise_std": v[0], "h264_kbps": v[1]} for k, v in ZOOM_CONDITIONS.items()},
                         "sim_scenarios": list(SIM_SCENARIOS), "approach_ttc_s": APPROACH_TTC_S,
+                        "generated_seeds": [GENERATED_SEEDS.start, GENERATED_SEEDS.stop - 1],
+                        "looming_overrides": dict(overrides or {}),
                         "wall_s": round(time.perf_counter() - t0, 1)},
-                {"zoom": zoom, "sim": sim, "static": static}, split="validation",
-                split_detail="simulator seeds 1000+ and real sequences (never tuned on); zoom sequences are synthetic "
-                             "with texture seeds 100+ (the looming thresholds were set on zooms with seeds 0-4 and "
-                             "on the unit tests' scenes)")
+                {"zoom": zoom, "sim": sim, "static": static, "generated": generated}, split="validation",
+                split_detail="simulator seeds 1000+ and real sequences (never tuned on for looming; CDnet highway is "
+                             "tuning data of the residual detector's static-camera settings); zoom sequences are "
+                             "synthetic with texture seeds 100+ (the looming thresholds were set on zooms with seeds "
+                             "0-4 and on the unit tests' scenes); generated static scenes with seeds 1000+ (the "
+                             "collision-course test was checked on seeds 0-5 and simulator seeds 0-4)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -267,7 +377,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=None, help="evaluation data (default: $FLOWAVOID_DATA or ../shared/data)")
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "benchmarks" / "results", help="results folder")
     parser.add_argument("--quick", action="store_true", help="fewer sequences, seeds and frames")
+    parser.add_argument("--looming-param", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a looming setting (a comparison run: write it elsewhere with --out)")
     args = parser.parse_args(args_list)
+    overrides = {}
+    for item in args.looming_param:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--looming-param: expected KEY=VALUE, got {item!r}")
+        try:
+            overrides[key.strip()] = float(value)
+        except ValueError:
+            overrides[key.strip()] = value.strip()
     sys.path.insert(0, str(HERE))
     import run_all
 
@@ -275,7 +396,7 @@ def main(argv: list[str] | None = None) -> int:
 
     data = args.data if args.data is not None else data_root()
     suite = run_all.Suite(Path(data) if data is not None else None, args.out, args.quick, args_list)
-    run(suite)
+    run(suite, overrides or None)
     return 0
 
 

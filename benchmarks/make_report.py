@@ -439,7 +439,25 @@ def _looming_section(doc: dict[str, Any]) -> list[str]:
         lines += _table(["sequence", "camera", "false looming"],
                         [[_cell(r["sequence"]), _cell(r["camera"]), rate(r["false_looming"])] for r in static["rows"]])
         lines += [""]
+    lines += _looming_generated(res.get("generated") or {}, rate)
     return lines + _failures(doc)
+
+
+def _looming_generated(gen: dict[str, Any], rate: Any) -> list[str]:
+    """The looming benchmark's generated scenes (``flowavoid.evaluation.looming_scenes``), apart from the samples."""
+    if not gen.get("rows"):
+        return []
+    lines = [f"**Generated scenes** (nothing on a collision course; target < 1 %): false looming in "
+             f"{rate(gen.get('false_looming'))} of the frames.", ""]
+    lines += _table(["scene", "seeds", "false looming"],
+                    [[_cell(r["kind"]), _cell(f"{r['seeds'][0]}-{r['seeds'][1]}"), rate(r["false_looming"])]
+                     for r in gen["rows"]]) + [""]
+    ctl = gen.get("head_on") or {}
+    if ctl:
+        lines += [f"Positive control, an object on a collision course (frames with TTC < 2 s): a looming detection "
+                  f"over it in {rate(ctl.get('looming'))}; any detection over it with a TTC under 3 s in "
+                  f"{rate(ctl.get('detected_with_ttc_below_3s'))}.", ""]
+    return lines
 
 
 def _rate_text(r: dict[str, Any] | None, fallback: Any = None, *, percent: bool = False) -> str:

@@ -40,7 +40,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
@@ -87,8 +87,25 @@ def _proximity(threat: Threat, bearing_deg: float, elevation_deg: float, sigma_d
 
 def direction_costs(threats: Iterable[Threat], directions: Mapping[str, tuple[float, float]], *,
                     sigma_deg: float, ttc_horizon_s: float, unknown_ttc_urgency: float,
-                    corridor_direction: str | None = "forward", close_urgency: float | None = None) -> dict[str, float]:
+                    corridor_direction: str | None = "forward", close_urgency: float | None = None,
+                    unknown_ttc_combine: str = "sum") -> dict[str, float]:
     """The cost of each direction: urgencies weighted by angular proximity, summed over threats.
+
+    With ``unknown_ttc_combine="max"`` the threats whose time to contact is unknown add only
+    their largest weighted urgency to a direction (threats with a time to contact still add up):
+    several boxes of unknown distance in one direction say "something is there" once, not n
+    times closer.  How fragmented a detector's view is (a hand in three boxes, the blobs a
+    compressed stream leaves) must not multiply the cost; how much of the corridor they cover is
+    the occupancy rule's business.
+
+    >>> from flowavoid.types import Threat
+    >>> blob = Threat(bearing_deg=0.0, elevation_deg=0.0, ttc_s=float("inf"), in_corridor=True,
+    ...               confidence=1.0, source="track", track_id=1, box=(0, 0, 1, 1), size_deg=2.0)
+    >>> kw = dict(sigma_deg=15.0, ttc_horizon_s=4.0, unknown_ttc_urgency=0.15)
+    >>> round(direction_costs([blob] * 4, {"forward": (0.0, 0.0)}, **kw)["forward"], 2)
+    0.6
+    >>> round(direction_costs([blob] * 4, {"forward": (0.0, 0.0)}, unknown_ttc_combine="max", **kw)["forward"], 2)
+    0.15
 
     Parameters
     ----------
@@ -102,10 +119,12 @@ def direction_costs(threats: Iterable[Threat], directions: Mapping[str, tuple[fl
     corridor_direction:
         The direction in which threats flagged ``in_corridor`` weigh fully (proximity 1).
     """
+    if unknown_ttc_combine not in ("sum", "max"):
+        raise ValueError(f"unknown_ttc_combine: expected 'sum' or 'max', got {unknown_ttc_combine!r}")
     threats = tuple(threats)
     costs = {}
     for name, (bearing, elevation) in directions.items():
-        total = 0.0
+        total, unknown = 0.0, 0.0
         for threat in threats:
             urgency = threat_urgency(threat, ttc_horizon_s=ttc_horizon_s, unknown_ttc_urgency=unknown_ttc_urgency,
                                      close_urgency=close_urgency)
@@ -113,8 +132,11 @@ def direction_costs(threats: Iterable[Threat], directions: Mapping[str, tuple[fl
                 continue
             weight = 1.0 if (name == corridor_direction and threat.in_corridor) else _proximity(
                 threat, bearing, elevation, sigma_deg)
-            total += urgency * weight
-        costs[name] = total
+            if unknown_ttc_combine == "max" and not math.isfinite(float(threat.ttc_s)):
+                unknown = max(unknown, urgency * weight)
+            else:
+                total += urgency * weight
+        costs[name] = total + unknown
     return costs
 
 
@@ -199,6 +221,7 @@ class ThreatPlanner(Planner):
         ttc_horizon_s: float = Field(4.0, gt=0, le=60, description="times to contact beyond this are not urgent")
         brake_ttc_s: float = tunable(0.8, low=0.4, high=1.5, ge=0, le=60, description="brake when a threat in the corridor is closer than this")
         unknown_ttc_urgency: float = Field(0.15, ge=0, le=1, description="urgency of a threat in the corridor with unknown time to contact")
+        unknown_ttc_combine: Literal["sum", "max"] = Field("max", description="threats with unknown time to contact add up per direction ('sum') or count once, the largest ('max'): a fragmented view (noise blobs, an object in pieces) must not multiply the cost; coverage is the occupancy rule's business")
         escape_angle_deg: float = Field(25.0, gt=0, le=90, description="angle from the optical axis at which each escape direction is evaluated")
         proximity_sigma_deg: float = Field(15.0, gt=0, le=90, description="angular width of a threat's influence on a direction")
         clear_cost: float = tunable(0.1, low=0.05, high=0.3, ge=0, description="forward cost below which the corridor is clear")
@@ -291,7 +314,7 @@ class ThreatPlanner(Planner):
     def _choose(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
         s = self.settings
         urgency_kw = dict(ttc_horizon_s=s.ttc_horizon_s, unknown_ttc_urgency=s.unknown_ttc_urgency,
-                          close_urgency=s.close_urgency)
+                          close_urgency=s.close_urgency, unknown_ttc_combine=s.unknown_ttc_combine)
         directions = self._directions(inp)
         costs = direction_costs(threats, {"forward": (0.0, 0.0), **directions}, sigma_deg=s.proximity_sigma_deg,
                                 **urgency_kw)
