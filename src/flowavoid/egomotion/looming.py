@@ -25,8 +25,9 @@ microseconds):
    toward a static camera, expands about a point beside it (the road's vanishing point).  So a
    looming surface must *surround* its focus of expansion: in every direction from the FOE the
    nearest cells where the motion is measurable must move with the expansion (region: belong to
-   the region).  An open arc of 180 degrees or more (:func:`open_arc_deg`) means the FOE lies
-   outside the surface, and the result is reported with its TTC but does not loom.
+   the region).  An open arc wider than a half-plane (:func:`open_arc_deg`, 210 degrees: the
+   FOE on the surface's edge opens 180, a grazing course that a drone's body still hits) means
+   the FOE lies beside the surface, and the result is reported with its TTC but does not loom.
 
 The result is a :class:`~flowavoid.types.Looming` (``ttc_s``, ``confidence``, ``valid``,
 ``why``, ``region``); :func:`looming_detection` turns a short, confident one into a
@@ -211,7 +212,7 @@ class LoomingEstimator(Configurable):
         min_isotropy: float = Field(0.35, ge=0, le=1, description="an expanding region must grow in both directions: the smaller of du/dx and dv/dy at least this fraction of the larger")
         region_max_residual: float = Field(0.25, gt=0, le=1, description="an expanding region's fit must explain its flow to within this fraction of the expansion flow at its edge")
         foe_margin_frac: float = Field(0.0, ge=0, le=5, description="an expanding region looms only when its expansion's centre lies within its box grown by this fraction")
-        max_open_arc_deg: float = Field(180.0, ge=30, le=360, description="collision course: a looming surface surrounds its expansion's centre (FOE); an arc this wide around the FOE whose nearest cells are not the surface means the FOE lies outside it: motion past the camera, not toward it (360: off)")
+        max_open_arc_deg: float = Field(210.0, ge=30, le=360, description="collision course: a looming surface surrounds its expansion's centre (FOE); an arc this wide around the FOE whose nearest cells are not the surface means the FOE lies outside it: motion past the camera, not toward it. 180 is the FOE on the surface's edge (a grazing course, which a body of any size still hits); one 30-degree sector more is clearly beside it (360: off)")
         surround_min_flow_px: float = Field(0.75, gt=0, description="frame-wide: the cells around the FOE are judged where the expansion predicts at least this flow (a still cell then misses the fit's tolerance)")
         min_cells: int = Field(24, ge=6, description="fewer usable cells: no estimate")
         min_flow_px: float = Field(0.05, ge=0, description="expansion whose flow at the region's edge is below this is not timed (pixels per frame)")

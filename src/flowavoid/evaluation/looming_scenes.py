@@ -30,7 +30,7 @@ import numpy as np
 
 from flowavoid.types import CameraModel
 
-__all__ = ["SCENE_KINDS", "NEGATIVE_KINDS", "LoomingScene", "SceneObject", "make_scene"]
+__all__ = ["SCENE_KINDS", "NEGATIVE_KINDS", "LoomingScene", "SceneObject", "make_scene", "scene_objects"]
 
 SCENE_KINDS = ("crossing", "passing", "traffic", "foliage", "hover", "head_on")
 NEGATIVE_KINDS = tuple(k for k in SCENE_KINDS if k != "head_on")
@@ -133,6 +133,11 @@ def make_scene(kind: str, *, seed: int, size: tuple[int, int] = (320, 240), fps:
         frames.append(image)
     approaching = any(o.on_collision_course() for o in objects)
     return LoomingScene(kind, seed, fps, frames, approaching, ttc, boxes, objects)
+
+
+def scene_objects(kind: str, *, seed: int) -> tuple[SceneObject, ...]:
+    """The objects of ``make_scene(kind, seed=seed)``, without rendering it."""
+    return _objects(kind, np.random.default_rng(seed))
 
 
 def _objects(kind: str, rng: np.random.Generator) -> tuple[SceneObject, ...]:
