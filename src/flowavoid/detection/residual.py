@@ -42,7 +42,7 @@ from flowavoid.errors import ShapeError
 from flowavoid.settings import Settings, tunable
 from flowavoid.types import Detections, EgoMotion
 
-__all__ = ["ResidualDetector", "residual_score", "robust_threshold"]
+__all__ = ["ResidualDetector", "residual_score", "robust_threshold", "robust_sigma"]
 
 
 class _FoeOffsets:
@@ -186,6 +186,22 @@ def robust_threshold(score: np.ndarray, *, k_mad: float, floor_px: float, use_ot
     return thr, parts
 
 
+def robust_sigma(values: np.ndarray, *, sample_step: int = 3) -> float:
+    """``1.4826 * MAD`` of ``values`` (sampled every ``sample_step`` px): a noise level outliers do not move.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> x = np.random.default_rng(0).normal(0.0, 2.0, (300, 300))
+    >>> x[:30] = 100.0  # a tenth of the frame is an object: the estimate barely moves
+    >>> round(robust_sigma(x), 1)
+    2.2
+    """
+    sample = values[::sample_step, ::sample_step]
+    med = float(np.median(sample))
+    return 1.4826 * float(np.median(np.abs(sample - med)))
+
+
 class _ColorModel:
     """Foreground / background colour histograms in a coarse Lab cube, integrated over time."""
 
@@ -274,6 +290,7 @@ class ResidualDetector(Detector):
         looming_ttc_s: float = Field(3.0, gt=0, description="looming when the time to contact is below this (seconds, from the frames' timestamps)")
         looming_central_frac: float = Field(0.5, gt=0, le=1, description="looming only within this central fraction of the frame")
         looming_min_flow_px: float = Field(0.5, ge=0, description="radial flow below this is too small to time")
+        looming_noise_k: float = Field(3.0, ge=0, le=50, description="... and radial flow below this many robust standard deviations of the flow's noise (measured across the FOE lines, where static structure has no flow) is noise, not expansion (compressed or noisy video)")
 
     def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
         super().__init__(settings, **overrides)
@@ -616,8 +633,15 @@ class ResidualDetector(Detector):
             return None
         rx, ry, rn = self._offsets(ego.foe, h, w)
         radial = (translational[..., 0] * rx + translational[..., 1] * ry) / rn
+        min_radial = s.looming_min_flow_px * self._px
+        if s.looming_noise_k > 0:
+            # The flow's noise, measured across the FOE lines, where static structure has none
+            # (a mover is a minority the robust spread ignores); the radial part has the same.
+            across = (translational[..., 1] * rx - translational[..., 0] * ry) / rn
+            min_radial = max(min_radial, s.looming_noise_k * robust_sigma(across))
+        self.debug["looming_min_radial_px"] = min_radial
         with np.errstate(divide="ignore", invalid="ignore"):
-            tau = np.where(radial > s.looming_min_flow_px * self._px, rn / radial, np.inf).astype(np.float32)
+            tau = np.where(radial > min_radial, rn / radial, np.inf).astype(np.float32)
         self.debug["ttc_frames"] = tau
         cw, ch = s.looming_central_frac * w / 2.0, s.looming_central_frac * h / 2.0
         central = (np.abs(np.arange(w) - (w - 1) / 2.0)[None, :] <= cw) & (np.abs(np.arange(h) - (h - 1) / 2.0)[:, None] <= ch)
