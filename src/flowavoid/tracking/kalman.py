@@ -132,6 +132,25 @@ def transform_box(box: np.ndarray, H: np.ndarray) -> np.ndarray:
     return np.array([cx - hw, cy - hh, cx + hw, cy + hh], np.float32)
 
 
+class _Looks:
+    """Colour histograms of one frame's detections, each computed once, when first asked for."""
+
+    def __init__(self, image: np.ndarray | None, detections: Detections) -> None:
+        self.image, self.detections = image, detections
+        self._cache: dict[int, np.ndarray | None] = {}
+
+    @property
+    def known(self) -> bool:
+        return self.image is not None
+
+    def __getitem__(self, c: int) -> np.ndarray | None:
+        if c not in self._cache:
+            d = self.detections
+            assert self.image is not None
+            self._cache[c] = appearance_histogram(self.image, d.masks[c] if d.masks is not None else None, d.xyxy[c])
+        return self._cache[c]
+
+
 @dataclass
 class _TrackState:
     track_id: int
@@ -180,6 +199,7 @@ class KalmanTracker(Tracker):
         hold_center_gate: float = Field(2.0, gt=0, description="a held track re-acquires a detection within this many box scales ...")
         hold_size_ratio: float = Field(2.0, ge=1, description="... whose size differs by at most this factor ...")
         min_appearance: float = Field(0.5, ge=0, le=1, description="... and whose colour histogram matches at least this well (Bhattacharyya similarity; needs the image)")
+        appearance_weight: float = Field(0.5, ge=0, description="where a track could take several detections (objects crossing), colour dissimilarity adds this much to the matching cost (needs the image; 0 = geometry only)")
         default_dt_s: float = Field(1 / 30, gt=0, description="frame interval when timestamps do not advance")
 
     def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
@@ -317,21 +337,33 @@ class KalmanTracker(Tracker):
         kinds_d = np.array(detections.kinds)
         allowed = ((iou >= s.iou_gate) | (dist <= s.center_gate)) & (kinds_t[:, None] == kinds_d[None, :])
         held = np.array([t.held_since is not None for t in self._tracks])
+        looks = _Looks(image, detections)
         if held.any():
             ratio = np.sqrt(np.maximum(area_t[:, None] / area_d[None, :], area_d[None, :] / area_t[:, None]))
             near = (dist <= s.hold_center_gate) & (ratio <= s.hold_size_ratio) & (kinds_t[:, None] == kinds_d[None, :])
             for r in np.nonzero(held)[0]:
                 for c in np.nonzero(near[r])[0]:
-                    if image is not None and self._tracks[r].appearance is not None:
-                        look = appearance_histogram(image, detections.masks[c] if detections.masks is not None else None,
-                                                    boxes[c])
-                        sim = appearance_similarity(self._tracks[r].appearance, look)
+                    if looks.known and self._tracks[r].appearance is not None:
+                        sim = appearance_similarity(self._tracks[r].appearance, looks[c])
                         near[r, c] = sim >= s.min_appearance
                         cost[r, c] += 1.0 - sim
             allowed[held] = near[held]
+        if looks.known and s.appearance_weight > 0:
+            self._ambiguous_by_look(cost, allowed & ~held[:, None], looks)
         cost = np.where(allowed, cost, 1e6)
         rows, cols = linear_sum_assignment(cost)
         return [(int(r), int(c)) for r, c in zip(rows, cols) if allowed[r, c]]
+
+    def _ambiguous_by_look(self, cost: np.ndarray, allowed: np.ndarray, looks: _Looks) -> None:
+        """Where a track could take several detections (or a detection several tracks), as when
+        two objects cross or overlap, add ``appearance_weight * (1 - colour similarity)`` to the
+        cost, in place: geometry alone swaps their identities."""
+        w = self.settings.appearance_weight
+        rows = allowed.sum(axis=1) >= 2
+        cols = allowed.sum(axis=0) >= 2
+        for r, c in zip(*np.nonzero(allowed & (rows[:, None] | cols[None, :]))):
+            if self._tracks[r].appearance is not None:
+                cost[r, c] += w * (1.0 - appearance_similarity(self._tracks[r].appearance, looks[c]))
 
     def _correct(self, t: _TrackState, detections: Detections, c: int, image: np.ndarray | None) -> None:
         H, R = self._H(), self._R()
