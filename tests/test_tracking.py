@@ -304,3 +304,24 @@ def test_held_tracks_keep_their_size_through_a_noisy_ego_motion():
             continue
         w, h = held[0].box[2] - held[0].box[0], held[0].box[3] - held[0].box[1]
         assert np.isfinite(held[0].box).all() and 0.5 < math.sqrt(w * h / (30 * 60)) < 2.0
+
+
+@pytest.mark.parametrize("weight, keeps", [(0.5, True), (0.0, False)])
+def test_colour_keeps_identities_apart_where_geometry_would_swap_them(weight, keeps):
+    """A red and a blue object side by side step past each other by more than half their width:
+    by boxes alone each track is closer to the other's detection (geometry swaps them); their
+    colours keep each identity on its own object."""
+    red, blue = (30, 30, 220), (220, 60, 30)
+    tr = KalmanTracker(appearance_weight=weight)
+    a, b = [100, 100, 129, 139], [130, 100, 159, 139]
+    for k in range(4):
+        out = tr.update(dets(a, b), k * DT, image=_colour_frame([(a, red), (b, blue)]))
+    ids = {t.detection_index: t.track_id for t in out}
+    a2, b2 = [118, 100, 147, 139], [112, 100, 141, 139]  # red moved right past blue's left edge
+    masks = np.zeros((2, 240, 320), bool)
+    masks[0, 100:140, 118:148] = True  # red, in front
+    masks[1, 100:140, 112:118] = True  # what is seen of blue
+    moved = Detections(np.array([a2, b2], np.float32), np.ones(2, np.float32), masks)
+    out = tr.update(moved, 4 * DT, image=_colour_frame([(b2, blue), (a2, red)]))
+    now = {t.detection_index: t.track_id for t in out if t.detection_index >= 0}
+    assert (now == ids) is keeps
