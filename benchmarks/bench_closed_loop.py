@@ -30,7 +30,7 @@ if str(HERE) not in sys.path:
 
 def fly(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None,
         failure_videos: str | None, executor: str = "process", partial: Path | None = None,
-        stall_s: float | None = None) -> dict[str, Any]:
+        stall_s: float | None = None, end_unreachable: bool = False) -> dict[str, Any]:
     """Run the protocol; print one line per episode (and append it to ``partial``, JSON lines)."""
     import json
 
@@ -46,7 +46,8 @@ def fly(protocol: str, sensors: list[str], workers: int, trials: int | None, sce
 
     return run_protocol(protocol, PipelineFactory("default"), planners=("default", "baseline"), sensors=sensors,
                         trials=trials, scenarios=scenarios, workers=workers, executor=executor,
-                        failure_video_dir=failure_videos, on_episode=show, stall_s=stall_s)
+                        failure_video_dir=failure_videos, on_episode=show, stall_s=stall_s,
+                        end_unreachable=end_unreachable)
 
 
 def from_partial(path: Path, protocol: str, sensors: list[str], trials: int | None,
@@ -72,7 +73,7 @@ def from_partial(path: Path, protocol: str, sensors: list[str], trials: int | No
 
 
 def _command(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None,
-             stall_s: float | None = None) -> str:
+             stall_s: float | None = None, end_unreachable: bool = False) -> str:
     parts = ["flowavoid", "sim", "bench", "--protocol", protocol, "--sensors", ",".join(sensors),
              "--workers", str(workers)]
     if trials is not None:
@@ -81,11 +82,14 @@ def _command(protocol: str, sensors: list[str], workers: int, trials: int | None
         parts += ["--scenario", ",".join(scenarios)]
     if stall_s is not None:
         parts += ["--stall-s", f"{stall_s:g}"]
+    if end_unreachable:
+        parts += ["--end-unreachable"]
     return " ".join(parts + ["--json", "closed_loop_protocol.json"])
 
 
 def write(suite: Any, report: dict[str, Any], protocol: str, sensors: list[str], workers: int,
-          trials: int | None, scenarios: list[str] | None, stall_s: float | None = None) -> Path:
+          trials: int | None, scenarios: list[str] | None, stall_s: float | None = None,
+          end_unreachable: bool = False) -> Path:
     settings = {"protocol": report["protocol"], "planners": report["planners"], "sensors": sensors,
                 "ran_on_commit": report.get("ran_on_commit"),
                 "workers": workers, "executor": report["executor"], "wall_s": report["wall_s"],
@@ -93,7 +97,7 @@ def write(suite: Any, report: dict[str, Any], protocol: str, sensors: list[str],
     seeds = report["protocol"]["seeds"]
     return suite.write("closed_loop_protocol", "closed_loop_protocol",
                        "Closed-loop benchmark protocol: success against difficulty, sensor profiles tello and ideal",
-                       [_command(protocol, sensors, workers, trials, scenarios, stall_s)], settings,
+                       [_command(protocol, sensors, workers, trials, scenarios, stall_s, end_unreachable)], settings,
                        {"rows": report["rows"], "summary": report["summary"]}, split="validation",
                        split_detail=f"simulator validation seeds {seeds[0]}-{seeds[-1]} per scenario and level")
 
@@ -131,6 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--commit", default=None, help="the commit the episodes ran on (default: HEAD now)")
     parser.add_argument("--stall-s", type=float, default=None,
                         help="end episodes as stalled after S s without 0.5 m of progress (a protocol change)")
+    parser.add_argument("--end-unreachable", action="store_true",
+                        help="end episodes once the goal is out of reach in the time left (a protocol change)")
     args = parser.parse_args(argv)
     sensors = [s.strip() for s in args.sensors.split(",") if s.strip()]
     scenarios = [s.strip() for s in args.scenario.split(",")] if args.scenario else None
@@ -139,9 +145,10 @@ def main(argv: list[str] | None = None) -> int:
         report = from_partial(args.partial, args.protocol, sensors, args.trials, scenarios, args.from_partial)
     else:
         report = fly(args.protocol, sensors, args.workers, args.trials, scenarios, args.failure_videos,
-                     partial=args.partial, stall_s=args.stall_s)
+                     partial=args.partial, stall_s=args.stall_s, end_unreachable=args.end_unreachable)
     report["ran_on_commit"] = args.commit or _head()
-    write(suite, report, args.protocol, sensors, args.workers, args.trials, scenarios, args.stall_s)
+    write(suite, report, args.protocol, sensors, args.workers, args.trials, scenarios, args.stall_s,
+          args.end_unreachable)
     print(f"{report['episodes']} episodes in {report['wall_s']:.0f} s with {args.workers} worker(s)", flush=True)
     return 0
 

@@ -9,6 +9,7 @@ truth, which the simulator then does not compute beyond the contact distances.  
 milliseconds and frames per second, and writes JSON with ``--json``.
 
     python benchmarks/bench_sim_speed.py --frames 120 --json bench_sim_speed.json
+    python benchmarks/bench_sim_speed.py --episode park --sensors tello   # one closed-loop episode, per part
 
 Threads are pinned to one (numpy/BLAS, OpenCV) before anything heavy is imported; TinyRenderer
 itself is single-threaded.  Times are the thread's CPU time (``time.thread_time``), which is
@@ -107,6 +108,49 @@ def bench(scenario: str, frames: int, width: int, height: int, fps: float, flow_
     }
 
 
+def episode_breakdown(scenario: str, seed: int, planner: str, sensors: str, difficulty: int) -> dict:
+    """CPU milliseconds per step of one closed-loop episode (as ``flowavoid sim bench`` flies it),
+    by part: render, H.264 link, rest of the sensor model, contact sweep, rest of the simulator
+    step, the pipeline and the flight loop around them."""
+    from collections import Counter
+
+    from flowavoid.sim import closed_loop, scene as scene_module, sensors as sensors_module
+    from flowavoid.sim.executors import PipelineFactory
+
+    spent: Counter = Counter()
+
+    def timed(owner: object, name: str, key: str) -> None:
+        original = getattr(owner, name)
+
+        def wrapper(*a, **k):
+            t = time.thread_time()
+            try:
+                return original(*a, **k)
+            finally:
+                spent[key] += time.thread_time() - t
+        setattr(owner, name, wrapper)
+
+    for owner, name, key in ((scene_module.Scene, "render", "render"), (sensors_module.H264Link, "transmit", "h264"),
+                             (sensors_module.SensorModel, "capture", "sensors"), (SimEnv, "_sweep", "sweep"),
+                             (SimEnv, "_step", "sim_step")):
+        timed(owner, name, key)
+    pipeline = PipelineFactory("default")(planner)
+    timed(pipeline, "process", "pipeline")
+    t0 = time.thread_time()
+    r = closed_loop.run_episode(scenario, seed, pipeline, planner_name=planner, max_time_s=40.0,
+                                env_settings={"fps": 15.0}, difficulty=difficulty, sensors=sensors)
+    total = time.thread_time() - t0
+    steps = max(r.steps, 1)
+    ms = {k: round(v / steps * 1e3, 2) for k, v in spent.items()}
+    parts = {"render": ms["render"], "h264": ms["h264"], "sensors_other": round(ms["sensors"] - ms["h264"], 2),
+             "sweep": ms["sweep"], "sim_other": round(ms["sim_step"] - ms["render"] - ms["sensors"] - ms["sweep"], 2),
+             "pipeline": ms.get("pipeline", 0.0)}
+    parts["loop_other"] = round(total / steps * 1e3 - ms["sim_step"] - parts["pipeline"], 2)
+    return {"scenario": scenario, "seed": seed, "planner": planner, "sensors": sensors, "difficulty": difficulty,
+            "steps": r.steps, "frames_delivered": r.frames_delivered, "ended_by": r.ended_by,
+            "episode_cpu_s": round(total, 2), "per_step_ms": parts, "step_ms": round(total / steps * 1e3, 2)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", nargs="+", default=["park", "forest", "crossing", "wall_gap"])
@@ -116,8 +160,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fps", type=float, default=15.0, help="simulated frame rate (sets the motion per step)")
     ap.add_argument("--no-flow", action="store_true", help="skip the exact flow (closed-loop setting)")
     ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--episode", metavar="SCENARIO", help="instead: the per-step CPU breakdown of one closed-loop "
+                                                          "episode (validation seed 1000, default pipeline)")
+    ap.add_argument("--sensors", default="tello", help="with --episode: sensor profile")
+    ap.add_argument("--planner", default="default", help="with --episode: default or baseline")
     args = ap.parse_args(argv)
     cv2.setNumThreads(1)
+    if args.episode:
+        row = episode_breakdown(args.episode, 1000, args.planner, args.sensors, 2)
+        print(json.dumps(row))
+        if args.json:
+            args.json.write_text(json.dumps(row, indent=2) + "\n")
+        return 0
     rows = [bench(s, args.frames, args.width, args.height, args.fps, not args.no_flow) for s in args.scenarios]
     print(f"{'scenario':<12} {'render ms':>10} {'flow ms':>8} {'step ms':>8} {'p90 ms':>7} {'step fps':>9} "
           f"{'wall ms':>8}")

@@ -147,7 +147,7 @@ def test_cli_export_appends_scenarios_to_one_folder(tmp_path):
     assert len(json.loads((tmp_path / "manifest.json").read_text())["sequences"]) == 2
 
 
-def test_stall_and_unreachable_times_are_recorded_and_the_stall_rule_ends_only_when_asked():
+def test_stall_and_unreachable_times_are_recorded_and_the_rules_end_episodes_only_when_asked():
     from flowavoid.sim.closed_loop import STALL_WINDOW_S
 
     full = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=SMALL)
@@ -158,5 +158,8 @@ def test_stall_and_unreachable_times_are_recorded_and_the_stall_rule_ends_only_w
     stalled = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=SMALL, stall_s=2.0)
     assert stalled.ended_by == "stalled" and not stalled.success and stalled.time_s == pytest.approx(2.0)
     assert stalled.to_json()["stalled_at_s"] == pytest.approx(2.0)
-    flying = run_episode("open", 0, Forward(goal_gain=2.0), max_time_s=25.0, env_settings=SMALL, stall_s=2.0)
+    out_of_reach = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=SMALL, end_unreachable=True)
+    assert out_of_reach.ended_by == "unreachable" and out_of_reach.time_s == pytest.approx(full.unreachable_at_s)
+    flying = run_episode("open", 0, Forward(goal_gain=2.0), max_time_s=25.0, env_settings=SMALL, stall_s=2.0,
+                         end_unreachable=True)
     assert flying.success and flying.stalled_at_s is None and flying.unreachable_at_s is None

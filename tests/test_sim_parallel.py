@@ -191,6 +191,11 @@ def test_the_stall_rule_is_a_protocol_option_carried_to_every_episode():
     assert report["summary"]["overall"][0]["stalled"] == 1
     with pytest.raises(ConfigError, match="stall_s"):
         run_protocol(protocol, FakeFactory(), planners=("hover",), sensors=("ideal",), stall_s=0.0)
+    assert not PROTOCOLS["full"].end_unreachable
+    report = run_protocol(replace(protocol, max_time_s=8.0), FakeFactory(), planners=("hover",), sensors=("ideal",),
+                          end_unreachable=True)
+    assert report["protocol"]["end_unreachable"] and report["rows"][0]["ended_by"] == "unreachable"
+    assert report["summary"]["overall"][0]["unreachable"] == 1 and report["rows"][0]["time_s"] < 8.0
 
 
 def test_the_summary_says_what_early_endings_would_have_changed():

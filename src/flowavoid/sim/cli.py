@@ -135,7 +135,7 @@ def _levels(text: str) -> list[int]:
 
 def _outcome(r: Any) -> str:
     return {"goal": "[green]ok[/green]", "collision": "[red]collision[/red]", "landed": "[yellow]landed[/yellow]",
-            "stalled": "[yellow]stalled[/yellow]", "error": "[red]ERROR[/red]"}.get(r.ended_by, "[yellow]timeout[/yellow]")
+            "stalled": "[yellow]stalled[/yellow]", "unreachable": "[yellow]out of reach[/yellow]", "error": "[red]ERROR[/red]"}.get(r.ended_by, "[yellow]timeout[/yellow]")
 
 
 def make_pipeline_factory(preset: str = "default", config: Path | None = None) -> Any:
@@ -181,6 +181,9 @@ def run(
     planners = [planner] + (["baseline"] if baseline and planner != "baseline" else [])
     console = _console() if json_out is None or str(json_out) != "-" else None
 
+    factory = make_pipeline_factory(preset, config)
+    for name in planners:
+        factory(name)  # a planner that cannot be built (no vision pipeline) fails before the progress bar starts
     from flowavoid.runner import ProgressBar
     from flowavoid.sim.closed_loop import benchmark_scenarios
 
@@ -196,7 +199,7 @@ def run(
                               f"{_outcome(r):<22} progress {r.progress:.2f} min clearance {r.min_clearance_m:.2f} m  "
                               f"{r.time_s:.1f} s")
 
-        report = run_batch(scenario, episodes, seed, make_pipeline_factory(preset, config), planners=planners,
+        report = run_batch(scenario, episodes, seed, factory, planners=planners,
                            max_time_s=max_time, video_path=video, env_settings={"fps": fps}, on_episode=show,
                            difficulties=levels, sensors=profiles, workers=workers,
                            executor="ray" if ray_address else executor, ray_address=ray_address, retries=retries,
@@ -245,6 +248,9 @@ def bench(
     stall_s: Optional[float] = typer.Option(None, "--stall-s", min=0.1, max=3600.0,
                                             help="end an episode as stalled (a failure) after S seconds without "
                                                  "0.5 m of progress: a change of the protocol (default: off)"),
+    end_unreachable: bool = typer.Option(False, "--end-unreachable",
+                                         help="end an episode once its goal is out of reach in the time left "
+                                              "(a failure either way; a change of the protocol, default: off)"),
 ) -> None:
     """The closed-loop benchmark protocol on validation seeds: success against difficulty, both planners."""
     from flowavoid.sim.protocol import run_protocol
@@ -260,7 +266,8 @@ def bench(
     report = run_protocol(protocol, make_pipeline_factory(preset, config), planners=planners,
                           sensors=_profiles(sensors), trials=trials, scenarios=names, workers=workers,
                           executor="ray" if ray_address else executor, ray_address=ray_address, retries=retries,
-                          failure_video_dir=failure_videos, on_episode=show, stall_s=stall_s)
+                          failure_video_dir=failure_videos, on_episode=show, stall_s=stall_s,
+                          end_unreachable=end_unreachable)
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(report, indent=2, allow_nan=False) + "\n", encoding="utf-8")

@@ -77,8 +77,8 @@ class EpisodeResult:
         Mean absolute commanded yaw rate.
     ended_by:
         ``"collision"``, ``"goal"``, ``"time"``, ``"landed"`` (the pipeline commanded a
-        landing or stop), ``"stalled"`` (only with ``stall_s``) or ``"error"`` (the episode
-        could not be flown: see ``error``).
+        landing or stop), ``"stalled"`` (only with ``stall_s``), ``"unreachable"`` (only with
+        ``end_unreachable``) or ``"error"`` (the episode could not be flown: see ``error``).
     wall_s:
         Real seconds the episode took (simulation and pipeline).
     difficulty, sensors:
@@ -101,7 +101,8 @@ class EpisodeResult:
         when the episode ran without the rule) and when the goal became *unreachable* (the
         distance left exceeds the top speed times the time left); None if never.  Recorded in
         every episode, so that a full-length run shows what an early ending would change;
-        only ``stall_s`` acts on it (``ended_by = "stalled"``).
+        only ``stall_s`` and ``end_unreachable`` act on them (``ended_by = "stalled"`` /
+        ``"unreachable"``).
     """
 
     scenario: str
@@ -161,7 +162,8 @@ class EpisodeSpec:
 
     ``env_settings`` are extra :class:`~flowavoid.sim.env.SimEnv` settings (``fps``...);
     ``stall_s`` ends the episode as ``"stalled"`` once its progress has not grown by
-    :data:`STALL_PROGRESS_M` for that long (a change of the protocol: off by default).
+    :data:`STALL_PROGRESS_M` for that long, ``end_unreachable`` once the goal is out of reach
+    in the time left (both changes of the protocol: off by default).
     """
 
     scenario: str
@@ -172,6 +174,7 @@ class EpisodeSpec:
     max_time_s: float = 40.0
     env_settings: tuple[tuple[str, Any], ...] = ()
     stall_s: float | None = None
+    end_unreachable: bool = False
 
     @property
     def key(self) -> tuple[str, int, int, str, str]:
@@ -275,6 +278,8 @@ def _cause(info: dict[str, Any], ended_by: str) -> str:
         return "LANDED before the goal (the pipeline or supervisor commanded a landing)"
     if ended_by == "time":
         return f"TIMEOUT at {info.get('time_s', 0.0):.1f} s, progress {info.get('progress', 0.0):.2f}"
+    if ended_by == "unreachable":
+        return f"GOAL OUT OF REACH at {info.get('time_s', 0.0):.1f} s, progress {info.get('progress', 0.0):.2f}"
     if ended_by == "stalled":
         return f"STALLED at {info.get('time_s', 0.0):.1f} s, progress {info.get('progress', 0.0):.2f}"
     return ended_by.upper()
@@ -319,21 +324,23 @@ class _EarlyEnd:
     """When a flight first stalls and when its goal becomes unreachable (see :class:`EpisodeResult`).
 
     ``stall_s``: end the episode when it stalls for that long (None: only record when it would
-    have, with the window :data:`STALL_WINDOW_S`).
+    have, with the window :data:`STALL_WINDOW_S`); ``end_unreachable``: end it once the goal is
+    out of reach.
     """
 
-    def __init__(self, env: Any, stall_s: float | None) -> None:
+    def __init__(self, env: Any, stall_s: float | None, end_unreachable: bool = False) -> None:
         self.course_m = float(env.spec.course_length_m)
         self.max_speed_mps = float(env.settings.max_speed_mps)
         self.max_time_s = float(env.settings.max_time_s)
         self.stall_s = stall_s
+        self.end_unreachable = bool(end_unreachable)
         self.window_s = STALL_WINDOW_S if stall_s is None else float(stall_s)
         self.best_m, self.best_t = 0.0, 0.0
         self.stalled_at_s: float | None = None
         self.unreachable_at_s: float | None = None
 
-    def update(self, info: dict[str, Any]) -> bool:
-        """Take one step's info; True when the episode is to end now (stalled, with ``stall_s``)."""
+    def update(self, info: dict[str, Any]) -> str | None:
+        """Take one step's info; why the episode is to end now (``"stalled"``, ``"unreachable"``) or None."""
         t = float(info["time_s"])
         done_m = float(info["progress"]) * self.course_m
         if done_m >= self.best_m + STALL_PROGRESS_M:
@@ -342,7 +349,9 @@ class _EarlyEnd:
             self.stalled_at_s = t
         if self.unreachable_at_s is None and self.course_m - done_m > self.max_speed_mps * (self.max_time_s - t) + 1e-9:
             self.unreachable_at_s = t
-        return self.stall_s is not None and self.stalled_at_s is not None
+        if self.stall_s is not None and self.stalled_at_s is not None:
+            return "stalled"
+        return "unreachable" if self.end_unreachable and self.unreachable_at_s is not None else None
 
 
 def _fly(env: Any, obs: Any, pipeline: Any, flight: _Flight, early: _EarlyEnd) -> dict[str, Any]:
@@ -373,15 +382,17 @@ def _fly(env: Any, obs: Any, pipeline: Any, flight: _Flight, early: _EarlyEnd) -
         if result.terminated or result.truncated:
             early.update(result.info)
             return result.info
-        if early.update(result.info):
-            return {**result.info, "stalled": True}
+        why = early.update(result.info)
+        if why is not None:
+            return {**result.info, "early_end": why}
 
 
 def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = "default",
                 max_time_s: float = 60.0, video_path: str | Path | None = None,
                 env_settings: dict[str, Any] | None = None, video: VideoWriter | None = None,
                 difficulty: int = 2, sensors: str | None = None,
-                failure_video_dir: str | Path | None = None, stall_s: float | None = None) -> EpisodeResult:
+                failure_video_dir: str | Path | None = None, stall_s: float | None = None,
+                end_unreachable: bool = False) -> EpisodeResult:
     """Fly one episode of ``scenario`` with ``seed`` under ``pipeline``.
 
     Parameters
@@ -409,6 +420,10 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
         End the episode (``ended_by = "stalled"``, a failure) once its progress has not grown
         by :data:`STALL_PROGRESS_M` for this long; None (default): fly to the time limit, only
         recording when the rule would have ended it (a change of the protocol, so off unless asked).
+    end_unreachable:
+        End the episode (``ended_by = "unreachable"``, a failure) once the course left exceeds
+        the top speed times the time left: success is then impossible, but a later collision
+        would no longer be counted (a change of the protocol, off unless asked).
     """
     from flowavoid.sim.difficulty import world_difficulty
     from flowavoid.sim.env import SimEnv
@@ -416,7 +431,8 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
     check_pipeline(pipeline)
     settings = _episode_settings(scenario, max_time_s, env_settings, sensors=sensors, difficulty=difficulty)
     sensors = str(settings.get("sensors", "ideal"))
-    spec = EpisodeSpec(scenario, int(seed), planner_name, int(difficulty), sensors, stall_s=stall_s)
+    spec = EpisodeSpec(scenario, int(seed), planner_name, int(difficulty), sensors, stall_s=stall_s,
+                       end_unreachable=end_unreachable)
     wall0 = time.perf_counter()
     with SimEnv(settings) as env:
         obs = env.reset(seed=seed)
@@ -429,7 +445,7 @@ def run_episode(scenario: str, seed: int, pipeline: Any, *, planner_name: str = 
             if callable(getattr(pipeline, "bind", None)):
                 pipeline.bind(env)  # privileged pilots: their explicit door to the truth
             pipeline.reset()
-            early = _EarlyEnd(env, stall_s)
+            early = _EarlyEnd(env, stall_s, end_unreachable)
             info = _fly(env, obs, pipeline, flight, early)
             ended_by = _ended_by(info)
             if failure_path is not None and ended_by != "goal":
@@ -496,8 +512,8 @@ def _ended_by(info: dict[str, Any]) -> str:
         return "collision"
     if info["goal_reached"]:
         return "goal"
-    if info.get("stalled"):
-        return "stalled"
+    if info.get("early_end"):
+        return str(info["early_end"])
     return "landed" if info.get("landed") else "time"
 
 

@@ -67,7 +67,8 @@ def run_spec(spec: EpisodeSpec, factory: Callable[[str], Any], failure_video_dir
     """Fly one spec with a fresh pipeline from ``factory``."""
     return run_episode(spec.scenario, spec.seed, factory(spec.planner), planner_name=spec.planner,
                        max_time_s=spec.max_time_s, env_settings=dict(spec.env_settings), difficulty=spec.difficulty,
-                       sensors=spec.sensors, failure_video_dir=failure_video_dir, stall_s=spec.stall_s)
+                       sensors=spec.sensors, failure_video_dir=failure_video_dir, stall_s=spec.stall_s,
+                       end_unreachable=spec.end_unreachable)
 
 
 def _with_attempts(result: EpisodeResult, attempts: int) -> EpisodeResult:

@@ -54,6 +54,10 @@ class BenchProtocol:
         End an episode as ``"stalled"`` (a failure) once its progress has not grown by
         :data:`~flowavoid.sim.closed_loop.STALL_PROGRESS_M` for this long; None (the published
         protocol): every episode flies to its time limit.  A change of the protocol, not a speed-up.
+    end_unreachable:
+        End an episode as ``"unreachable"`` (a failure) once the goal is out of reach in the time
+        left (success is then impossible; a later collision is no longer counted).  Off in the
+        published protocol.
     """
 
     name: str
@@ -64,6 +68,7 @@ class BenchProtocol:
     max_time_s: float = 40.0
     fps: float = 15.0
     stall_s: float | None = None
+    end_unreachable: bool = False
 
     def scenario_names(self) -> list[str]:
         return list(self.scenarios) or benchmark_scenarios()
@@ -81,7 +86,8 @@ class BenchProtocol:
         if not planners or not sensors:
             raise ConfigError("bench: expected at least one planner and one sensor profile")
         env = (("fps", self.fps),)
-        return [EpisodeSpec(scenario, seed, planner, level, profile, self.max_time_s, env, self.stall_s)
+        return [EpisodeSpec(scenario, seed, planner, level, profile, self.max_time_s, env, self.stall_s,
+                            self.end_unreachable)
                 for profile in sensors for scenario in self.scenario_names() for level in self.difficulties
                 for seed in self.seeds() for planner in planners]
 
@@ -116,6 +122,7 @@ def _stats(rows: list[EpisodeResult]) -> dict[str, Any]:
         "collision": rate(sum(r.collided for r in rows), len(rows)).as_dict(),
         "timeouts": sum(r.ended_by == "time" for r in rows),
         "stalled": sum(r.ended_by == "stalled" for r in rows),
+        "unreachable": sum(r.ended_by == "unreachable" for r in rows),
         "landed": sum(r.ended_by == "landed" for r in rows),
         "errors": len(rows) - len(flown),
         "mean_progress": mean(r.progress for r in flown),
@@ -194,11 +201,11 @@ def protocol_summary(results: Sequence[EpisodeResult]) -> dict[str, Any]:
 def run_protocol(protocol: str | BenchProtocol, pipeline_factory: Any, *, planners: Sequence[str] = ("default", "baseline"),
                  sensors: Sequence[str] = ("tello",), trials: int | None = None, scenarios: Sequence[str] | None = None,
                  workers: int = 1, executor: str = "process", ray_address: str | None = None, retries: int = 1,
-                 failure_video_dir: Any = None, on_episode: Any = None, stall_s: float | None = None
-                 ) -> dict[str, Any]:
+                 failure_video_dir: Any = None, on_episode: Any = None, stall_s: float | None = None,
+                 end_unreachable: bool = False) -> dict[str, Any]:
     """Fly a protocol (a name from :data:`PROTOCOLS` or a :class:`BenchProtocol`); plain JSON.
 
-    ``trials``, ``scenarios`` and ``stall_s`` override the protocol's; the other arguments are those of
+    ``trials``, ``scenarios``, ``stall_s`` and ``end_unreachable`` (when true) override the protocol's; the other arguments are those of
     :func:`~flowavoid.sim.executors.execute`.  Returns ``{"protocol", "planners", "sensors",
     "split", "episodes", "wall_s", "workers", "executor", "rows", "summary"}``.
     """
@@ -221,6 +228,8 @@ def run_protocol(protocol: str | BenchProtocol, pipeline_factory: Any, *, planne
         if not stall_s > 0:
             raise ConfigError(f"stall_s: expected > 0 seconds, got {stall_s}", key="stall_s")
         protocol = replace(protocol, stall_s=float(stall_s))
+    if end_unreachable:
+        protocol = replace(protocol, end_unreachable=True)
     for planner in planners:
         check_pipeline(pipeline_factory(planner))  # fails before anything flies
     specs = protocol.specs(planners, sensors)
