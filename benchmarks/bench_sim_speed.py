@@ -142,7 +142,8 @@ def episode_breakdown(scenario: str, seed: int, planner: str, sensors: str, diff
     total = time.thread_time() - t0
     steps = max(r.steps, 1)
     ms = {k: round(v / steps * 1e3, 2) for k, v in spent.items()}
-    parts = {"render": ms["render"], "h264": ms["h264"], "sensors_other": round(ms["sensors"] - ms["h264"], 2),
+    h264 = ms.get("h264", 0.0)  # no H.264 link in the ideal profile
+    parts = {"render": ms["render"], "h264": h264, "sensors_other": round(ms["sensors"] - h264, 2),
              "sweep": ms["sweep"], "sim_other": round(ms["sim_step"] - ms["render"] - ms["sensors"] - ms["sweep"], 2),
              "pipeline": ms.get("pipeline", 0.0)}
     parts["loop_other"] = round(total / steps * 1e3 - ms["sim_step"] - parts["pipeline"], 2)
