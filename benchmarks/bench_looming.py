@@ -192,8 +192,10 @@ def _fired(index: int, result: Any, estimator: Any) -> dict[str, Any]:
         entry.update({k: v for k, v in looming.to_json().items() if k in ("source", "ttc_s", "confidence", "foe", "region", "why")})
     if estimator is not None and "open_arc_deg" in estimator.debug:
         entry["open_arc_deg"] = estimator.debug["open_arc_deg"]
-    if looming is None or not looming.source:
+    if looming is None or not looming.source:  # the frame-wide looming did not fire: say what did
+        dets = result.detections
         entry["source"] = "residual detector (FOE-based looming)"
+        entry["region"] = [[round(float(v), 1) for v in dets.xyxy[j]] for j in range(len(dets)) if dets.kinds[j] == "looming"]
     return entry
 
 

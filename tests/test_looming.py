@@ -45,12 +45,12 @@ def test_affine_fit_is_exact_on_a_zoom_and_ignores_a_fifth_of_outliers():
 @pytest.mark.parametrize("fps", [15.0, 30.0])
 @pytest.mark.parametrize("ttc_s", [0.5, 1.0, 2.0, 4.0])
 def test_exact_zoom_flow_gives_its_time_to_contact(ttc_s, fps):
-    looming = LoomingEstimator().estimate(FlowField(zoom_flow(ttc_s * fps)), CAM, dt_s=1 / fps)
+    looming = LoomingEstimator(confirm_frames=1).estimate(FlowField(zoom_flow(ttc_s * fps)), CAM, dt_s=1 / fps)
     assert looming.valid
     assert looming.ttc_s == pytest.approx(ttc_s, rel=0.01)
     assert looming.confidence > 0.9
     assert looming.foe == pytest.approx((CAM.cx, CAM.cy), abs=0.5)
-    short = ttc_s < LoomingEstimator().settings.looming_ttc_s
+    short = ttc_s < LoomingEstimator(confirm_frames=1).settings.looming_ttc_s
     assert looming.source == ("frame" if short else "")
     if short:  # a wall filling the view: the region is the whole frame
         assert looming.region_frac > 0.95
@@ -60,21 +60,21 @@ def test_the_homography_explaining_the_zoom_perfectly_does_not_hide_it():
     flow = FlowField(zoom_flow(20.0))
     ego = HomographyEgoMotion().estimate(dense_correspondences(flow, 8), CAM)
     assert ego.valid and ego.residual_px < 0.01  # the residual detector sees nothing here
-    looming = LoomingEstimator().estimate(flow, CAM, dt_s=1 / 30, ego=ego)
+    looming = LoomingEstimator(confirm_frames=1).estimate(flow, CAM, dt_s=1 / 30, ego=ego)
     assert looming.ttc_s == pytest.approx(20 / 30, rel=0.01) and looming.source == "frame"
 
 
 def test_an_off_centre_wall_gives_its_foe_and_the_velocity_its_distance():
-    looming = LoomingEstimator().estimate(FlowField(zoom_flow(15.0, centre=(120.0, 100.0))), CAM, dt_s=1 / 15,
+    looming = LoomingEstimator(confirm_frames=1).estimate(FlowField(zoom_flow(15.0, centre=(120.0, 100.0))), CAM, dt_s=1 / 15,
                                           telemetry=Telemetry(forward_mps=2.0))
     assert looming.ttc_s == pytest.approx(1.0, rel=0.01)
     assert looming.foe == pytest.approx((120.0, 100.0), abs=0.5)
     assert looming.distance_m == pytest.approx(2.0, rel=0.01)
-    assert math.isnan(LoomingEstimator().estimate(FlowField(zoom_flow(15.0)), CAM, dt_s=1 / 15).distance_m)
+    assert math.isnan(LoomingEstimator(confirm_frames=1).estimate(FlowField(zoom_flow(15.0)), CAM, dt_s=1 / 15).distance_m)
 
 
 def test_static_panning_and_rotating_cameras_do_not_loom():
-    est = LoomingEstimator()
+    est = LoomingEstimator(confirm_frames=1)
     still = est.estimate(FlowField(np.zeros((H, W, 2), np.float32)), CAM, dt_s=1 / 30)
     assert still.valid and math.isinf(still.ttc_s) and still.confidence == 0.0 and still.source == ""
     pan = est.estimate(FlowField(np.full((H, W, 2), (4.0, -1.0), np.float32)), CAM, dt_s=1 / 30)
@@ -102,7 +102,7 @@ def test_forward_flight_is_derotated_with_the_essential_models_rotation():
     H_rot = rotation_homography(R, CAM)
     flow = zoom_flow(30.0) + homography_flow(H_rot, (H, W))
     ego = EgoMotion(model="essential", matrix=H_rot, foe=(CAM.cx, CAM.cy), valid=True)
-    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 30, ego=ego)
+    looming = LoomingEstimator(confirm_frames=1).estimate(FlowField(flow), CAM, dt_s=1 / 30, ego=ego)
     assert looming.ttc_s == pytest.approx(1.0, rel=0.02)
 
 
@@ -111,7 +111,7 @@ def test_an_object_approaching_a_hovering_camera_is_an_expanding_region():
     y0, y1, x0, x1 = 75, 145, 150, 220  # an object right of centre, 70 x 70 px, 20 frames away
     centre = ((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)
     flow[y0:y1, x0:x1] = zoom_flow(20.0, centre)[y0:y1, x0:x1]
-    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 30)
+    looming = LoomingEstimator(confirm_frames=1).estimate(FlowField(flow), CAM, dt_s=1 / 30)
     assert looming.source == "region"
     assert looming.ttc_s == pytest.approx(20 / 30, rel=0.2)
     rx0, ry0, rx1, ry1 = looming.region
@@ -123,8 +123,8 @@ def test_an_object_approaching_a_hovering_camera_is_an_expanding_region():
 
 
 def test_no_flow_is_a_reported_state_and_bad_settings_name_the_field():
-    assert LoomingEstimator().estimate(None, CAM, dt_s=1 / 30).why.startswith("no dense flow")
-    tiny = LoomingEstimator().estimate(FlowField(np.zeros((4, 6, 2), np.float32)), CameraModel(6, 4), dt_s=0.1)
+    assert LoomingEstimator(confirm_frames=1).estimate(None, CAM, dt_s=1 / 30).why.startswith("no dense flow")
+    tiny = LoomingEstimator(confirm_frames=1).estimate(FlowField(np.zeros((4, 6, 2), np.float32)), CameraModel(6, 4), dt_s=0.1)
     assert not tiny.valid and "too few" in tiny.why
     from flowavoid.errors import ConfigError
 
@@ -151,7 +151,7 @@ def test_zoom_sequences_through_real_flow_give_the_exact_ttc_within_20_percent(t
     frames, ttc = zoom_sequence(_texture(texture), ttc0_s=ttc0, fps=fps, n_frames=5, noise_std=noise_std,
                                 h264_kbps=h264_kbps, seed=1)
     flow = FLOW_BACKENDS.create(DEFAULT["flow"]["name"], DEFAULT["flow"]["params"])
-    est = LoomingEstimator()
+    est = LoomingEstimator(confirm_frames=1)
     errors = []
     for i, image in enumerate(frames):
         field = flow.update(Frame(image, i / fps, i))
@@ -278,18 +278,18 @@ def test_traffic_coming_toward_a_static_camera_is_not_a_looming_wall():
     radial = zoom_flow(25.0, vp)
     for x0, y0 in ((100, 100), (170, 95), (120, 150), (190, 140), (140, 60)):
         flow[y0:y0 + 36, x0:x0 + 44] = radial[y0:y0 + 36, x0:x0 + 44]  # five cars, 25 frames from the camera plane
-    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 25)
+    looming = LoomingEstimator(confirm_frames=1).estimate(FlowField(flow), CAM, dt_s=1 / 25)
     assert looming.source == "", looming.why
     # The same expansion everywhere (the camera flying at a wall) does loom.
-    assert LoomingEstimator().estimate(FlowField(radial), CAM, dt_s=1 / 25).source == "frame"
+    assert LoomingEstimator(confirm_frames=1).estimate(FlowField(radial), CAM, dt_s=1 / 25).source == "frame"
 
 
 def test_a_wall_with_a_gap_looms_in_two_column_runs():
     flow = zoom_flow(20.0)
     flow[:, 200:260] = zoom_flow(400.0)[:, 200:260]  # through the gap: the far background, barely expanding
-    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 30)
+    looming = LoomingEstimator(confirm_frames=1).estimate(FlowField(flow), CAM, dt_s=1 / 30)
     assert looming.source == "frame" and looming.ttc_s == pytest.approx(20 / 30, rel=0.05)
     assert len(looming.columns) == 2
     (a0, a1), (b0, b1) = looming.columns
     assert a0 == 0.0 and 185.0 <= a1 <= 215.0 and 245.0 <= b0 <= 275.0 and b1 == W - 1.0
-    assert LoomingEstimator().estimate(FlowField(zoom_flow(20.0)), CAM, dt_s=1 / 30).columns == ((0.0, W - 1.0),)
+    assert LoomingEstimator(confirm_frames=1).estimate(FlowField(zoom_flow(20.0)), CAM, dt_s=1 / 30).columns == ((0.0, W - 1.0),)

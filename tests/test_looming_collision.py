@@ -17,7 +17,7 @@ from flowavoid.types import CameraModel, FlowField, Frame
 W, H = 320, 240
 CAM = CameraModel(W, H)
 GY, GX = np.mgrid[0:H, 0:W].astype(np.float32)
-OFF = {"max_open_arc_deg": 360.0}  # the release before the collision-course test
+OFF = {"max_open_arc_deg": 360.0, "confirm_frames": 1}  # the release before the collision-course test
 
 
 def radial(tau_frames, foe):
@@ -60,7 +60,7 @@ BOX = (140, 80, 220, 160)  # 80 x 80 px right of centre
 ])
 def test_an_object_looms_only_when_its_foe_lies_on_it(foe, approaching):
     flow = _object_flow(BOX, foe, 20.0)
-    looming = LoomingEstimator().estimate(flow, CAM, dt_s=1 / 30)
+    looming = LoomingEstimator(confirm_frames=1).estimate(flow, CAM, dt_s=1 / 30)
     assert (looming.source == "region") == approaching, looming.why
     if approaching:
         assert looming.ttc_s == pytest.approx(20 / 30, rel=0.2)
@@ -87,7 +87,7 @@ def test_traffic_filling_the_corridor_below_its_vanishing_point_is_not_a_wall():
     flow, vp = _traffic_flow()
     old = LoomingEstimator(**OFF).estimate(flow, CAM, dt_s=1 / 25)
     assert old.source == "frame" and old.ttc_s == pytest.approx(30 / 25, rel=0.1)  # the false alarm it was
-    est = LoomingEstimator()
+    est = LoomingEstimator(confirm_frames=1)
     new = est.estimate(flow, CAM, dt_s=1 / 25)
     assert new.source == "", new.why
     assert est.debug["open_arc_deg"] >= 180.0
@@ -98,9 +98,9 @@ def test_traffic_filling_the_corridor_below_its_vanishing_point_is_not_a_wall():
 
 @pytest.mark.parametrize("foe", [(CAM.cx, CAM.cy), (100.0, 80.0), (250.0, 170.0)])
 def test_a_wall_ahead_still_looms_wherever_its_foe_is_in_view(foe):
-    looming = LoomingEstimator().estimate(FlowField(radial(20.0, foe)), CAM, dt_s=1 / 30)
+    looming = LoomingEstimator(confirm_frames=1).estimate(FlowField(radial(20.0, foe)), CAM, dt_s=1 / 30)
     assert looming.source == "frame" and looming.ttc_s == pytest.approx(20 / 30, rel=0.02)
-    est = LoomingEstimator()
+    est = LoomingEstimator(confirm_frames=1)
     est.estimate(FlowField(radial(20.0, foe)), CAM, dt_s=1 / 30)
     assert est.debug["open_arc_deg"] == 0.0
 
@@ -108,8 +108,25 @@ def test_a_wall_ahead_still_looms_wherever_its_foe_is_in_view(foe):
 def test_a_wall_with_a_gap_beside_the_foe_still_looms():
     flow = radial(20.0, (CAM.cx, CAM.cy))
     flow[:, 175:215] = radial(400.0, (CAM.cx, CAM.cy))[:, 175:215]  # the gap starts 15 px right of the FOE
-    looming = LoomingEstimator().estimate(FlowField(flow), CAM, dt_s=1 / 30)
+    looming = LoomingEstimator(confirm_frames=1).estimate(FlowField(flow), CAM, dt_s=1 / 30)
     assert looming.source == "frame" and len(looming.columns) == 2
+
+
+def test_a_looming_is_declared_once_two_frames_agree_and_reported_from_the_first():
+    est, centre, dt = LoomingEstimator(), (CAM.cx, CAM.cy), 1 / 30
+    first = est.estimate(FlowField(radial(30.0, centre)), CAM, dt_s=dt)
+    assert first.source == "" and "to be confirmed (1 of 2 frames)" in first.why
+    assert first.ttc_s == pytest.approx(1.0, rel=0.01)  # the TTC from the first frame
+    second = est.estimate(FlowField(radial(29.0, centre)), CAM, dt_s=dt)  # one frame closer
+    assert second.source == "frame" and second.ttc_s == pytest.approx(29 / 30, rel=0.01)
+    # A frame that does not loom, or a TTC that does not follow, starts over; so does reset().
+    assert est.estimate(FlowField(np.zeros((H, W, 2), np.float32)), CAM, dt_s=dt).source == ""
+    assert est.estimate(FlowField(radial(28.0, centre)), CAM, dt_s=dt).source == ""
+    assert est.estimate(FlowField(radial(27.0, centre)), CAM, dt_s=dt).source == "frame"
+    assert est.estimate(FlowField(radial(70.0, centre)), CAM, dt_s=dt).source == ""  # 0.9 s -> 2.3 s
+    est.reset()
+    assert est.estimate(FlowField(radial(20.0, centre)), CAM, dt_s=dt).source == ""
+    assert LoomingEstimator(confirm_frames=1).estimate(FlowField(radial(20.0, centre)), CAM, dt_s=dt).source == "frame"
 
 
 def test_the_setting_is_validated():

@@ -231,6 +231,8 @@ class Pipeline:
         cv2.setRNGSeed(0)
         for part in (self.flow, self.egomotion, self.detector, self.tracker, self.planner, self.preprocessor):
             part.reset()
+        if self.looming is not None:
+            self.looming.reset()
         self._prev = None
         self._camera = None
         self.frames_seen = 0

@@ -28,6 +28,10 @@ microseconds):
    the region).  An open arc wider than a half-plane (:func:`open_arc_deg`, 210 degrees: the
    FOE on the surface's edge opens 180, a grazing course that a drone's body still hits) means
    the FOE lies beside the surface, and the result is reported with its TTC but does not loom.
+5. **Confirmation.**  A real approach goes on: the looming is declared once two consecutive
+   frames loom with agreeing times to contact (the later one about the earlier one minus the
+   time between them); a single frame of flow gone wrong does not.  The TTC is reported from
+   the first frame either way.
 
 The result is a :class:`~flowavoid.types.Looming` (``ttc_s``, ``confidence``, ``valid``,
 ``why``, ``region``); :func:`looming_detection` turns a short, confident one into a
@@ -199,7 +203,10 @@ def corridor_box(camera: CameraModel, half_width_deg: float, half_height_deg: fl
 
 
 class LoomingEstimator(Configurable):
-    """Frame-wide time to contact from the flow's expansion (module docstring); stateless."""
+    """Frame-wide time to contact from the flow's expansion (module docstring).
+
+    The only state across frames is the confirmation streak (``reset()`` forgets it).
+    """
 
     class Settings(Settings):
         cells_across: int = Field(32, ge=8, le=200, description="coarse grid: this many cells across the width")
@@ -213,6 +220,8 @@ class LoomingEstimator(Configurable):
         region_max_residual: float = Field(0.25, gt=0, le=1, description="an expanding region's fit must explain its flow to within this fraction of the expansion flow at its edge")
         foe_margin_frac: float = Field(0.0, ge=0, le=5, description="an expanding region looms only when its expansion's centre lies within its box grown by this fraction")
         max_open_arc_deg: float = Field(210.0, ge=30, le=360, description="collision course: a looming surface surrounds its expansion's centre (FOE); an arc this wide around the FOE whose nearest cells are not the surface means the FOE lies outside it: motion past the camera, not toward it. 180 is the FOE on the surface's edge (a grazing course, which a body of any size still hits); one 30-degree sector more is clearly beside it (360: off)")
+        confirm_frames: int = Field(2, ge=1, le=10, description="a looming is declared once this many consecutive frames loom with agreeing times to contact (1: at once); the TTC is reported from the first")
+        confirm_tolerance: float = Field(0.5, gt=0, le=5, description="... agreeing: within this fraction of the previous TTC, once the time between the frames is taken off it")
         surround_min_flow_px: float = Field(0.75, gt=0, description="frame-wide: the cells around the FOE are judged where the expansion predicts at least this flow (a still cell then misses the fit's tolerance)")
         min_cells: int = Field(24, ge=6, description="fewer usable cells: no estimate")
         min_flow_px: float = Field(0.05, ge=0, description="expansion whose flow at the region's edge is below this is not timed (pixels per frame)")
@@ -225,9 +234,11 @@ class LoomingEstimator(Configurable):
         self._corridor: tuple[Any, np.ndarray] | None = None  # corridor cells per grid
         self._uniform = True  # this frame's cells all weigh the same
         self.debug: dict[str, Any] = {}
+        self._streak: tuple[int, float] = (0, math.inf)  # consecutive agreeing looming frames, the last TTC
 
     def reset(self) -> None:
-        """Nothing carries over between frames (the cell-centre memo is only a cache)."""
+        """Forget the frames before (the confirmation streak; the cell-centre memo is only a cache)."""
+        self._streak = (0, math.inf)
 
     def estimate(self, flow: FlowField | None, camera: CameraModel, *, dt_s: float, ego: EgoMotion | None = None,
                  rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> Looming:
@@ -246,12 +257,33 @@ class LoomingEstimator(Configurable):
             region = self._region(pts, vec, wts, grid, camera, dt_s, result.divergence_per_frame)
             if region is not None and region.ttc_s < result.ttc_s and region.confidence >= self.settings.min_confidence:
                 result = region
+        result = self._confirmed(result, dt_s)
         if telemetry is not None and math.isfinite(telemetry.forward_mps) and telemetry.forward_mps > 0.1 \
                 and math.isfinite(result.ttc_s):
             from dataclasses import replace
 
             result = replace(result, distance_m=result.ttc_s * telemetry.forward_mps)
         return result
+
+    def _confirmed(self, result: Looming, dt_s: float) -> Looming:
+        """``result``, held back (reported, not looming) until ``confirm_frames`` frames in a row agree.
+
+        A real approach's time to contact falls by the time between frames; frames agree when
+        each TTC lies within ``confirm_tolerance`` of the one before it minus ``dt_s``.
+        """
+        s = self.settings
+        count, last = self._streak
+        if not result.source:
+            self._streak = (0, math.inf)
+            return result
+        agrees = count > 0 and abs(result.ttc_s - (last - dt_s)) <= s.confirm_tolerance * max(last, dt_s)
+        count = count + 1 if agrees else 1
+        self._streak = (count, result.ttc_s)
+        if count >= s.confirm_frames:
+            return result
+        from dataclasses import replace
+
+        return replace(result, source="", why=f"{result.why}; to be confirmed ({count} of {s.confirm_frames} frames)")
 
     # ------------------------------------------------------------------------------------
     def _grid(self, flow: FlowField, camera: CameraModel, ego: EgoMotion | None,
