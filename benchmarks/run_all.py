@@ -550,8 +550,10 @@ def run_sim_export(suite: Suite) -> None:
     root, where, temporary = _sim_folder(suite)
     try:
         # Detection: the oracle pilot flies the course as a careful drone would.
-        seeds = validation_seeds(1 if suite.quick else 2)
-        frames = 60  # movers are far and a few pixels big early on: fewer frames would score little
+        # Five seeds of 90 frames: with two of 60, only the park clips had an object that visibly
+        # moved (94 object-frames; eval detect leaves the others out as don't care).
+        seeds = validation_seeds(1 if suite.quick else 5)
+        frames = 60 if suite.quick else 90  # movers are far and a few pixels big early on: fewer frames would score little
         print(f"sim_export: detection data in {root / 'detect'}", flush=True)
         t0 = time.perf_counter()
         commands, sequences = _export(root / "detect", seeds, frames, "oracle")

@@ -32,7 +32,7 @@ _EGO = typer.Option(None, "--egomotion", help="ego-motion estimator name")
 _TRACKER = typer.Option(None, "--tracker", help="tracker name")
 _PLANNER = typer.Option(None, "--planner", help="planner name")
 _CONFIG = typer.Option(None, "--config", help="TOML config file (sections mirror the pipeline stages)")
-_PIPELINE = typer.Option(None, "--pipeline", help="built-in preset to start from: default or baseline")
+_PIPELINE = typer.Option(None, "--pipeline", help="built-in preset to start from: default, baseline or hover")
 _MAXW = typer.Option(None, "--max-width", help="process frames at most this wide (0 = native)")
 _SET = typer.Option(None, "--set", help="any config field, e.g. --set flow.params.finest_scale=1 (repeatable)")
 _VIEW = typer.Option("frame", "--view", help="background of the annotated video: frame, hsv or color")
@@ -127,7 +127,7 @@ def demo(
     seconds: float = typer.Option(12.0, "--seconds", min=1.0, help="simulated flight time"),
     scenario: str = typer.Option("park", "--scenario", help="simulator scenario (flowavoid sim list)"),
     seed: int = typer.Option(0, "--seed", min=0, help="scenario seed"),
-    pipeline: str = typer.Option("default", "--pipeline", help="preset: default or baseline"),
+    pipeline: str = typer.Option("default", "--pipeline", help="preset: default, baseline or hover"),
     view: str = _VIEW,
     out_width: Optional[int] = typer.Option(None, "--out-width", min=64, max=7680,
                                             help="width of annotated.mp4 (default: the camera's own size)"),
