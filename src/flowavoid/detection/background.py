@@ -4,8 +4,9 @@ sample-consensus model with per-pixel adaptive thresholds (``subsense``, at the 
 These detectors look at the images alone (``needs = "image"``: the pipeline then skips the flow
 stage).  They learn a per-pixel model of the background over the last ``history`` frames and
 report the pixels that do not fit it, so they only make sense for a camera that does not move
-(CDnet's "baseline" category, a drone hovering still).  They are kept as the references that
-motion-based detectors are compared with on CDnet, not for flight.
+(CDnet's "baseline" category, a drone hovering still).  MOG2 and KNN are kept as the
+references that motion-based detectors are compared with on CDnet; ``subsense`` is the
+detector of the ``hover`` preset (a drone holding still), not for a moving camera.
 
 Per frame: ``apply`` the subtractor to the *earlier* frame of the pair (results are in its
 coordinates, as for every detector), keep the definite foreground (255; shadows, which the
@@ -264,7 +265,11 @@ class AdaptiveConsensusDetector(Detector):
     ``v * r_step`` and falls by ``r_step / v`` otherwise, and the update interval ``T`` (a
     background pixel replaces one random sample with probability ``1 / T``, and spreads to a
     neighbour) rises under foreground and falls in background, by ``1 / (v d_min)`` and
-    ``v / d_min``.  The defaults are the paper's (fewer samples); none was tuned on CDnet.
+    ``v / d_min``.  The defaults are the paper's (fewer samples); none was tuned on CDnet, and
+    on hovering simulator scenes (tuning seeds, tello sensors) neither fewer samples nor half
+    resolution kept the J of these.  Distances are integers over all samples at once (OpenCV
+    ``absdiff``, numpy popcount), sample updates masked copies: about 11 ms per 320 x 240 frame
+    on one core, against 60 ms for the per-pixel float version it replaced.
     Static camera only; ``needs = "image"``.
     """
 
