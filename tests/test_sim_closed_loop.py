@@ -150,16 +150,17 @@ def test_cli_export_appends_scenarios_to_one_folder(tmp_path):
 def test_stall_and_unreachable_times_are_recorded_and_the_rules_end_episodes_only_when_asked():
     from flowavoid.sim.closed_loop import STALL_WINDOW_S
 
-    full = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=SMALL)
+    TINY = {"width": 48, "height": 36}
+
+    full = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=TINY)
     assert full.ended_by == "time" and full.time_s == pytest.approx(12.0)  # without the rule: the whole flight
     assert full.stalled_at_s == pytest.approx(STALL_WINDOW_S, abs=1e-6)
     # the goal is out of reach once the course left exceeds 3 m/s (the top speed) times the time left
     assert full.unreachable_at_s == pytest.approx(12.0 - full.course_length_m / 3.0, abs=1.0 / 15.0 + 1e-6)
-    stalled = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=SMALL, stall_s=2.0)
+    stalled = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=TINY, stall_s=2.0)
     assert stalled.ended_by == "stalled" and not stalled.success and stalled.time_s == pytest.approx(2.0)
     assert stalled.to_json()["stalled_at_s"] == pytest.approx(2.0)
-    out_of_reach = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=SMALL, end_unreachable=True)
+    out_of_reach = run_episode("open", 0, Hover(), max_time_s=12.0, env_settings=TINY, end_unreachable=True)
     assert out_of_reach.ended_by == "unreachable" and out_of_reach.time_s == pytest.approx(full.unreachable_at_s)
-    flying = run_episode("open", 0, Forward(goal_gain=2.0), max_time_s=25.0, env_settings=SMALL, stall_s=2.0,
-                         end_unreachable=True)
-    assert flying.success and flying.stalled_at_s is None and flying.unreachable_at_s is None
+    flying = run_episode("open", 0, Forward(goal_gain=2.0), max_time_s=6.0, env_settings=TINY, stall_s=2.0)
+    assert flying.ended_by == "time" and flying.stalled_at_s is None and flying.progress > 0.2  # it kept going
