@@ -247,8 +247,8 @@ def _count_and_closest(color: np.ndarray, texture: np.ndarray, color_thr: np.nda
     smallest combined distance ``64 colour + 765 texture`` (uint16; 24480 = 1.0 normalised)."""
     ok = color <= color_thr[None]
     ok &= texture <= texture_thr[None]
-    combined = color * np.uint16(64)
-    combined += texture.astype(np.uint16) * np.uint16(765)
+    combined = np.multiply(texture, np.uint16(765), dtype=np.uint16)
+    combined += color << np.uint16(6)  # 64 colour
     return ok.sum(axis=0, dtype=np.uint8), combined.min(axis=0)
 
 
@@ -340,8 +340,7 @@ class AdaptiveConsensusDetector(Detector):
         self._tiled[:] = planes[None]
         diff = cv2.absdiff(self._colors[:count].reshape(count * 3 * h, w),
                            self._tiled.reshape(count * 3 * h, w)).reshape(count, 3, h, w)
-        color = diff[:, 0].astype(np.uint16)
-        color += diff[:, 1]
+        color = np.add(diff[:, 0], diff[:, 1], dtype=np.uint16)
         color += diff[:, 2]
         return color, hamming16(self._lbsp[:count], desc[None])
 
