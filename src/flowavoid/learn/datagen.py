@@ -10,6 +10,11 @@ Each clip is one world built from a seed of :data:`flowavoid.splits.SIM_TRAINING
   moves *between the two frames*: a stopped object is not a target (the tracker keeps it).
 * **Camera.**  Random field of view, pitch and frame rate; a flight of one kind per clip:
   hover with hand-held shake, hover drift, forward flight, yaw, strafe, or a mix.
+* **Distractors** (``distractor_prob > 0``): water-like ripples, swaying foliage and sliding
+  shadows drawn on the rendered frames (:mod:`flowavoid.learn.distractors`); they are
+  background, so the targets do not change (the same seed gives the same world and masks).
+  Further camera motions for ``camera_motions``: ``handheld`` (tremor and strong jitter) and
+  ``orbit`` (strafe while yawing back); see :data:`ALL_CAMERA_MOTIONS`.
 * **Exposure.**  A per-clip gain, gamma and sensor noise, a small per-frame flicker, and
   sometimes blur, applied to the rendered frames before the flow (what a camera delivers).
 
