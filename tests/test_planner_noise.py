@@ -46,14 +46,14 @@ def test_bad_combine_is_refused():
         direction_costs([blob()], {"forward": (0.0, 0.0)}, unknown_ttc_combine="mean", **KW)
 
 
-def test_the_default_planner_keeps_moving_through_a_cloud_of_small_unknown_blobs():
+def test_the_max_combination_keeps_moving_through_a_cloud_of_small_unknown_blobs():
     """Eight small blobs of unknown distance, spread over the view (a compressed stream's
     residue): summed, the forward direction looked blocked and the drone stalled (no forward
     speed, escaping up and down); counted once, it keeps moving forward."""
     blobs = [blob(bearing=b, corridor=abs(b) < 18, tid=i) for i, b in enumerate((-30, -22, -14, -6, 6, 14, 22, 30))]
     old = ThreatPlanner(unknown_ttc_combine="sum")
-    new = ThreatPlanner()
-    assert new.settings.unknown_ttc_combine == "max"
+    new = ThreatPlanner(unknown_ttc_combine="max")
+    assert ThreatPlanner().settings.unknown_ttc_combine == "sum"  # the default: safer under tello (planner.py)
     for planner in (old, new):
         for k in range(30):
             cmd = planner.update(PlannerInput(threats=tuple(blobs), frame_shape=(240, 320), camera=CAMERA,

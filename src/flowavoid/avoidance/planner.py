@@ -221,7 +221,7 @@ class ThreatPlanner(Planner):
         ttc_horizon_s: float = Field(4.0, gt=0, le=60, description="times to contact beyond this are not urgent")
         brake_ttc_s: float = tunable(0.8, low=0.4, high=1.5, ge=0, le=60, description="brake when a threat in the corridor is closer than this")
         unknown_ttc_urgency: float = Field(0.15, ge=0, le=1, description="urgency of a threat in the corridor with unknown time to contact")
-        unknown_ttc_combine: Literal["sum", "max"] = Field("max", description="threats with unknown time to contact add up per direction ('sum') or count once, the largest ('max'): a fragmented view (noise blobs, an object in pieces) must not multiply the cost; coverage is the occupancy rule's business")
+        unknown_ttc_combine: Literal["sum", "max"] = Field("sum", description="threats with unknown time to contact add up per direction ('sum') or count once, the largest ('max'): 'max' keeps a drone moving through a fragmented view of noise blobs, but under the tello sensor profile it also flew into walls and trees (tuning seeds 0-1, 12 episodes: 4 collisions against 1 for 'sum', same progress), so 'sum' is the default")
         escape_angle_deg: float = Field(25.0, gt=0, le=90, description="angle from the optical axis at which each escape direction is evaluated")
         proximity_sigma_deg: float = Field(15.0, gt=0, le=90, description="angular width of a threat's influence on a direction")
         clear_cost: float = tunable(0.1, low=0.05, high=0.3, ge=0, description="forward cost below which the corridor is clear")
