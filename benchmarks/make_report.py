@@ -288,7 +288,9 @@ def _detect_section(doc: dict[str, Any], img_dir: Path, out: Path, plots: bool) 
         lines += ["F: CDnet's F-measure from the pixel counts summed over the temporal ROI (ROI mask applied; "
                   "85 and 170 ignored, shadow 50 counted as background). Box precision / recall at IoU >= 0.5. "
                   "knn and mog2 are static-camera background subtractors (OpenCV), kept as references. CDnet "
-                  "labels no identities (every car is one class), so there are no identity numbers.", ""]
+                  "labels no identities (every car is one class), so there are no identity numbers. The `hover` preset's "
+                  "`subsense` chose none of its settings on this clip (they were checked on simulator hover flights, "
+                  "tuning seeds 0-2), so its row is validation data for it; `default` is tuning data here.", ""]
     elif any(r["result"].get("format") == "folder" for r in runs) and (doc.get("settings") or {}).get("scenarios"):
         st = doc["settings"]
         lines += [f"Simulator export: {', '.join(st['scenarios'])}, seeds {_cell(st.get('seeds'))}, "
@@ -335,8 +337,8 @@ def _ratio_lines(res: dict[str, Any]) -> list[str]:
     widths = res.get("processing_width_px") or {}
     where = (f" (default processes at {widths['default']} px wide, baseline at {widths['baseline']} px, the "
              "frame's full width)" if widths.get("default") and widths.get("baseline") else "")
-    text = f"**default / baseline frame rate: {float(ratio):.2f}x**{where}, measured in the same run, rounds " \
-           "alternating, so machine noise hits both alike."
+    text = (f"**default / baseline frame rate: {float(ratio):.2f}x**{where}, measured in the same run, rounds "
+            "alternating, so machine noise hits both alike.")
     same = res.get("same_width_baseline")
     if _finite(res.get("ratio_same_width")) and same:
         text += (f" **At the same processing width ({widths.get(same, '?')} px): {float(res['ratio_same_width']):.2f}x** "
@@ -707,9 +709,13 @@ def _static_camera_note(docs: list[tuple[str, dict[str, Any]]]) -> list[str]:
     if not isinstance(doc, dict) or doc.get("split") != "tuning" or doc.get("quick"):
         return []
     _, baseline, default = _cdnet_row(doc)
-    return [f"Static camera: the shared samples hold no validation sequence. On CDnet highway, which the first "
-            f"release's sweeps used (tuning split, so not a headline), F is {default} for `default` and "
-            f"{baseline} for `baseline`; BENCHMARKS.md has it with OpenCV's KNN and MOG2.", ""]
+    hover = next((r["result"].get("summary", {}).get("F") for r in doc["result"].get("runs", [])
+                  if r.get("preset") == "hover"), None)
+    hover_text = (f" For a hovering drone, `--pipeline hover` (a SuBSENSE-style model that chose nothing on this "
+                  f"clip, so validation data for it) reaches F {_num(hover)}." if _finite(hover) else "")
+    return [f"Static camera: the shared samples hold no validation sequence for `default`. On CDnet highway, which "
+            f"the first release's sweeps used (tuning split, so not a headline), F is {default} for `default` and "
+            f"{baseline} for `baseline`; BENCHMARKS.md has it with OpenCV's KNN and MOG2.{hover_text}", ""]
 
 
 def _headline_rows(docs: list[tuple[str, dict[str, Any]]]) -> list[list[str]]:

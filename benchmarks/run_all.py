@@ -331,7 +331,9 @@ def run_detect(suite: Suite) -> None:
          "davis", "davis", davis, 30 if suite.quick else None, "tuning"),
         ("detect_cdnet_highway", "Moving-object detection: CDnet 2014 highway (static camera)", "cdnet/highway",
          "cdnet", [("baseline", "baseline", None), ("default", "default", None), ("knn", "baseline", "knn"),
-                   ("mog2", "baseline", "mog2")], 520 if suite.quick else None, None),
+                   ("mog2", "baseline", "mog2"),
+                   # subsense (the hover preset) chose nothing on this clip: validation data for it
+                   ("hover (subsense, not tuned on this clip)", "hover", None)], 520 if suite.quick else None, None),
     ]
     for name, title, sub, fmt, pipelines, max_frames, split in jobs:
         path = suite.data_path(sub)
