@@ -127,13 +127,11 @@ def test_run_overwrite_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert json.loads(summary.read_text())["frames_read"] == 4
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(("sig", "status", "why"), [(signal.SIGTERM, 143, "stopped"), (signal.SIGINT, 130, "interrupted")])
-def test_run_writes_the_summary_when_interrupted(tmp_path: Path, sig: int, status: int, why: str) -> None:
-    """SIGTERM and Ctrl-C during a run still leave a summary saying so."""
-    summary, events = tmp_path / "s.json", tmp_path / "e.jsonl"
+def _run_and_signal(summary: Path, events: Path, sig: int) -> int:
+    """Start ``flowavoid run demo``, send ``sig`` once frames flow; its exit status."""
     code = ("import sys; from flowavoid.cli import main; "
-            f"sys.exit(main(['run', 'demo', '--summary', {str(summary)!r}, '--events', {str(events)!r}, '--quiet']))")
+            f"sys.exit(main(['run', 'demo', '--summary', {str(summary)!r}, '--events', {str(events)!r}, '--quiet', "
+            "'--overwrite']))")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60
@@ -147,6 +145,21 @@ def test_run_writes_the_summary_when_interrupted(tmp_path: Path, sig: int, statu
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == status
+    return proc.returncode
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("sig", "status", "why"), [(signal.SIGTERM, 143, "stopped"), (signal.SIGINT, 130, "interrupted")])
+def test_run_writes_the_summary_when_interrupted(tmp_path: Path, sig: int, status: int, why: str) -> None:
+    """SIGTERM and Ctrl-C during a run still leave a summary saying so.  On a loaded machine the
+    short demo clip can end between the check and the signal (exit 0, a normal summary): then the
+    run is tried again, at most three times in all."""
+    summary, events = tmp_path / "s.json", tmp_path / "e.jsonl"
+    for _attempt in range(3):
+        events.unlink(missing_ok=True)
+        returncode = _run_and_signal(summary, events, sig)
+        if not (returncode == 0 and json.loads(summary.read_text()).get("error") is None):
+            break
+    assert returncode == status
     data = json.loads(summary.read_text())
     assert data["error"].startswith(why) and data["frames_read"] >= 2
