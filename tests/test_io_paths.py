@@ -129,7 +129,10 @@ def test_run_overwrite_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 
 def _run_and_signal(summary: Path, events: Path, sig: int) -> int:
     """Start ``flowavoid run demo``, send ``sig`` once frames flow; its exit status."""
-    code = ("import sys; from flowavoid.cli import main; "
+    # A shell that starts jobs in the background (CI runners, nohup) hands them SIGINT ignored, and
+    # Python then installs no Ctrl-C handler: restore it, as a terminal's foreground job has it.
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "from flowavoid.cli import main; "
             f"sys.exit(main(['run', 'demo', '--summary', {str(summary)!r}, '--events', {str(events)!r}, '--quiet', "
             "'--overwrite']))")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
