@@ -276,11 +276,12 @@ class KalmanTracker(Tracker):
         # ``ego`` maps this frame to the next; held boxes from the previous frame move by the last one.
         self._predict(dt, self._last_ego)
         self._last_ego = ego
-        matches = self._associate(detections, image)
+        looks = _Looks(image, detections)  # each detection's colour histogram, computed once per frame
+        matches = self._associate(detections, looks)
         matched_t = {r for r, _ in matches}
         matched_d = {c for _, c in matches}
         for r, c in matches:
-            self._correct(self._tracks[r], detections, c, image)
+            self._correct(self._tracks[r], detections, c, looks)
         for i, t in enumerate(self._tracks):
             if i not in matched_t:
                 self._missed(t, timestamp_s)
@@ -315,7 +316,7 @@ class KalmanTracker(Tracker):
             t.P = F @ t.P @ F.T + Q
             t.age += 1
 
-    def _associate(self, detections: Detections, image: np.ndarray | None) -> list[tuple[int, int]]:
+    def _associate(self, detections: Detections, looks: _Looks) -> list[tuple[int, int]]:
         """Gated Hungarian assignment of detections to tracks (held ones: wider gate, same look)."""
         from scipy.optimize import linear_sum_assignment
 
@@ -337,7 +338,6 @@ class KalmanTracker(Tracker):
         kinds_d = np.array(detections.kinds)
         allowed = ((iou >= s.iou_gate) | (dist <= s.center_gate)) & (kinds_t[:, None] == kinds_d[None, :])
         held = np.array([t.held_since is not None for t in self._tracks])
-        looks = _Looks(image, detections)
         if held.any():
             ratio = np.sqrt(np.maximum(area_t[:, None] / area_d[None, :], area_d[None, :] / area_t[:, None]))
             near = (dist <= s.hold_center_gate) & (ratio <= s.hold_size_ratio) & (kinds_t[:, None] == kinds_d[None, :])
@@ -365,7 +365,7 @@ class KalmanTracker(Tracker):
             if self._tracks[r].appearance is not None:
                 cost[r, c] += w * (1.0 - appearance_similarity(self._tracks[r].appearance, looks[c]))
 
-    def _correct(self, t: _TrackState, detections: Detections, c: int, image: np.ndarray | None) -> None:
+    def _correct(self, t: _TrackState, detections: Detections, c: int, looks: _Looks) -> None:
         H, R = self._H(), self._R()
         if t.held_since is not None:  # moving again: restart the velocity estimate from zero
             t.held_since = None
@@ -384,8 +384,8 @@ class KalmanTracker(Tracker):
         t.mask = detections.masks[c] if detections.masks is not None else None
         t.last_mask = t.mask
         t.last_box = detections.xyxy[c].copy()
-        if image is not None:
-            look = appearance_histogram(image, t.mask, detections.xyxy[c])
+        if looks.known:
+            look = looks[c]  # the detection's mask and box, as t.mask and t.last_box are now
             if look is not None:
                 t.appearance = look if t.appearance is None else 0.7 * t.appearance + 0.3 * look
 
