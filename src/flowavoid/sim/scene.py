@@ -23,8 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from flowavoid.errors import EnvironmentStateError, MissingDependencyError
+from flowavoid.errors import ConfigError, EnvironmentStateError, MissingDependencyError
 from flowavoid.sim.camera import camera_rotation, linearize_depth, pixel_rays, projection_matrix, view_matrix
+from flowavoid.sim.ground import AnalyticGround
 from flowavoid.sim.geometry import ShapeSet, quat_xyzw
 from flowavoid.sim.meshes import shape_mesh
 from flowavoid.sim.spec import SceneSpec, part_poses
@@ -38,6 +39,8 @@ __all__ = ["Scene", "RenderOutput", "import_pybullet", "SimulatorUnavailableErro
 #: Object id of sky pixels (nothing rendered) and of the ground in segmentation images.
 SKY = -1
 GROUND = 0
+#: How the ground is drawn (see :class:`Scene`).
+GROUND_MODES = ("analytic", "raster")
 
 _PYBULLET: ModuleType | None = None
 # Panorama coordinates of every pixel for a roll-free camera at heading 0, by (camera, pitch).
@@ -148,6 +151,11 @@ class Scene:
         Texels per texture tile (power of two).
     ground_cell_m:
         Side of the ground tiles around the course (each tile takes its own texture level).
+    ground:
+        ``"analytic"`` (default): the ground plane is drawn by ray casting (:class:`AnalyticGround`)
+        and composited with TinyRenderer's objects by depth; ``"raster"``: the tiles are PyBullet
+        bodies that TinyRenderer rasterises (about twice the render time; the two agree on all
+        but a few texel-boundary pixels, see ``tests/test_sim_truth.py``).
 
     Attributes
     ----------
@@ -163,8 +171,11 @@ class Scene:
     """
 
     def __init__(self, spec: SceneSpec, camera: CameraModel, *, near_m: float = 0.05, far_m: float = 150.0,
-                 texture_size: int = 256, ground_cell_m: float = 6.0) -> None:
+                 texture_size: int = 256, ground_cell_m: float = 6.0, ground: str = "analytic") -> None:
+        if ground not in GROUND_MODES:
+            raise ConfigError(f"Scene: expected ground in {GROUND_MODES}, got {ground!r}", key="ground")
         self.spec = spec
+        self.ground_mode = ground
         self.camera = camera
         self.near_m = float(near_m)
         self.far_m = float(far_m)
@@ -214,24 +225,31 @@ class Scene:
         # obstacles drawn earlier costs less), as world-aligned tiles so that each tile can take
         # the texture level its distance needs; beyond the tiled area, four large quads.
         tiles = self._ground_tiles(ground_tile_cell_m)
-        ground_textures = texture_ids(self.spec.ground_texture, None, 0)
         tile_m = self.spec.ground_tile_m
-        for x0, x1, y0, y1 in tiles:
-            verts = np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
-            uvs = verts[:, :2] / tile_m
-            vs = p.createVisualShape(p.GEOM_MESH, vertices=verts.tolist(), indices=[0, 1, 2, 0, 2, 3],
-                                     uvs=uvs.tolist(), normals=[[0.0, 0.0, 1.0]] * 4, physicsClientId=cid)
-            bodies.append(p.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs,
-                                            physicsClientId=cid))
-            lod_textures.append(ground_textures)
-            content_m.append(FEATURE_TEXELS * tile_m / texture_size)
+        ground_files = texture_level_files(self.spec.ground_texture, size=texture_size, seed=0, tint_bgr=None)
+        self._analytic: AnalyticGround | None = None
+        if self.ground_mode == "analytic":
+            self._analytic = AnalyticGround(tiles, ground_files, tile_m, ground_tile_cell_m,
+                                            light_direction=LIGHT_DIRECTION, ambient=LIGHT_AMBIENT,
+                                            diffuse=LIGHT_DIFFUSE)
+        else:
+            ground_textures = texture_ids(self.spec.ground_texture, None, 0)
+            for x0, x1, y0, y1 in tiles:
+                verts = np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
+                uvs = verts[:, :2] / tile_m
+                vs = p.createVisualShape(p.GEOM_MESH, vertices=verts.tolist(), indices=[0, 1, 2, 0, 2, 3],
+                                         uvs=uvs.tolist(), normals=[[0.0, 0.0, 1.0]] * 4, physicsClientId=cid)
+                bodies.append(p.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs,
+                                                physicsClientId=cid))
+                lod_textures.append(ground_textures)
+        content_m += [FEATURE_TEXELS * tile_m / texture_size] * len(tiles)
         n_parts = len(parts)
         self.parts = parts + [(-1, t) for t in range(len(tiles))]
         self.ground_part = n_parts
         self._tiles = np.asarray(tiles, np.float64).reshape(-1, 4)
         self._part_specs = specs
         self._bodies = np.asarray(bodies, np.int64)
-        lut = np.full(int(self._bodies.max()) + 2, -1, np.int32)
+        lut = np.full(int(self._bodies.max()) + 2 if len(self._bodies) else 1, -1, np.int32)
         lut[self._bodies + 1] = np.arange(len(self._bodies), dtype=np.int32)
         self._uid_to_part = lut  # index with uid + 1 (uid -1 = nothing rendered)
         self.part_object = np.asarray([k + 1 for k, _ in parts] + [GROUND] * len(tiles), np.int32)
@@ -255,7 +273,7 @@ class Scene:
         self._part_rot = self._static_rot[:, 0].copy()
         self._lod_textures = lod_textures
         self._lod_content_m = np.asarray(content_m, np.float64)
-        self._lod_level = np.full(len(bodies), -1, np.int64)
+        self._lod_level = np.full(n_parts + len(tiles), -1, np.int64)
         self._time_s = None
         self.set_time(0.0)
 
@@ -323,8 +341,9 @@ class Scene:
         changed = np.flatnonzero(change)
         for i in changed:
             level = int(target[i])
-            self._p.changeVisualShape(int(self._bodies[i]), -1, textureUniqueId=self._lod_textures[i][level],
-                                      rgbaColor=[1, 1, 1, 1], physicsClientId=self._client)
+            if i < len(self._bodies):  # analytic ground tiles have no body: their level is only recorded
+                self._p.changeVisualShape(int(self._bodies[i]), -1, textureUniqueId=self._lod_textures[i][level],
+                                          rgbaColor=[1, 1, 1, 1], physicsClientId=self._client)
             cur[i] = level
         return changed
 
@@ -402,11 +421,19 @@ class Scene:
             physicsClientId=self._client)
         import cv2
 
-        rgba = np.asarray(rgba, np.uint8).reshape(cam.height, cam.width, 4)
-        image = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
+        rgba = np.array(rgba, np.uint8, copy=None).reshape(cam.height, cam.width, 4)
         seg = np.asarray(seg, np.int32).reshape(cam.height, cam.width)
         part = self._uid_to_part[np.clip(seg, -1, self._uid_to_part.shape[0] - 2) + 1]
-        depth_buffer = np.asarray(depth_buf, np.float32).reshape(cam.height, cam.width)
+        depth_buffer = np.array(depth_buf, np.float32, copy=None).reshape(cam.height, cam.width)
+        if self._analytic is not None:
+            if not (rgba.flags.writeable and rgba.flags.c_contiguous):
+                rgba = rgba.copy()
+            if not depth_buffer.flags.writeable:
+                depth_buffer = depth_buffer.copy()
+            self._analytic.draw(rgba.view("<u4")[..., 0], depth_buffer, part, np.asarray(rotation_wc, np.float64),
+                                np.asarray(position, np.float64), self._rays, self._lod_level[self.ground_part:],
+                                self.ground_part, self.near_m, self.far_m)
+        image = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
         sky = part < 0
         rows = np.flatnonzero(sky.any(axis=1))
         if rows.size:
