@@ -89,3 +89,31 @@ def test_unknown_ground_mode_is_refused():
     spec = SceneSpec("custom", 0, (0.0, 0.0, 1.5), (20.0, 0.0, 1.5), ())
     with pytest.raises(ConfigError):
         Scene(spec, CameraModel(32, 24), ground="mesh")
+
+
+def _reference_rotation(heading_rad: float, pitch_rad: float) -> np.ndarray:
+    """``camera_rotation`` as it was written before (np.cross and np.stack)."""
+    ch, sh = math.cos(heading_rad), math.sin(heading_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    forward = np.array([ch * cp, sh * cp, sp])
+    right = np.array([sh, -ch, 0.0])
+    return np.stack([right, np.cross(forward, right), forward], axis=1)
+
+
+def test_camera_rotation_has_the_bits_of_the_cross_product_form():
+    rng = np.random.default_rng(7)
+    angles = [(0.0, 0.0), (-0.0, -0.0), (math.pi, 0.0), (math.pi / 2, -math.pi / 3)]
+    angles += list(zip(rng.uniform(-10.0, 10.0, 500), rng.uniform(-1.5, 1.5, 500)))
+    for heading, pitch in angles:
+        assert camera_rotation(heading, pitch).tobytes() == _reference_rotation(heading, pitch).tobytes()
+
+
+def test_every_ground_point_falls_in_the_tile_named_for_it():
+    with Scene(SceneSpec("custom", 0, (0.0, 0.0, 1.5), (20.0, 5.0, 1.5), ()), CameraModel(32, 24)) as scene:
+        ground = scene._analytic
+        tiles = scene._tiles
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-80.0, 80.0, 50_000), rng.uniform(-80.0, 80.0, 50_000)
+    rect = tiles[ground.tile_at(x, y)]
+    assert np.all((x >= rect[:, 0]) & (x <= rect[:, 1]) & (y >= rect[:, 2]) & (y <= rect[:, 3]))
+    assert len(np.unique(ground.tile_at(x, y))) == len(tiles)  # every tile is reachable

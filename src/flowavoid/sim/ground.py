@@ -64,7 +64,6 @@ class AnalyticGround:
         self._ax0, self._ax1 = float(outer[0, 1]), float(outer[1, 0])
         self._ay0, self._ay1 = float(outer[2, 3]), float(outer[3, 2])
         self._lo, self._hi = float(outer[0, 0]), float(outer[1, 1])
-        self._first_outer = len(inner)
         self._half = cell_m / 2.0
         nx = int(round((self._ax1 - self._ax0) / self._half))
         ny = int(round((self._ay1 - self._ay0) / self._half))
@@ -75,7 +74,15 @@ class AnalyticGround:
             grid[i0:i1, j0:j1] = k
         if (grid < 0).any():
             raise ShapeError("AnalyticGround: the inner tiles do not cover their grid")
+        # The grid with a border of the outer quads, indexed with clipped cell numbers: first
+        # row x < ax0, last row x >= ax1, then first / last column y < ay0 / y >= ay1.
+        first = len(inner)
+        padded = np.empty((nx + 2, ny + 2), np.int64)
+        padded[1:-1, 1:-1] = grid
+        padded[0, :], padded[-1, :] = first, first + 1
+        padded[1:-1, 0], padded[1:-1, -1] = first + 2, first + 3
         self._grid = grid
+        self._padded = padded.reshape(-1)
         # TinyRenderer's texture: the file's RGB flipped upside down (row 0 = the image's last row).
         shade = _shade_lut(light_direction, ambient, diffuse).astype(np.uint32)
         levels = []
@@ -96,14 +103,12 @@ class AnalyticGround:
 
     def tile_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Tile index of ground points ``(x, y)`` (inside the ground square)."""
-        i = np.floor((x - self._ax0) / self._half).astype(np.int64)
-        j = np.floor((y - self._ay0) / self._half).astype(np.int64)
         nx, ny = self._grid.shape
-        inside = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
-        tile = np.where(x < self._ax0, 0, np.where(x >= self._ax1, 1, np.where(y < self._ay0, 2, 3)))
-        tile = tile + self._first_outer
-        tile[inside] = self._grid[i[inside], j[inside]]
-        return tile
+        i = np.floor((x - self._ax0) / self._half)
+        j = np.floor((y - self._ay0) / self._half)
+        np.clip(i, -1, nx, out=i)
+        np.clip(j, -1, ny, out=j)
+        return self._padded[(i.astype(np.int64) + 1) * (ny + 2) + j.astype(np.int64) + 1]
 
     def draw(self, rgba: np.ndarray, depth_buffer: np.ndarray, part: np.ndarray, rotation_wc: np.ndarray,
              position: np.ndarray, rays: np.ndarray, levels: np.ndarray, first_part: int, near_m: float,
