@@ -117,3 +117,28 @@ def test_every_ground_point_falls_in_the_tile_named_for_it():
     rect = tiles[ground.tile_at(x, y)]
     assert np.all((x >= rect[:, 0]) & (x <= rect[:, 1]) & (y >= rect[:, 2]) & (y <= rect[:, 3]))
     assert len(np.unique(ground.tile_at(x, y))) == len(tiles)  # every tile is reachable
+
+
+def test_sky_drawn_in_rgba_words_matches_the_three_channel_remap():
+    """The sky is remapped from an RGBA copy of the panorama and copied as one word a pixel;
+    OpenCV's bilinear remap gives each channel the same value as from the BGR panorama."""
+    import cv2
+
+    from flowavoid.sim.textures import sky_panorama
+
+    sky = sky_panorama(seed=4)
+    rng = np.random.default_rng(5)
+    h, w = sky.shape[:2]
+    mx = rng.uniform(-3.0, w + 3.0, (60, 320)).astype(np.float32)
+    my = rng.uniform(0.0, h - 1.0, (60, 320)).astype(np.float32)
+    bgr = cv2.remap(sky, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    rgba = cv2.remap(cv2.cvtColor(sky, cv2.COLOR_BGR2RGBA), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    assert np.array_equal(cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR), bgr)
+    # And in a render: sky pixels are the panorama looked up along each pixel's ray.
+    spec = SceneSpec("custom", 0, (0.0, 0.0, 1.5), (20.0, 0.0, 1.5), ())
+    with Scene(spec, CameraModel(160, 120)) as scene:
+        rolled = camera_rotation(0.7, 0.3) @ np.array([[1.0, 0.0, 0.0], [0.0, 0.9, -0.43589], [0.0, 0.43589, 0.9]])
+        out = scene.render(rolled, np.array([0.0, 0.0, 1.5]))
+        expected = cv2.remap(scene._sky, *scene._sky_lookup(rolled), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    sky_px = out.part < 0
+    assert sky_px.mean() > 0.3 and np.array_equal(out.image[sky_px], expected[sky_px])

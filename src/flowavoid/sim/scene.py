@@ -189,7 +189,10 @@ class Scene:
             raise
         self._proj = projection_matrix(camera, self.near_m, self.far_m)
         self._rays = pixel_rays(camera)
+        import cv2
+
         self._sky = sky_panorama(seed=spec.sky_seed)
+        self._sky_rgba = cv2.cvtColor(self._sky, cv2.COLOR_BGR2RGBA)  # the sky in TinyRenderer's pixel format
 
     # ------------------------------------------------------------------ building
     def _build(self, texture_size: int, ground_tile_cell_m: float) -> None:
@@ -433,17 +436,20 @@ class Scene:
             self._analytic.draw(rgba.view("<u4")[..., 0], depth_buffer, part, np.asarray(rotation_wc, np.float64),
                                 np.asarray(position, np.float64), self._rays, self._lod_level[self.ground_part:],
                                 self.ground_part, self.near_m, self.far_m)
-        image = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
         sky = part < 0
         rows = np.flatnonzero(sky.any(axis=1))
         if rows.size:
             lo, hi = int(rows[0]), int(rows[-1]) + 1
             colors = self._sky_rows(np.asarray(rotation_wc, np.float64), lo, hi)
-            np.copyto(image[lo:hi], colors, where=sky[lo:hi, :, None])
+            if not (rgba.flags.writeable and rgba.flags.c_contiguous):
+                rgba = rgba.copy()
+            # One RGBA word per pixel: a third of the element copies of a 3-channel masked copy.
+            np.copyto(rgba.view("<u4")[lo:hi, :, 0], colors.view("<u4")[..., 0], where=sky[lo:hi])
+        image = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
         return RenderOutput(image, depth_buffer, part, changed, self.near_m, self.far_m)
 
     def _sky_rows(self, rotation_wc: np.ndarray, lo: int, hi: int) -> np.ndarray:
-        """Sky colours ``(hi - lo, W, 3)`` of image rows ``lo:hi``, looked up by ray direction.
+        """Sky colours ``(hi - lo, W, 4)`` RGBA of image rows ``lo:hi``, looked up by ray direction.
 
         For a camera without roll (the drone's) the panorama coordinates depend on the pitch
         only up to a horizontal shift by the heading, so they are computed once per pitch.
@@ -469,7 +475,7 @@ class Scene:
         else:
             mx, my = self._sky_lookup(rotation_wc)
             mx, my = mx[lo:hi], my[lo:hi]
-        return cv2.remap(self._sky, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+        return cv2.remap(self._sky_rgba, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
     def _sky_lookup(self, rotation_wc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Panorama coordinates ``(H, W)`` float32 of every pixel's ray."""
