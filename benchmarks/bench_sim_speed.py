@@ -42,8 +42,10 @@ from flowavoid.sim.env import SimEnv  # noqa: E402
 from flowavoid.types import Command, CommandLabel  # noqa: E402
 
 
-def bench(scenario: str, frames: int, width: int, height: int, fps: float, flow_truth: bool) -> dict:
-    env = SimEnv(scenario=scenario, width=width, height=height, fps=fps, flow_truth=flow_truth, max_time_s=1e6)
+def bench(scenario: str, frames: int, width: int, height: int, fps: float, flow_truth: bool,
+          ground: str = "analytic") -> dict:
+    env = SimEnv(scenario=scenario, width=width, height=height, fps=fps, flow_truth=flow_truth, max_time_s=1e6,
+                 ground=ground)
     render_ms: list[float] = []
     flow_ms: list[float] = []
     step_ms: list[float] = []
@@ -160,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--fps", type=float, default=15.0, help="simulated frame rate (sets the motion per step)")
     ap.add_argument("--no-flow", action="store_true", help="skip the exact flow (closed-loop setting)")
+    ap.add_argument("--ground", default="analytic", choices=("analytic", "raster"),
+                    help="ground drawing (raster: TinyRenderer tiles, the old path)")
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--episode", metavar="SCENARIO", help="instead: the per-step CPU breakdown of one closed-loop "
                                                           "episode (validation seed 1000, default pipeline)")
@@ -173,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.json:
             args.json.write_text(json.dumps(row, indent=2) + "\n")
         return 0
-    rows = [bench(s, args.frames, args.width, args.height, args.fps, not args.no_flow) for s in args.scenarios]
+    rows = [bench(s, args.frames, args.width, args.height, args.fps, not args.no_flow, args.ground)
+            for s in args.scenarios]
     print(f"{'scenario':<12} {'render ms':>10} {'flow ms':>8} {'step ms':>8} {'p90 ms':>7} {'step fps':>9} "
           f"{'wall ms':>8}")
     for r in rows:
@@ -187,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         out = {"benchmark": "sim_speed", "machine": platform.processor() or platform.machine(),
                "python": platform.python_version(), "cpus": os.cpu_count(), "date": time.strftime("%Y-%m-%d"),
                "settings": {"width": args.width, "height": args.height, "fps": args.fps,
-                            "flow_truth": not args.no_flow, "frames": args.frames},
+                            "flow_truth": not args.no_flow, "frames": args.frames, "ground": args.ground},
                "clock": "thread CPU time", "load_average": round(os.getloadavg()[0], 2),
                "rows": rows, "median_step_ms": round(overall, 2), "median_step_fps": round(1e3 / overall, 1)}
         args.json.write_text(json.dumps(out, indent=2) + "\n")

@@ -142,3 +142,16 @@ def test_sky_drawn_in_rgba_words_matches_the_three_channel_remap():
         expected = cv2.remap(scene._sky, *scene._sky_lookup(rolled), cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
     sky_px = out.part < 0
     assert sky_px.mean() > 0.3 and np.array_equal(out.image[sky_px], expected[sky_px])
+
+
+def test_sim_env_ground_setting():
+    """``SimEnv(ground=...)`` picks the drawing; both fly the same world with the same parts."""
+    parts = {}
+    for ground in ("analytic", "raster"):
+        with SimEnv(scenario="park", ground=ground, width=96, height=72, flow_truth=False) as env:
+            env.reset(seed=1)
+            env.step(Command(forward_mps=1.0, label=CommandLabel.FORWARD))
+            parts[ground] = env.truth().segmentation
+    assert (parts["analytic"] != parts["raster"]).sum() <= 3
+    with pytest.raises(Exception, match="ground"):
+        SimEnv(scenario="park", ground="mesh")

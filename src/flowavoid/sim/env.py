@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -96,6 +96,8 @@ class SimEnv(Vehicle):
         near_m: float = Field(0.05, gt=0.0, description="Near clipping plane")
         far_m: float = Field(150.0, gt=1.0, description="Far clipping plane")
         texture_size: int = Field(256, ge=16, le=2048, description="Texels per texture tile (power of two)")
+        ground: Literal["analytic", "raster"] = Field("analytic", description="Ground drawing: analytic (ray cast, default) or raster "
+                                                    "(TinyRenderer tiles, the slower pre-2026-12 path)")
         sensors: str = Field("ideal", description="Sensor and link profile: ideal or tello (flowavoid.sim.sensors)")
         sensor_settings: dict[str, Any] = Field(default_factory=dict,
                                                 description="Overrides of the sensor profile's settings")
@@ -199,7 +201,8 @@ class SimEnv(Vehicle):
             self._scene.close()
             self._scene = None
         s = self.settings
-        self._scene = Scene(spec, self.camera, near_m=s.near_m, far_m=s.far_m, texture_size=s.texture_size)
+        self._scene = Scene(spec, self.camera, near_m=s.near_m, far_m=s.far_m, texture_size=s.texture_size,
+                            ground=s.ground)
         self._spec = spec
         self._drone = DroneState(np.asarray(spec.start_m, np.float64), spec.start_heading_rad)
         self._index = 0
