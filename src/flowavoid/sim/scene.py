@@ -5,6 +5,11 @@ simulator's contacts are computed analytically by :mod:`flowavoid.sim.geometry`,
 collision shapes are needed), TinyRenderer with shadows off and no specular light (so shading
 does not change with the viewpoint and frames differ only by motion).
 
+The ground is not geometry either (by default): TinyRenderer draws the objects, and the ground
+plane's tiles are ray-cast into its buffers by :class:`~flowavoid.sim.ground.AnalyticGround`
+with TinyRenderer's own texel lookup and shading (rasterising ~150 tile bodies took two thirds
+of the render time); ``ground="raster"`` keeps the tiles as bodies.
+
 The sky is not geometry: pixels where nothing was rendered show a cylindrical panorama looked
 up by the ray's direction, i.e. a backdrop at infinity whose exact optical flow is the
 camera's rotation alone.
