@@ -39,12 +39,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 from pydantic import Field, model_validator
 
 from flowavoid.avoidance.base import PLANNERS, Planner, PlannerInput
+from flowavoid.avoidance.nearfield import NearFieldMemory, NearFieldSettings, Sighting
 from flowavoid.settings import Settings, tunable
 from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Threat
 
@@ -242,6 +243,7 @@ class ThreatPlanner(Planner):
         caution_ttc_s: float = Field(2.0, ge=0, le=60, description="while a threat in the corridor is closer than this ...")
         caution_speed_mps: float = Field(0.2, ge=0, le=10, description="... no forward speed target exceeds this")
         looming_min_confidence: float = Field(0.6, ge=0, le=1, description="the frame-wide looming counts as a threat from this confidence")
+        near_field: NearFieldSettings = Field(default_factory=NearFieldSettings, description="memory of looming obstacles in a dead-reckoned frame (flowavoid.avoidance.nearfield)")
 
         @model_validator(mode="after")
         def _consistent(self) -> ThreatPlanner.Settings:
@@ -259,6 +261,7 @@ class ThreatPlanner(Planner):
         self.reset()
 
     def reset(self) -> None:
+        self.memory = NearFieldMemory(self.settings.near_field)
         self._escape: str | None = None
         self._escape_since_s = -math.inf
         self._last_t: float | None = None
@@ -297,15 +300,35 @@ class ThreatPlanner(Planner):
         kept = tuple(t for t in threats if not (t.source == "looming" and region is not None and _iou(t.box, region) > 0.5))
         return (*kept, *extra)
 
-    def _decide(self, inp: PlannerInput, now_s: float) -> _Target:
+    def _remember(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> None:
+        """Move the near-field memory with the vehicle and give it this frame's looming surfaces.
+
+        The frame-wide looming's column runs and the tracked looming obstacles; the memory keeps
+        only wide ones (``near_field.min_width_deg``): a small looming box is often a moving
+        object (a kite, a dog running at the camera), for which ``ttc * own speed`` is no
+        distance, and the tracker holds such objects itself.
+        """
+        tel = inp.telemetry
+        forward, lateral = self._velocity[0], self._velocity[1]
+        yaw = math.nan
+        if tel is not None:
+            if math.isfinite(tel.forward_mps) and math.isfinite(tel.lateral_mps):
+                forward, lateral = float(tel.forward_mps), float(tel.lateral_mps)
+            yaw = float(tel.yaw_deg)
+        width = inp.camera.width
+        sightings = [Sighting(float(inp.camera.bearing_deg(t.box[0])), float(inp.camera.bearing_deg(t.box[2])), float(t.ttc_s),
+                              left_edge=t.box[0] <= 1.0, right_edge=t.box[2] >= width - 2.0)
+                     for t in (*threats, *looming_threats(inp.looming, inp.camera, min_confidence=self.settings.looming_min_confidence))
+                     if t.source == "looming"]
+        self.memory.update(now_s, forward_mps=forward, lateral_mps=lateral, yaw_deg=yaw,
+                           yaw_rate_dps=self._velocity[3], sightings=sightings)
+
+    def _decide(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
         """The target for this frame, its forward speed capped while a corridor threat is near."""
         s = self.settings
-        threats = self._threats(inp)
         target = self._choose(inp, threats, now_s)
         near = [t.ttc_s for t in threats if t.in_corridor and math.isfinite(t.ttc_s) and t.ttc_s < s.caution_ttc_s]
         if near:
-            from dataclasses import replace
-
             target = replace(target, forward=min(target.forward, s.caution_speed_mps), forward_ceiling=s.caution_speed_mps,
                              reason=f"{target.reason}; caution: ttc {min(near):.2f} s < {s.caution_ttc_s:.2f} s, "
                                     f"forward <= {s.caution_speed_mps:.2f} m/s")
@@ -323,7 +346,7 @@ class ThreatPlanner(Planner):
         occupancy = float(inp.corridor_occupancy)
         occupied = occupancy >= s.occupied_frac
         self.debug = {"forward_cost": forward_cost, "costs": dict(costs), "escape": self._escape,
-                      "corridor_occupancy": occupancy, "occupied": occupied}
+                      "corridor_occupancy": occupancy, "occupied": occupied, "remembered": len(self.memory.obstacles)}
         cost_text = " ".join(f"{k} {v:.2f}" for k, v in costs.items())
         if occupied:
             cost_text += f"; corridor {occupancy:.0%} occupied: no forward speed"
@@ -403,7 +426,9 @@ class ThreatPlanner(Planner):
                 self._escape = None
                 dt = DEFAULT_DT_S
         self._last_t = now_s
-        target = self._decide(inp, now_s)
+        threats = self._threats(inp)
+        self._remember(inp, inp.threats, now_s)
+        target = self._decide(inp, threats, now_s)
         reason = target.reason
         scale = 1.0
         if inp.ego is not None and not inp.ego.valid:
@@ -421,6 +446,10 @@ class ThreatPlanner(Planner):
         ) + (rate_limit(prev[3], smoothed[3], dt, accel=s.max_yaw_accel_dps2, decel=s.max_yaw_accel_dps2),)
         if out[0] > target.forward_ceiling:
             out = (target.forward_ceiling, *out[1:])
+        forward, lateral, why = self.memory.limit(out[0], out[1])
+        if why:
+            out = (forward, lateral, *out[2:])
+            reason += f"; {why}"
         out = tuple(0.0 if abs(v) < 1e-9 else v for v in out)
         self._velocity = out  # type: ignore[assignment]
         self.debug["label"] = target.label.value

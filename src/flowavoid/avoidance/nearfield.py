@@ -1,0 +1,255 @@
+"""Near-field memory: static obstacles the drone has seen loom, kept after they stop looming.
+
+A static wall looms only while the drone moves toward it.  Once the drone has braked in front
+of it, the flow shows nothing (no expansion, no residual motion), and a planner that reasons
+only on the current frame's threats sees a clear corridor and creeps forward again, or slides
+into it at an angle (issue 10: ``wall_gap``, where the drone crept forward at 0.1-0.2 m/s 0.2 m
+from the wall and then slid into its edge).  This memory keeps what looming said, for a short
+while, as a last filter on the velocity command:
+
+* **Distance from looming.**  A surface that looms with time to contact ``ttc`` while the drone
+  closes on it at ``v`` (its reported body velocity projected on the surface's bearing, or the
+  planner's own last command where the vehicle reports none) is ``ttc * v`` away, along the
+  optical axis for a surface seen head-on.  Each sighting (the planner gives the frame-wide
+  looming's column runs and the tracked looming obstacles) at least ``min_width_deg`` wide,
+  with a finite time to contact up to ``max_ttc_s`` and a
+  distance up to ``max_depth_m`` becomes a segment across the view at that depth, its ends at
+  the threat's bearings; a run that touches the image border is extended by ``edge_extend_m``.
+  Only near sightings count: from afar, one looming region can span the gap in a wall.
+* **Dead reckoning.**  Segments live in a 2-D frame integrated from the same velocity and the
+  reported yaw (or the commanded yaw rate), so they stay where they are while the drone moves.
+* **Forgetting.**  A newer sighting replaces the segments it covers; a segment the drone flies
+  toward (closing faster than ``check_speed_mps``, predicted within ``check_ttc_s``) without any
+  looming in its direction for ``miss_frames`` frames was not there; a segment behind the drone,
+  or not seen again for ``hold_s``, is dropped.  The hold is short on purpose: a longer one (20 s
+  was tried) kept the drone off the gap it had to find.
+* **The filter** (:meth:`NearFieldMemory.limit`): the drone approaches no segment faster than
+  ``(distance - standoff_m) / approach_tau_s``, backs off at up to ``retreat_mps`` inside the
+  standoff, and keeps any motion along the segment (sliding along a wall toward its gap).
+
+The planner's decisions are left as they are: tried on simulator tuning seeds, letting the
+memory block the way ahead and steer round it cost most successes (the distances from ``ttc * v``
+are within a factor of about two, and segments covered the gap), while the filter alone removed
+the collisions at a small cost (BENCHMARKS.md, closed loop).
+
+>>> from flowavoid.avoidance.nearfield import NearFieldMemory, Sighting
+>>> m = NearFieldMemory()
+>>> m.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
+...          sightings=[Sighting(-30.0, 30.0, ttc_s=2.0)])  # a wall 2 s x 0.5 m/s = 1 m ahead
+>>> round(m.obstacles[0].depth_m, 2)
+1.0
+>>> m.limit(0.5, 0.0)[0]  # 1 m ahead, standoff 0.4 m, tau 1 s: approach at most 0.6 m/s
+0.5
+>>> m.update(1.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0, sightings=[])
+>>> round(m.limit(0.5, 0.0)[0], 2)  # 0.5 m ahead now: at most 0.1 m/s toward it
+0.1
+>>> round(m.limit(0.0, 0.4)[1], 2)  # sliding along it is free
+0.4
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+from pydantic import Field
+
+from flowavoid.settings import Settings
+
+__all__ = ["NearFieldMemory", "NearFieldSettings", "Sighting", "RememberedObstacle"]
+
+
+class NearFieldSettings(Settings):
+    """The memory's settings (the planner's ``memory_*`` fields map onto these)."""
+
+    enabled: bool = Field(True, description="remember looming obstacles in a dead-reckoned frame")
+    behind_m: float = Field(0.35, gt=0, le=5, description="a segment wholly this far behind the drone is forgotten")
+    standoff_m: float = Field(0.4, ge=0, le=5, description="distance to a remembered obstacle the drone does not close below")
+    approach_tau_s: float = Field(1.0, gt=0, le=10, description="approach speed toward an obstacle at most (distance - standoff) / this")
+    retreat_mps: float = Field(0.2, ge=0, le=5, description="largest speed of backing off inside the standoff")
+    min_speed_mps: float = Field(0.1, ge=0, le=5, description="a looming seen while closing slower than this gives no distance")
+    max_depth_m: float = Field(1.0, gt=0, le=50, description="a looming farther than this is not remembered (from afar one looming region can span a gap)")
+    max_ttc_s: float = Field(4.0, gt=0, le=60, description="a looming with a longer time to contact gives no distance")
+    min_width_deg: float = Field(20.0, ge=0, le=180, description="a narrower looming is not remembered (small looming boxes are often moving objects, for which ttc x own speed is no distance)")
+    edge_extend_m: float = Field(0.3, ge=0, le=10, description="a looming run that touches the image border is extended by this")
+    margin_m: float = Field(0.0, ge=0, le=10, description="every other run is extended by this (looming finds a surface's middle first, not its ends)")
+    hold_s: float = Field(3.0, gt=0, le=600, description="a segment not seen again for this long is forgotten")
+    check_speed_mps: float = Field(0.2, ge=0, le=5, description="flying toward a segment at least this fast ...")
+    check_ttc_s: float = Field(2.0, gt=0, le=60, description="... and predicted closer than this in time ...")
+    miss_frames: int = Field(8, ge=1, le=1000, description="... for this many frames without any looming in its direction: it was not there")
+    max_obstacles: int = Field(8, ge=1, le=100, description="segments kept at most (the oldest go first)")
+
+
+@dataclass(frozen=True)
+class Sighting:
+    """One looming observation: bearings of its left and right edges, its time to contact.
+
+    ``left_edge`` / ``right_edge``: the run touches the image's left / right border.
+    """
+
+    left_deg: float
+    right_deg: float
+    ttc_s: float
+    left_edge: bool = False
+    right_edge: bool = False
+
+
+@dataclass
+class RememberedObstacle:
+    """A segment in the dead-reckoned frame ``(x forward at reset, y right)``, metres."""
+
+    a: tuple[float, float]
+    b: tuple[float, float]
+    seen_s: float
+    depth_m: float
+    misses: int = 0
+
+
+@dataclass
+class _Pose:
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0  # radians, clockwise
+
+    def to_body(self, p: tuple[float, float]) -> tuple[float, float]:
+        dx, dy = p[0] - self.x, p[1] - self.y
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return dx * c + dy * s, -dx * s + dy * c
+
+    def to_world(self, fwd: float, right: float) -> tuple[float, float]:
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return self.x + fwd * c - right * s, self.y + fwd * s + right * c
+
+
+def _closest(a: tuple[float, float], b: tuple[float, float]) -> tuple[float, float]:
+    """The point of segment ``a-b`` closest to the origin."""
+    ax, ay = a
+    dx, dy = b[0] - ax, b[1] - ay
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 <= 0.0 else max(0.0, min(1.0, -(ax * dx + ay * dy) / length2))
+    return ax + t * dx, ay + t * dy
+
+
+@dataclass
+class NearFieldMemory:
+    """Segments of looming obstacles in a dead-reckoned frame (module docstring)."""
+
+    settings: NearFieldSettings = field(default_factory=NearFieldSettings)
+
+    def __post_init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.obstacles: list[RememberedObstacle] = []
+        self._pose = _Pose()
+        self._last_t: float | None = None
+        self._last_yaw_deg: float | None = None
+
+    # ------------------------------------------------------------------------------------
+    def update(self, now_s: float, *, forward_mps: float, lateral_mps: float, yaw_deg: float,
+               yaw_rate_dps: float, sightings: Iterable[Sighting]) -> None:
+        """Move the drone by its velocity since the last frame, then take this frame's sightings.
+
+        ``yaw_deg`` is the reported heading (NaN: integrate ``yaw_rate_dps`` instead).
+        """
+        if not self.settings.enabled:
+            return
+        dt = 0.0 if self._last_t is None else max(0.0, min(1.0, now_s - self._last_t))
+        self._last_t = now_s
+        self._move(dt, forward_mps, lateral_mps, yaw_deg, yaw_rate_dps)
+        sightings = tuple(sightings)
+        for sighting in sightings:
+            self._add(sighting, now_s, forward_mps, lateral_mps)
+        self._forget(now_s, forward_mps, lateral_mps, sightings)
+
+    def _move(self, dt: float, forward: float, lateral: float, yaw_deg: float, yaw_rate_dps: float) -> None:
+        pose = self._pose
+        if math.isfinite(yaw_deg):
+            if self._last_yaw_deg is not None:
+                pose.yaw += math.radians((yaw_deg - self._last_yaw_deg + 180.0) % 360.0 - 180.0)
+            self._last_yaw_deg = yaw_deg
+        else:
+            pose.yaw += math.radians(yaw_rate_dps) * dt
+        pose.x, pose.y = pose.to_world(forward * dt, lateral * dt)
+
+    def _add(self, s: Sighting, now_s: float, forward: float, lateral: float) -> None:
+        cfg = self.settings
+        mid = math.radians(0.5 * (s.left_deg + s.right_deg))
+        closing = forward * math.cos(mid) + lateral * math.sin(mid)
+        if not (math.isfinite(s.ttc_s) and 0.0 < s.ttc_s <= cfg.max_ttc_s) or closing < cfg.min_speed_mps:
+            return
+        if s.right_deg - s.left_deg < cfg.min_width_deg:
+            return
+        depth = s.ttc_s * closing
+        if depth > cfg.max_depth_m:
+            return
+        left = depth * math.tan(math.radians(max(-85.0, s.left_deg))) - (cfg.edge_extend_m if s.left_edge else cfg.margin_m)
+        right = depth * math.tan(math.radians(min(85.0, s.right_deg))) + (cfg.edge_extend_m if s.right_edge else cfg.margin_m)
+        new = RememberedObstacle(self._pose.to_world(depth, left), self._pose.to_world(depth, right), now_s, depth)
+        self.obstacles = [o for o in self.obstacles if not self._covers(new, o)]
+        self.obstacles.append(new)
+        del self.obstacles[:-cfg.max_obstacles]
+
+    def _span_deg(self, o: RememberedObstacle) -> tuple[float, float]:
+        """Bearings of a segment's ends from the current pose (behind the drone: +-90)."""
+        out = []
+        for p in (o.a, o.b):
+            x, y = self._pose.to_body(p)
+            out.append(math.degrees(math.atan2(y, max(x, 1e-6))))
+        return min(out), max(out)
+
+    def _covers(self, new: RememberedObstacle, old: RememberedObstacle) -> bool:
+        """Whether ``new`` replaces ``old``: it covers half or more of ``old``'s bearings."""
+        n0, n1 = self._span_deg(new)
+        o0, o1 = self._span_deg(old)
+        overlap = min(n1, o1) - max(n0, o0)
+        return overlap > 0.0 and overlap >= 0.5 * min(n1 - n0, o1 - o0)
+
+    def _forget(self, now_s: float, forward: float, lateral: float, sightings: Sequence[Sighting]) -> None:
+        cfg = self.settings
+        kept = []
+        for o in self.obstacles:
+            qx, qy = _closest(*(self._pose.to_body(p) for p in (o.a, o.b)))
+            a0, a1 = self._span_deg(o)
+            behind = max(self._pose.to_body(o.a)[0], self._pose.to_body(o.b)[0]) < -cfg.behind_m
+            if now_s - o.seen_s > cfg.hold_s or behind:
+                continue
+            dist = math.hypot(qx, qy)
+            closing = (forward * qx + lateral * qy) / max(dist, 1e-6)
+            seen = any(s.left_deg <= a1 and s.right_deg >= a0 for s in sightings)
+            if seen:
+                o.misses = 0
+                o.seen_s = max(o.seen_s, now_s)
+            elif closing >= cfg.check_speed_mps and dist / closing < cfg.check_ttc_s:
+                o.misses += 1
+                if o.misses >= cfg.miss_frames:
+                    continue
+            kept.append(o)
+        self.obstacles = kept
+
+    # ------------------------------------------------------------------------------------
+    def body_segments(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+        """Each segment's ends in the body frame ``(forward, right)``, metres."""
+        return [(self._pose.to_body(o.a), self._pose.to_body(o.b)) for o in self.obstacles]
+
+    def limit(self, forward_mps: float, lateral_mps: float) -> tuple[float, float, str]:
+        """``(forward, lateral, reason)``: the velocity with its approach to every segment capped."""
+        cfg = self.settings
+        f, r = float(forward_mps), float(lateral_mps)
+        why = ""
+        for _ in range(2):  # a second pass: a correction for one segment may push toward another
+            for a, b in self.body_segments():
+                qx, qy = _closest(a, b)
+                dist = math.hypot(qx, qy)
+                if dist <= 1e-6:
+                    continue
+                nx, ny = qx / dist, qy / dist
+                allowed = (dist - cfg.standoff_m) / cfg.approach_tau_s
+                if allowed < 0.0:
+                    allowed = max(allowed, -cfg.retreat_mps)
+                approach = f * nx + r * ny
+                if approach > allowed + 1e-9:
+                    f, r = f - (approach - allowed) * nx, r - (approach - allowed) * ny
+                    why = f"near field: remembered obstacle {dist:.2f} m away, approach <= {allowed:+.2f} m/s"
+        return f, r, why
