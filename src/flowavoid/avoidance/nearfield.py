@@ -21,8 +21,8 @@ while, as a last filter on the velocity command:
 * **Forgetting.**  A newer sighting replaces the segments it covers; a segment the drone flies
   toward (closing faster than ``check_speed_mps``, predicted within ``check_ttc_s``) without any
   looming in its direction for ``miss_frames`` frames was not there; a segment behind the drone,
-  or not seen again for ``hold_s``, is dropped.  The hold is short on purpose: a longer one (20 s
-  was tried) kept the drone off the gap it had to find.
+  or not seen again for ``hold_s`` (6 s), is dropped.  The hold is short on purpose: a much
+  longer one (20 s was tried) kept the drone off the gap it had to find.
 * **The filter** (:meth:`NearFieldMemory.limit`): the drone approaches no segment faster than
   ``(distance - standoff_m) / approach_tau_s``, backs off at up to ``retreat_mps`` inside the
   standoff, and keeps any motion along the segment (sliding along a wall toward its gap).
@@ -74,7 +74,7 @@ class NearFieldSettings(Settings):
     min_width_deg: float = Field(20.0, ge=0, le=180, description="a narrower looming is not remembered (small looming boxes are often moving objects, for which ttc x own speed is no distance)")
     edge_extend_m: float = Field(0.3, ge=0, le=10, description="a looming run that touches the image border is extended by this")
     margin_m: float = Field(0.0, ge=0, le=10, description="every other run is extended by this (looming finds a surface's middle first, not its ends)")
-    hold_s: float = Field(3.0, gt=0, le=600, description="a segment not seen again for this long is forgotten")
+    hold_s: float = Field(6.0, gt=0, le=600, description="a segment not seen again for this long is forgotten (6 s: under the tello profile a creeping drone sees the wall loom only now and then)")
     check_speed_mps: float = Field(0.2, ge=0, le=5, description="flying toward a segment at least this fast ...")
     check_ttc_s: float = Field(2.0, gt=0, le=60, description="... and predicted closer than this in time ...")
     miss_frames: int = Field(8, ge=1, le=1000, description="... for this many frames without any looming in its direction: it was not there")
