@@ -242,13 +242,8 @@ class Scene:
                                             diffuse=LIGHT_DIFFUSE)
         else:
             ground_textures = texture_ids(self.spec.ground_texture, None, 0)
-            for x0, x1, y0, y1 in tiles:
-                verts = np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
-                uvs = verts[:, :2] / tile_m
-                vs = p.createVisualShape(p.GEOM_MESH, vertices=verts.tolist(), indices=[0, 1, 2, 0, 2, 3],
-                                         uvs=uvs.tolist(), normals=[[0.0, 0.0, 1.0]] * 4, physicsClientId=cid)
-                bodies.append(p.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs,
-                                                physicsClientId=cid))
+            for body in self._raster_ground(tiles, tile_m):
+                bodies.append(body)
                 lod_textures.append(ground_textures)
         content_m += [FEATURE_TEXELS * tile_m / texture_size] * len(tiles)
         n_parts = len(parts)
@@ -284,6 +279,19 @@ class Scene:
         self._lod_level = np.full(n_parts + len(tiles), -1, np.int64)
         self._time_s = None
         self.set_time(0.0)
+
+    def _raster_ground(self, tiles: list[tuple[float, float, float, float]], tile_m: float) -> list[int]:
+        """The ground as one TinyRenderer body per tile (``ground="raster"``): their body ids."""
+        p, cid = self._p, self._client
+        bodies = []
+        for x0, x1, y0, y1 in tiles:
+            verts = np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
+            uvs = verts[:, :2] / tile_m
+            vs = p.createVisualShape(p.GEOM_MESH, vertices=verts.tolist(), indices=[0, 1, 2, 0, 2, 3],
+                                     uvs=uvs.tolist(), normals=[[0.0, 0.0, 1.0]] * 4, physicsClientId=cid)
+            bodies.append(p.createMultiBody(baseMass=0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs,
+                                            physicsClientId=cid))
+        return bodies
 
     def _ground_tiles(self, cell_m: float) -> list[tuple[float, float, float, float]]:
         """Rectangles ``(x0, x1, y0, y1)`` covering the ground square: cells of ``cell_m`` around
