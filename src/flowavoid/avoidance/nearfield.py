@@ -29,8 +29,9 @@ while, as a last filter on the velocity command:
 
 The planner's decisions are left as they are: tried on simulator tuning seeds, letting the
 memory block the way ahead and steer round it cost most successes (the distances from ``ttc * v``
-are within a factor of about two, and segments covered the gap), while the filter alone removed
-the collisions at a small cost (BENCHMARKS.md, closed loop).
+are within a factor of about two, and segments covered the gap), while the filter alone cut the
+collisions without costing successes (``wall_gap`` under the tello profile, tuning seeds 0-3 at
+levels 1-3: 10 collisions of 12 without the memory, 1 with it; the commit messages have the runs).
 
 >>> from flowavoid.avoidance.nearfield import NearFieldMemory, Sighting
 >>> m = NearFieldMemory()
@@ -61,7 +62,7 @@ __all__ = ["NearFieldMemory", "NearFieldSettings", "Sighting", "RememberedObstac
 
 
 class NearFieldSettings(Settings):
-    """The memory's settings (the planner's ``memory_*`` fields map onto these)."""
+    """The memory's settings (``[planner.params.near_field]`` of the ``threat`` planner)."""
 
     enabled: bool = Field(True, description="remember looming obstacles in a dead-reckoned frame")
     behind_m: float = Field(0.35, gt=0, le=5, description="a segment wholly this far behind the drone is forgotten")

@@ -284,14 +284,14 @@ class ThreatPlanner(Planner):
                 dirs["down"] = (0.0, -a)
         return dirs
 
-    def _threats(self, inp: PlannerInput) -> tuple[Threat, ...]:
-        """The frame's threats, plus the frame-wide looming until a tracked looming threat covers it.
+    def _threats(self, inp: PlannerInput, extra: tuple[Threat, ...]) -> tuple[Threat, ...]:
+        """The frame's threats, plus the frame-wide looming (``extra``, from :func:`looming_threats`)
+        until a tracked looming threat covers it.
 
         A frame-wide looming in several column runs (a wall with a gap) replaces the tracked
         looming box that spans it, gap included: the gap is the way out.
         """
         threats = tuple(inp.threats)
-        extra = looming_threats(inp.looming, inp.camera, min_confidence=self.settings.looming_min_confidence)
         if not extra:
             return threats
         if len(extra) == 1:
@@ -300,10 +300,10 @@ class ThreatPlanner(Planner):
         kept = tuple(t for t in threats if not (t.source == "looming" and region is not None and _iou(t.box, region) > 0.5))
         return (*kept, *extra)
 
-    def _remember(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> None:
+    def _remember(self, inp: PlannerInput, looming: tuple[Threat, ...], now_s: float) -> None:
         """Move the near-field memory with the vehicle and give it this frame's looming surfaces.
 
-        The frame-wide looming's column runs and the tracked looming obstacles; the memory keeps
+        ``looming``: the frame-wide looming's column runs and the tracked looming obstacles; the memory keeps
         only wide ones (``near_field.min_width_deg``): a small looming box is often a moving
         object (a kite, a dog running at the camera), for which ``ttc * own speed`` is no
         distance, and the tracker holds such objects itself.
@@ -318,8 +318,7 @@ class ThreatPlanner(Planner):
         width = inp.camera.width
         sightings = [Sighting(float(inp.camera.bearing_deg(t.box[0])), float(inp.camera.bearing_deg(t.box[2])), float(t.ttc_s),
                               left_edge=t.box[0] <= 1.0, right_edge=t.box[2] >= width - 2.0)
-                     for t in (*threats, *looming_threats(inp.looming, inp.camera, min_confidence=self.settings.looming_min_confidence))
-                     if t.source == "looming"]
+                     for t in looming]
         self.memory.update(now_s, forward_mps=forward, lateral_mps=lateral, yaw_deg=yaw,
                            yaw_rate_dps=self._velocity[3], sightings=sightings)
 
@@ -426,8 +425,9 @@ class ThreatPlanner(Planner):
                 self._escape = None
                 dt = DEFAULT_DT_S
         self._last_t = now_s
-        threats = self._threats(inp)
-        self._remember(inp, inp.threats, now_s)
+        frame_wide = looming_threats(inp.looming, inp.camera, min_confidence=s.looming_min_confidence)
+        threats = self._threats(inp, frame_wide)
+        self._remember(inp, (*(t for t in inp.threats if t.source == "looming"), *frame_wide), now_s)
         target = self._decide(inp, threats, now_s)
         reason = target.reason
         scale = 1.0
