@@ -160,7 +160,7 @@ class Scene:
         ``"analytic"`` (default): the ground plane is drawn by ray casting (:class:`AnalyticGround`)
         and composited with TinyRenderer's objects by depth; ``"raster"``: the tiles are PyBullet
         bodies that TinyRenderer rasterises (about twice the render time; the two agree on all
-        but a few texel-boundary pixels, see ``tests/test_sim_truth.py``).
+        but a few texel-boundary pixels, see ``tests/test_sim_ground.py``).
 
     Attributes
     ----------
@@ -441,9 +441,9 @@ class Scene:
         seg = np.asarray(seg, np.int32).reshape(cam.height, cam.width)
         part = self._uid_to_part[np.clip(seg, -1, self._uid_to_part.shape[0] - 2) + 1]
         depth_buffer = np.array(depth_buf, np.float32, copy=None).reshape(cam.height, cam.width)
+        if not (rgba.flags.writeable and rgba.flags.c_contiguous):
+            rgba = rgba.copy()  # drawn into below (ground, sky)
         if self._analytic is not None:
-            if not (rgba.flags.writeable and rgba.flags.c_contiguous):
-                rgba = rgba.copy()
             if not depth_buffer.flags.writeable:
                 depth_buffer = depth_buffer.copy()
             self._analytic.draw(rgba.view("<u4")[..., 0], depth_buffer, part, np.asarray(rotation_wc, np.float64),
@@ -454,8 +454,6 @@ class Scene:
         if rows.size:
             lo, hi = int(rows[0]), int(rows[-1]) + 1
             colors = self._sky_rows(np.asarray(rotation_wc, np.float64), lo, hi)
-            if not (rgba.flags.writeable and rgba.flags.c_contiguous):
-                rgba = rgba.copy()
             # One RGBA word per pixel: a third of the element copies of a 3-channel masked copy.
             np.copyto(rgba.view("<u4")[lo:hi, :, 0], colors.view("<u4")[..., 0], where=sky[lo:hi])
         image = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
