@@ -55,3 +55,39 @@ def test_robust_sigma_ignores_a_large_outlying_region():
     assert robust_sigma(x) == pytest.approx(1.5, rel=0.05)
     x[:60] = 50.0  # a quarter of the frame is an object
     assert robust_sigma(x) < 2.5
+
+
+@pytest.mark.parametrize("surface", ["flat", "gradient"])
+def test_expansion_over_a_textureless_patch_is_not_timed(surface):
+    """Sky or a blank wall: no texture to measure flow on.  A flow that expands there (a
+    brightness change on a sky gradient passes for motion across it) is not looming; the same
+    flow over texture is."""
+    depth = np.full((H, W), 30.0, np.float32)
+    depth[40:220, 150:190] = 4.0  # as in the pole test: 1.3 s away
+    flow = _forward_flight(depth, tz=0.1)
+    f0, f1 = _synthetic_pair(flow, seed=2)
+    textured, _ = looming_boxes(flow, f0, f1, looming_min_texture=1.0)
+    assert any(140 <= (b[0] + b[2]) / 2 <= 200 for b in textured)
+    img0, img1 = f0.image.copy(), f1.image.copy()
+    patch = np.full((H, 60), 128.0, np.float32)
+    if surface == "gradient":
+        patch = patch + np.arange(H, dtype=np.float32)[:, None] * 0.4  # a sky: brighter toward the horizon
+    for img in (img0, img1):
+        img[:, 140:200] = np.clip(patch, 0, 255).astype(np.uint8)[..., None]
+    blank = (type(f0)(img0, f0.timestamp_s, f0.index), type(f1)(img1, f1.timestamp_s, f1.index))
+    boxes, _ = looming_boxes(flow, *blank, looming_min_texture=1.0)
+    assert not any(140 <= (b[0] + b[2]) / 2 <= 200 for b in boxes), boxes
+    ungated, _ = looming_boxes(flow, *blank)  # the default: off
+    assert any(140 <= (b[0] + b[2]) / 2 <= 200 for b in ungated)  # what the gate removes
+
+
+def test_texture_strength_knows_corners_from_edges():
+    from flowavoid.detection.residual import texture_strength
+
+    img = np.zeros((60, 60), np.float32)
+    img[20:, 20:] = 100.0  # one corner at (20, 20); straight edges beyond it
+    t = texture_strength(img, 5)
+    assert t[20, 20] > 10.0  # the corner: gradients in two directions
+    assert t[45, 20] == pytest.approx(0.0, abs=1e-3)  # the vertical edge: one direction
+    assert t[20, 45] == pytest.approx(0.0, abs=1e-3)  # the horizontal edge
+    assert t[5, 5] == 0.0 and t[45, 45] == 0.0  # flat

@@ -42,7 +42,7 @@ from flowavoid.errors import ShapeError
 from flowavoid.settings import Settings, tunable
 from flowavoid.types import Detections, EgoMotion
 
-__all__ = ["ResidualDetector", "residual_score", "robust_threshold", "robust_sigma"]
+__all__ = ["ResidualDetector", "residual_score", "robust_threshold", "robust_sigma", "texture_strength"]
 
 
 class _FoeOffsets:
@@ -186,6 +186,42 @@ def robust_threshold(score: np.ndarray, *, k_mad: float, floor_px: float, use_ot
     return thr, parts
 
 
+def texture_strength(gray: np.ndarray, window: int) -> np.ndarray:
+    """Where flow can be measured: the square root of the structure tensor's smaller eigenvalue.
+
+    ``(H, W)`` float32, in gray levels per pixel: the weaker of the two gradient directions
+    (RMS over a ``window`` x ``window`` box).  A flat patch (sky, a blank wall) scores 0 and a
+    straight edge or a smooth gradient scores near 0 as well: along it, motion has no signal
+    (the aperture problem), and a brightness change (auto-exposure) on a gradient passes for
+    motion across it.  Corners and texture score high.
+
+    Method: Shi & Tomasi, "Good features to track", CVPR 1994 (the smaller eigenvalue).
+
+    >>> import numpy as np
+    >>> ramp = np.tile(np.arange(64, dtype=np.float32), (64, 1))  # 1 gray level / px, one direction
+    >>> float(texture_strength(ramp, 5)[32, 32])
+    0.0
+    >>> stripes = (np.indices((64, 64)).sum(axis=0) // 4 % 2 * 40).astype(np.float32)  # diagonal: one direction
+    >>> round(float(texture_strength(stripes, 5)[30, 30]), 3)
+    0.0
+    >>> checks = ((np.indices((64, 64)) // 4).sum(axis=0) % 2 * 40).astype(np.float32)
+    >>> bool(texture_strength(checks, 5)[30, 30] > 5)
+    True
+    """
+    import cv2
+
+    g = gray.astype(np.float32, copy=False)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)  # central differences
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    size = (window, window)
+    a = cv2.boxFilter(gx * gx, -1, size)
+    c = cv2.boxFilter(gy * gy, -1, size)
+    b = cv2.boxFilter(gx * gy, -1, size)
+    half = 0.5 * (a - c)
+    smaller = 0.5 * (a + c) - np.sqrt(half * half + b * b)
+    return np.sqrt(np.maximum(smaller, 0.0))
+
+
 def robust_sigma(values: np.ndarray, *, sample_step: int = 3) -> float:
     """``1.4826 * MAD`` of ``values`` (sampled every ``sample_step`` px): a noise level outliers do not move.
 
@@ -290,6 +326,7 @@ class ResidualDetector(Detector):
         looming_ttc_s: float = Field(3.0, gt=0, description="looming when the time to contact is below this (seconds, from the frames' timestamps)")
         looming_central_frac: float = Field(0.5, gt=0, le=1, description="looming only within this central fraction of the frame")
         looming_min_flow_px: float = Field(0.5, ge=0, description="radial flow below this is too small to time")
+        looming_min_texture: float = Field(0.0, ge=0, description="... and only where the image has texture to measure flow on: the structure tensor's smaller eigenvalue, RMS, in gray levels per pixel (texture_strength); flat sky, blank surfaces and smooth gradients, where a brightness change passes for expansion, are then never timed (0 = off, the default: 1.0 removes 9 in 10 false short times to contact under the tello profile, but the threat planner then flies faster and collided more on simulator tuning seeds; see the module notes)")
         looming_noise_k: float = Field(3.0, ge=0, le=50, description="... and radial flow below this many robust standard deviations of the flow's noise (measured across the FOE lines, where static structure has no flow) is noise, not expansion (compressed or noisy video)")
 
     def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
@@ -652,6 +689,9 @@ class ResidualDetector(Detector):
         near = (tau < limit_frames) & central
         if exclude is not None:
             near &= ~exclude
+        if s.looming_min_texture > 0 and near.any():
+            window = max(3, int(round(s.photometric_window_frac * w)) | 1)
+            near &= texture_strength(inp.frame.gray, window) >= s.looming_min_texture
         k = max(1, int(round(s.morph_frac * w)))
         m = cv2.morphologyEx(near.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
         labels, stats = self._components(m > 0, h, w)
