@@ -21,8 +21,11 @@ while, as a last filter on the velocity command:
 * **Forgetting.**  A newer sighting replaces the segments it covers; a segment the drone flies
   toward (closing faster than ``check_speed_mps``, predicted within ``check_ttc_s``) without any
   looming in its direction for ``miss_frames`` frames was not there; a segment behind the drone,
-  or not seen again for ``hold_s`` (6 s), is dropped.  The hold is short on purpose: a much
-  longer one (20 s was tried) kept the drone off the gap it had to find.
+  or not seen again for ``hold_s`` (6 s) of flight, is dropped.  Time spent holding still
+  (slower than ``still_mps``) does not age a segment: a drone holding still in front of a wall sees no looming, and the wall is still there
+  (a hold that ran while it hovered let a drone that had stopped in front of a wall fly into it
+  once the time was up).  The hold is short on purpose: a much longer one (20 s was tried) kept
+  the drone off the gap it had to find.
 * **The filter** (:meth:`NearFieldMemory.limit`): the drone approaches no segment faster than
   ``(distance - standoff_m) / approach_tau_s``, backs off at up to ``retreat_mps`` inside the
   standoff, and keeps any motion along the segment (sliding along a wall toward its gap).
@@ -75,7 +78,8 @@ class NearFieldSettings(Settings):
     min_width_deg: float = Field(20.0, ge=0, le=180, description="a narrower looming is not remembered (small looming boxes are often moving objects, for which ttc x own speed is no distance)")
     edge_extend_m: float = Field(0.3, ge=0, le=10, description="a looming run that touches the image border is extended by this")
     margin_m: float = Field(0.0, ge=0, le=10, description="every other run is extended by this (looming finds a surface's middle first, not its ends)")
-    hold_s: float = Field(6.0, gt=0, le=600, description="a segment not seen again for this long is forgotten (6 s: under the tello profile a creeping drone sees the wall loom only now and then)")
+    hold_s: float = Field(6.0, gt=0, le=600, description="a segment not seen again for this long of flight is forgotten (6 s: under the tello profile a creeping drone sees the wall loom only now and then); time spent holding still does not count: a drone hovering in front of a wall sees no looming, and the wall is still there")
+    still_mps: float = Field(0.05, ge=0, le=5, description="the drone holds still (its memory does not age) below this speed")
     check_speed_mps: float = Field(0.2, ge=0, le=5, description="flying toward a segment at least this fast ...")
     check_ttc_s: float = Field(2.0, gt=0, le=60, description="... and predicted closer than this in time ...")
     miss_frames: int = Field(8, ge=1, le=1000, description="... for this many frames without any looming in its direction: it was not there")
@@ -105,6 +109,7 @@ class RememberedObstacle:
     seen_s: float
     depth_m: float
     misses: int = 0
+    unseen_s: float = 0.0  # time spent moving since the last sighting (hovering does not count)
 
 
 @dataclass
@@ -159,6 +164,9 @@ class NearFieldMemory:
         dt = 0.0 if self._last_t is None else max(0.0, min(1.0, now_s - self._last_t))
         self._last_t = now_s
         self._move(dt, forward_mps, lateral_mps, yaw_deg, yaw_rate_dps)
+        if math.hypot(forward_mps, lateral_mps) >= self.settings.still_mps:
+            for o in self.obstacles:
+                o.unseen_s += dt  # dead reckoning drifts only while the drone moves
         sightings = tuple(sightings)
         for sighting in sightings:
             self._add(sighting, now_s, forward_mps, lateral_mps)
@@ -214,13 +222,14 @@ class NearFieldMemory:
             qx, qy = _closest(*(self._pose.to_body(p) for p in (o.a, o.b)))
             a0, a1 = self._span_deg(o)
             behind = max(self._pose.to_body(o.a)[0], self._pose.to_body(o.b)[0]) < -cfg.behind_m
-            if now_s - o.seen_s > cfg.hold_s or behind:
+            if o.unseen_s > cfg.hold_s or behind:
                 continue
             dist = math.hypot(qx, qy)
             closing = (forward * qx + lateral * qy) / max(dist, 1e-6)
             seen = any(s.left_deg <= a1 and s.right_deg >= a0 for s in sightings)
             if seen:
                 o.misses = 0
+                o.unseen_s = 0.0
                 o.seen_s = max(o.seen_s, now_s)
             elif closing >= cfg.check_speed_mps and dist / closing < cfg.check_ttc_s:
                 o.misses += 1
