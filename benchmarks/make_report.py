@@ -14,6 +14,7 @@ keys, so re-running this on the same results gives the same bytes.  Sections:
 * end-to-end pipeline speed (default vs baseline, same run);
 * the speed / accuracy trade-off (flow backend x processing width on DAVIS), with a J-vs-fps plot;
 * time to contact against the simulator's exact truth;
+* false threats per frame under each sensor effect (``false_threats.json``);
 * simulator speed (render + ground truth);
 * closed-loop success rates (``closed_loop.json``, and any older ``sim_*.json`` without a ``kind``).
 """
@@ -460,6 +461,28 @@ def _looming_generated(gen: dict[str, Any], rate: Any) -> list[str]:
                   f"over it in {rate(ctl.get('looming'))}; any detection over it with a TTC under 3 s in "
                   f"{rate(ctl.get('detected_with_ttc_below_3s'))}.", ""]
     return lines
+
+
+def _false_threats_section(doc: dict[str, Any]) -> list[str]:
+    """False threats per frame under each sensor effect (``bench_false_threats.py``)."""
+    configs = (doc.get("result") or {}).get("configs") or {}
+    lines = [f"### {doc.get('title', 'false threats')}", ""] + _provenance(doc)
+    lines += ["A straight course at a fixed speed (the planner's command ignored, so every variant flies the same "
+              "course) through the benchmark scenarios at level 1; the pipeline's perception runs on the frames as "
+              "delivered. A threat is false when under 10 % of its box covers a moving object or a scene object "
+              "nearer than 6 m. *Blocked*: frames whose false threats alone keep the threat planner from calling "
+              "the way clear; *capped*: frames where a false threat in the corridor has a time to contact under "
+              "2 s (forward speed capped at 0.2 m/s). Variants: `tello-X` is the tello profile without X, `+X` the "
+              "ideal camera with X alone (drift: exposure drift).", ""]
+    for label, rows in configs.items():
+        lines += [f"**{label}**", ""]
+        lines += _table(["variant", "frames", "threats / frame", "false / frame", "false looming / frame",
+                         "false in corridor / frame", "blocked by false", "capped by false"],
+                        [[_cell(name), _cell(r.get("frames")), _num(r.get("threats_per_frame"), 2),
+                          _num(r.get("false_per_frame"), 2), _num(r.get("false_looming_per_frame"), 2),
+                          _num(r.get("false_corridor_per_frame"), 2), _num(r.get("frames_blocked_by_false"), 2),
+                          _num(r.get("frames_capped_by_false"), 2)] for name, r in rows.items()]) + [""]
+    return lines + _failures(doc)
 
 
 def _rate_text(r: dict[str, Any] | None, fallback: Any = None, *, percent: bool = False) -> str:
@@ -917,6 +940,8 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
         lines += ["## Near-field safety: looming", ""]
         for doc in by_kind["looming"]:
             lines += _looming_section(doc)
+    for doc in by_kind.get("false_threats", []):
+        lines += _false_threats_section(doc)
     if by_kind.get("sim_speed"):
         lines += ["## Simulator speed", ""]
         for doc in by_kind["sim_speed"]:

@@ -1,0 +1,41 @@
+"""The false-threat benchmark's bookkeeping (benchmarks/bench_false_threats.py): which box is false."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+from bench_false_threats import is_false, variant_sensors  # noqa: E402
+
+
+def truth():
+    seg = np.full((60, 80), -1, np.int32)  # sky
+    seg[30:] = 0  # ground
+    seg[10:40, 10:20] = 3  # a tree 2 m away
+    seg[10:40, 60:70] = 4  # a tree 20 m away
+    depth = np.where(seg == 3, 2.0, 20.0).astype(np.float32)
+    moving = np.zeros((60, 80), np.uint8)
+    moving[40:50, 30:40] = 1  # a dog
+    return seg, depth, moving
+
+
+def test_a_box_on_a_near_object_or_a_mover_is_real_and_on_sky_or_far_things_false():
+    t = truth()
+    assert not is_false((10, 10, 19, 39), t, 6.0)  # the near tree
+    assert not is_false((30, 40, 39, 49), t, 6.0)  # the dog
+    assert is_false((30, 0, 50, 20), t, 6.0)  # sky
+    assert is_false((60, 10, 69, 39), t, 6.0)  # the far tree
+    assert not is_false((60, 10, 69, 39), t, 30.0)  # ... unless far counts as near
+    assert is_false((0, 31, 9, 59), t, 6.0)  # bare ground
+    assert is_false((100, 100, 120, 120), t, 6.0)  # outside the image
+
+
+def test_variants_name_their_sensor_settings():
+    assert variant_sensors("ideal") == ("ideal", {})
+    assert variant_sensors("tello-drift") == ("tello", {"exposure_drift": 0.0})
+    assert variant_sensors("+h264")[0] == "ideal" and variant_sensors("+h264")[1]["h264_bitrate_kbps"] > 0
+    with pytest.raises(SystemExit):
+        variant_sensors("tello-wind")
