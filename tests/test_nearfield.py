@@ -87,8 +87,18 @@ def test_a_phantom_flown_through_is_forgotten_a_real_wall_is_kept():
     assert len(wall.obstacles) == 1
 
 
-def test_forgotten_after_hold_s_of_flight_and_when_left_behind():
+def test_forgotten_after_hold_s_and_when_left_behind():
     m = memory(hold_s=2.0)
+    m.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
+             sightings=[Sighting(-15.0, 15.0, ttc_s=1.0)])
+    fly(m, 0.0, 1.9)
+    assert len(m.obstacles) == 1
+    fly(m, 1.9, 0.2)
+    assert m.obstacles == []  # the default: hovering ages it too
+
+
+def test_with_still_mps_only_flight_ages_a_segment():
+    m = memory(hold_s=2.0, still_mps=0.05)
     m.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
              sightings=[Sighting(-15.0, 15.0, ttc_s=1.0)])
     t = fly(m, 0.0, 30.0)  # hovering in front of it: nothing drifts, the wall is still there

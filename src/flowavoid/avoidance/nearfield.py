@@ -21,11 +21,11 @@ while, as a last filter on the velocity command:
 * **Forgetting.**  A newer sighting replaces the segments it covers; a segment the drone flies
   toward (closing faster than ``check_speed_mps``, predicted within ``check_ttc_s``) without any
   looming in its direction for ``miss_frames`` frames was not there; a segment behind the drone,
-  or not seen again for ``hold_s`` (6 s) of flight, is dropped.  Time spent holding still
-  (slower than ``still_mps``) does not age a segment: a drone holding still in front of a wall sees no looming, and the wall is still there
-  (a hold that ran while it hovered let a drone that had stopped in front of a wall fly into it
-  once the time was up).  The hold is short on purpose: a much longer one (20 s was tried) kept
-  the drone off the gap it had to find.
+  or not seen again for ``hold_s`` (6 s), is dropped.  With ``still_mps`` set, time spent
+  holding still does not age a segment (a drone hovering in front of a wall sees no looming,
+  and the wall is still there), at the price of waiting for good in front of a phantom.  The
+  hold is short on purpose: a much longer one (20 s was tried) kept the drone off the gap it
+  had to find.
 * **The filter** (:meth:`NearFieldMemory.limit`): the drone approaches no segment faster than
   ``(distance - standoff_m) / approach_tau_s``, backs off at up to ``retreat_mps`` inside the
   standoff, and keeps any motion along the segment (sliding along a wall toward its gap).
@@ -78,8 +78,8 @@ class NearFieldSettings(Settings):
     min_width_deg: float = Field(20.0, ge=0, le=180, description="a narrower looming is not remembered (small looming boxes are often moving objects, for which ttc x own speed is no distance)")
     edge_extend_m: float = Field(0.3, ge=0, le=10, description="a looming run that touches the image border is extended by this")
     margin_m: float = Field(0.0, ge=0, le=10, description="every other run is extended by this (looming finds a surface's middle first, not its ends)")
-    hold_s: float = Field(6.0, gt=0, le=600, description="a segment not seen again for this long of flight is forgotten (6 s: under the tello profile a creeping drone sees the wall loom only now and then); time spent holding still does not count: a drone hovering in front of a wall sees no looming, and the wall is still there")
-    still_mps: float = Field(0.05, ge=0, le=5, description="the drone holds still (its memory does not age) below this speed")
+    hold_s: float = Field(6.0, gt=0, le=600, description="a segment not seen again for this long (of flight, with still_mps) is forgotten (6 s: under the tello profile a creeping drone sees the wall loom only now and then)")
+    still_mps: float = Field(0.0, ge=0, le=5, description="below this speed the drone holds still and its memory does not age (0: it always ages). 0.05 keeps a wall in front of a hovering drone, which with the looming texture gate cut tello collisions 10 -> 7 of 36 on tuning seeds; without the gate it changed no count and lowered progress (0.43 -> 0.42; the drone also waits for good in front of a phantom), so it is off by default")
     check_speed_mps: float = Field(0.2, ge=0, le=5, description="flying toward a segment at least this fast ...")
     check_ttc_s: float = Field(2.0, gt=0, le=60, description="... and predicted closer than this in time ...")
     miss_frames: int = Field(8, ge=1, le=1000, description="... for this many frames without any looming in its direction: it was not there")
