@@ -165,7 +165,9 @@ def run_suite(suite: Any) -> None:
         runs[label] = measure(args)
         commands.append("python benchmarks/bench_false_threats.py" + ("" if config is None else f" --config {config}")
                         + (" --seeds 1000" if suite.quick else ""))
-    settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k not in ("config", "json")}
+    settings = {k: v for k, v in vars(args).items() if k not in ("config", "json", "seeds", "scenarios", "variants")}
+    settings.update(seeds=[int(v) for v in args.seeds.split(",")], scenarios=args.scenarios.split(","),
+                    variants=args.variants.split(","))
     suite.write("false_threats", "false_threats", "False threats per frame under each sensor effect (fixed straight course)",
                 commands, settings, {"configs": runs}, split="validation",
                 split_detail="simulator seeds 1000-1002 (the diagnosis and the texture gate's threshold were made on seeds 0-2)")
