@@ -106,10 +106,9 @@ class RememberedObstacle:
 
     a: tuple[float, float]
     b: tuple[float, float]
-    seen_s: float
     depth_m: float
     misses: int = 0
-    unseen_s: float = 0.0  # time spent moving since the last sighting (hovering does not count)
+    unseen_s: float = 0.0  # time since the last sighting (with still_mps: time spent moving)
 
 
 @dataclass
@@ -169,8 +168,8 @@ class NearFieldMemory:
                 o.unseen_s += dt  # dead reckoning drifts only while the drone moves
         sightings = tuple(sightings)
         for sighting in sightings:
-            self._add(sighting, now_s, forward_mps, lateral_mps)
-        self._forget(now_s, forward_mps, lateral_mps, sightings)
+            self._add(sighting, forward_mps, lateral_mps)
+        self._forget(forward_mps, lateral_mps, sightings)
 
     def _move(self, dt: float, forward: float, lateral: float, yaw_deg: float, yaw_rate_dps: float) -> None:
         pose = self._pose
@@ -182,7 +181,7 @@ class NearFieldMemory:
             pose.yaw += math.radians(yaw_rate_dps) * dt
         pose.x, pose.y = pose.to_world(forward * dt, lateral * dt)
 
-    def _add(self, s: Sighting, now_s: float, forward: float, lateral: float) -> None:
+    def _add(self, s: Sighting, forward: float, lateral: float) -> None:
         cfg = self.settings
         mid = math.radians(0.5 * (s.left_deg + s.right_deg))
         closing = forward * math.cos(mid) + lateral * math.sin(mid)
@@ -195,7 +194,7 @@ class NearFieldMemory:
             return
         left = depth * math.tan(math.radians(max(-85.0, s.left_deg))) - (cfg.edge_extend_m if s.left_edge else cfg.margin_m)
         right = depth * math.tan(math.radians(min(85.0, s.right_deg))) + (cfg.edge_extend_m if s.right_edge else cfg.margin_m)
-        new = RememberedObstacle(self._pose.to_world(depth, left), self._pose.to_world(depth, right), now_s, depth)
+        new = RememberedObstacle(self._pose.to_world(depth, left), self._pose.to_world(depth, right), depth)
         self.obstacles = [o for o in self.obstacles if not self._covers(new, o)]
         self.obstacles.append(new)
         del self.obstacles[:-cfg.max_obstacles]
@@ -215,7 +214,7 @@ class NearFieldMemory:
         overlap = min(n1, o1) - max(n0, o0)
         return overlap > 0.0 and overlap >= 0.5 * min(n1 - n0, o1 - o0)
 
-    def _forget(self, now_s: float, forward: float, lateral: float, sightings: Sequence[Sighting]) -> None:
+    def _forget(self, forward: float, lateral: float, sightings: Sequence[Sighting]) -> None:
         cfg = self.settings
         kept = []
         for o in self.obstacles:
@@ -230,7 +229,6 @@ class NearFieldMemory:
             if seen:
                 o.misses = 0
                 o.unseen_s = 0.0
-                o.seen_s = max(o.seen_s, now_s)
             elif closing >= cfg.check_speed_mps and dist / closing < cfg.check_ttc_s:
                 o.misses += 1
                 if o.misses >= cfg.miss_frames:

@@ -242,9 +242,9 @@ class Scene:
                                             diffuse=LIGHT_DIFFUSE)
         else:
             ground_textures = texture_ids(self.spec.ground_texture, None, 0)
-            for body in self._raster_ground(tiles, tile_m):
-                bodies.append(body)
-                lod_textures.append(ground_textures)
+            tile_bodies = self._raster_ground(tiles, tile_m)
+            bodies += tile_bodies
+            lod_textures += [ground_textures] * len(tile_bodies)
         content_m += [FEATURE_TEXELS * tile_m / texture_size] * len(tiles)
         n_parts = len(parts)
         self.parts = parts + [(-1, t) for t in range(len(tiles))]
