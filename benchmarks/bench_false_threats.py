@@ -62,8 +62,9 @@ def is_false(box: tuple[float, float, float, float], truth: tuple[np.ndarray, np
 
 
 def fly_course(scenario: str, seed: int, pipeline: Any, sensors: tuple[str, dict[str, Any]], *,
-               seconds: float, speed_mps: float, difficulty: int) -> list[tuple[tuple, tuple]]:
-    """Each processed frame's ``(threats, truth of that frame)`` along a straight course."""
+               seconds: float, speed_mps: float, difficulty: int) -> list[tuple[tuple, float, tuple]]:
+    """Each processed frame's ``(threats, scale, truth of that frame)`` along a straight course
+    (``scale``: source pixels per processing pixel, the threats' boxes are in the latter)."""
     from flowavoid.sim.env import SimEnv
     from flowavoid.types import Command, CommandLabel
 
@@ -85,7 +86,7 @@ def fly_course(scenario: str, seed: int, pipeline: Any, sensors: tuple[str, dict
                 last = frame.index
                 result = pipeline.process(frame, obs.telemetry, rotation=obs.info.get("rotation_since_previous"))
                 if result is not None and frame.timestamp_s > 0.5 and frame.index in truths:
-                    out.append((tuple(result.threats), truths[frame.index]))
+                    out.append((tuple(result.threats), float(result.scale), truths[frame.index]))
             for old in [i for i in truths if i < t.index - 30]:
                 del truths[old]
             step = env.step(command)
@@ -96,7 +97,7 @@ def fly_course(scenario: str, seed: int, pipeline: Any, sensors: tuple[str, dict
         env.close()
 
 
-def summarise(frames: list[tuple[tuple, tuple]], *, near_m: float, planner: Any) -> dict[str, Any]:
+def summarise(frames: list[tuple[tuple, float, tuple]], *, near_m: float, planner: Any) -> dict[str, Any]:
     """Per-frame rates of threats and false threats, and what the false ones alone would do."""
     from flowavoid.avoidance.planner import direction_costs
 
@@ -105,8 +106,8 @@ def summarise(frames: list[tuple[tuple, tuple]], *, near_m: float, planner: Any)
               close_urgency=s.close_urgency, unknown_ttc_combine=s.unknown_ttc_combine)
     n = max(1, len(frames))
     counts = dict(threats=0, false=0, false_looming=0, false_corridor=0, blocked=0, caution=0)
-    for threats, truth in frames:
-        fake = [t for t in threats if is_false(t.box, truth, near_m)]
+    for threats, scale, truth in frames:
+        fake = [t for t in threats if is_false(tuple(v * scale for v in t.box), truth, near_m)]
         counts["threats"] += len(threats)
         counts["false"] += len(fake)
         counts["false_looming"] += sum(t.source == "looming" for t in fake)
