@@ -12,9 +12,10 @@ import pytest
 
 from flowavoid.errors import ConfigError, ShapeError, UnknownNameError
 from flowavoid.sim.drone import DroneKinematics, DroneLimits, DroneState
-from flowavoid.sim.geometry import Box, Cylinder, Pose, ShapeSet, Sphere, quat_xyzw, rot_axis, rot_z, sphere_sweep_distance
+from flowavoid.sim.geometry import (Box, Cylinder, Pose, ShapeSet, Sphere, quat_xyzw, rot_axes, rot_axis, rot_z,
+                                    sphere_sweep_distance)
 from flowavoid.sim.scenarios import SCENARIOS, build_scene, parse_seeds
-from flowavoid.sim.spec import ObjectSpec, PartSpec, SceneSpec, part_poses
+from flowavoid.sim.spec import ObjectSpec, PartPoser, PartSpec, SceneSpec, part_poses
 from flowavoid.sim.textures import TEXTURES, make_texture, texture_level
 from flowavoid.sim.trajectories import Drift, Linear, Static, Swing, Waypoints, velocity
 from flowavoid.types import Command
@@ -129,6 +130,33 @@ def test_part_poses_compose_object_and_offset():
                      Static((5.0, 5.0, 0.0), math.pi / 2))
     (r, p), = part_poses(obj, np.array([0.0]))
     assert np.allclose(p[0], [5.0, 6.0, 0.0])
+
+
+@pytest.mark.parametrize("name", ["crossing", "park", "thrown_ball"])
+def test_part_poser_gives_part_poses_of_every_object_exactly(name):
+    # People with swinging limbs, dogs, balls: the vectorised poses are bit for bit those of
+    # part_poses object by object, so vectorising changed no simulated episode.
+    moving = [o for o in build_scene(name, 1000, difficulty=3).objects if o.moving]
+    assert any(part.swing is not None for o in moving for part in o.parts) or name == "thrown_ball"
+    t = np.array([0.0, 1.3, 1.31, 7.9])
+    rot, pos = PartPoser(moving)(t)
+    expected = [pose for o in moving for pose in part_poses(o, t)]
+    assert rot.shape == (len(expected), 4, 3, 3) and pos.shape == (len(expected), 4, 3)
+    assert np.array_equal(rot, np.stack([r for r, _ in expected]))
+    assert np.array_equal(pos, np.stack([p for _, p in expected]))
+    empty_rot, empty_pos = PartPoser([])(t)
+    assert empty_rot.shape == (0, 4, 3, 3) and empty_pos.shape == (0, 4, 3)
+
+
+def test_rot_axes_is_rot_axis_per_axis():
+    axes = np.array([[1.0, 2.0, 3.0], [0.0, 0.0, -1.0]])
+    angles = np.array([[0.3, -1.2], [2.0, 0.0]])
+    r = rot_axes(axes[:, None, :], angles)
+    assert r.shape == (2, 2, 3, 3)
+    for i in range(2):
+        assert np.array_equal(r[i], rot_axis(axes[i], angles[i]))
+    with pytest.raises(ShapeError):
+        rot_axes(np.zeros((1, 3)), 0.5)
 
 
 # ---------------------------------------------------------------------------------- kinematics

@@ -128,6 +128,16 @@ def _execute_serial(specs: Sequence[EpisodeSpec], factory: Callable[[str], Any],
     return results
 
 
+def _share_cores(workers: int) -> None:
+    """Worker start-up: OpenCV's threads share the cores among the ``workers`` processes (one
+    each on a 2-core machine with 2 workers) instead of each pool taking all of them."""
+    import os
+
+    import cv2
+
+    cv2.setNumThreads(max(1, (os.cpu_count() or 1) // workers))
+
+
 def _run_pool(batch: Sequence[int], specs: Sequence[EpisodeSpec], factory: Callable[[str], Any], workers: int,
               videos: str | None, on_done: Callable[[int, EpisodeResult], None]
               ) -> tuple[dict[int, EpisodeResult], dict[int, str], dict[int, str]]:
@@ -141,7 +151,8 @@ def _run_pool(batch: Sequence[int], specs: Sequence[EpisodeSpec], factory: Calla
     raised: dict[int, str] = {}
     lost: dict[int, str] = {}
     context = multiprocessing.get_context("spawn")  # no forked copies of OpenCV's or PyBullet's threads
-    with ProcessPoolExecutor(max_workers=min(workers, len(batch)), mp_context=context) as pool:
+    n = min(workers, len(batch))
+    with ProcessPoolExecutor(max_workers=n, mp_context=context, initializer=_share_cores, initargs=(n,)) as pool:
         futures = {pool.submit(run_spec, specs[i], factory, videos): i for i in batch}
         for future in as_completed(futures):
             i = futures[future]

@@ -22,7 +22,7 @@ from flowavoid.errors import ShapeError
 
 __all__ = [
     "Pose", "Sphere", "Box", "Cylinder", "Shape", "ShapeSet",
-    "rot_x", "rot_y", "rot_z", "rot_axis", "quat_xyzw", "sphere_sweep_distance",
+    "rot_x", "rot_y", "rot_z", "rot_axis", "rot_axes", "quat_xyzw", "sphere_sweep_distance",
 ]
 
 
@@ -47,11 +47,29 @@ def rot_axis(axis: np.ndarray | Sequence[float], angle_rad: float | np.ndarray) 
     norm = math.sqrt(x * x + y * y + z * z)
     if norm == 0.0:
         raise ShapeError("rot_axis: expected a non-zero axis, got (0, 0, 0)")
-    x, y, z = x / norm, y / norm, z / norm
-    ang = np.asarray(angle_rad, np.float64)
+    return _rodrigues(x / norm, y / norm, z / norm, np.asarray(angle_rad, np.float64))
+
+
+def rot_axes(axes: np.ndarray, angle_rad: float | np.ndarray) -> np.ndarray:
+    """Rotations about many axes at once (Rodrigues): ``axes`` ``(..., 3)`` (normalised here)
+    broadcast against ``angle_rad`` ``(...)``; the result is ``broadcast shape + (3, 3)``.
+
+    >>> r = rot_axes(np.array([[0.0, 0.0, 2.0], [1.0, 0.0, 0.0]]), np.array([math.pi / 2, 0.0]))
+    >>> np.round(r[0] @ [1.0, 0.0, 0.0], 12).tolist(), np.allclose(r[1], np.eye(3))
+    ([0.0, 1.0, 0.0], True)
+    """
+    a = np.asarray(axes, np.float64)
+    norm = np.sqrt(a[..., 0] * a[..., 0] + a[..., 1] * a[..., 1] + a[..., 2] * a[..., 2])
+    if np.any(norm == 0.0):
+        raise ShapeError("rot_axes: expected non-zero axes, got (0, 0, 0)")
+    return _rodrigues(a[..., 0] / norm, a[..., 1] / norm, a[..., 2] / norm, np.asarray(angle_rad, np.float64))
+
+
+def _rodrigues(x: float | np.ndarray, y: float | np.ndarray, z: float | np.ndarray, ang: np.ndarray) -> np.ndarray:
+    """Rotation matrices about the unit axis ``(x, y, z)`` (broadcast against ``ang``)."""
     c, s = np.cos(ang), np.sin(ang)
     k = 1.0 - c
-    out = np.empty(ang.shape + (3, 3))
+    out = np.empty(np.broadcast_shapes(np.shape(x), ang.shape) + (3, 3))
     out[..., 0, 0] = c + x * x * k
     out[..., 0, 1] = x * y * k - z * s
     out[..., 0, 2] = x * z * k + y * s

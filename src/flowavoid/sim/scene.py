@@ -33,7 +33,7 @@ from flowavoid.sim.camera import camera_rotation, linearize_depth, pixel_rays, p
 from flowavoid.sim.ground import AnalyticGround
 from flowavoid.sim.geometry import ShapeSet, quat_xyzw
 from flowavoid.sim.meshes import shape_mesh
-from flowavoid.sim.spec import SceneSpec, part_poses
+from flowavoid.sim.spec import PartPoser, SceneSpec, part_poses
 from flowavoid.sim.textures import FEATURE_TEXELS, LOD_LEVELS, SKY_BOTTOM_DEG, SKY_TOP_DEG, sky_panorama, texture_level_files
 from flowavoid.types import CameraModel
 
@@ -261,6 +261,8 @@ class Scene:
         self.moving_parts = np.asarray([i for i, (k, j) in enumerate(parts)
                                         if self.spec.objects[k].moving], np.int64)
         self.moving_objects = tuple(k for k, o in enumerate(self.spec.objects) if o.moving)
+        # The moving objects' parts, in the order of moving_parts (parts are stored object by object).
+        self._poser = PartPoser([self.spec.objects[k] for k in self.moving_objects])
         self._object_parts = [[i for i, (k2, _) in enumerate(parts) if k2 == k] for k in range(len(self.spec.objects))]
         #: First part index of each object (parts are stored object by object).
         self.object_first_part = np.asarray([ps[0] for ps in self._object_parts], np.int64)
@@ -378,9 +380,8 @@ class Scene:
         k = ts.shape[0]
         rot = np.repeat(self._static_rot, k, axis=1)
         pos = np.repeat(self._static_pos, k, axis=1)
-        for obj_index in self.moving_objects:
-            for i, (r, p) in zip(self._object_parts[obj_index], part_poses(self.spec.objects[obj_index], ts)):
-                rot[i], pos[i] = r, p
+        if self.moving_parts.size:
+            rot[self.moving_parts], pos[self.moving_parts] = self._poser(ts)
         return rot, pos
 
     def object_states(self, t: float) -> tuple[np.ndarray, np.ndarray]:

@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flowavoid.errors import ConfigError, ShapeError
-from flowavoid.sim.geometry import Box, Cylinder, Pose, Shape, Sphere
+from flowavoid.sim.geometry import Box, Cylinder, Pose, Shape, Sphere, rot_axes
 from flowavoid.sim.textures import TEXTURES
 from flowavoid.sim.trajectories import Swing, Trajectory
 
-__all__ = ["PartSpec", "ObjectSpec", "SceneSpec", "part_poses"]
+__all__ = ["PartSpec", "ObjectSpec", "SceneSpec", "part_poses", "PartPoser"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,3 +193,56 @@ def part_poses(obj: ObjectSpec, t: np.ndarray) -> list[tuple[np.ndarray, np.ndar
         p = np.einsum("kij,kj->ki", r_obj, p_loc) + p_obj
         out.append((r, p))
     return out
+
+
+class PartPoser:
+    """:func:`part_poses` of the parts of many objects at once: ``poser(t)`` gives
+    ``(P, K, 3, 3)`` and ``(P, K, 3)`` for the objects' ``P`` parts in order, the same poses
+    as :func:`part_poses` object by object, with one NumPy operation per step for all the parts
+    (a scene's people have a dozen swinging parts each; evaluating them one by one cost the
+    simulator more than rendering some frames).
+
+    >>> from flowavoid.sim.geometry import Sphere
+    >>> from flowavoid.sim.trajectories import Linear
+    >>> obj = ObjectSpec("b", "ball", (PartSpec(Sphere(0.1)),), Linear((0, 0, 1), (1, 0, 0)))
+    >>> rot, pos = PartPoser([obj])(np.array([0.0, 2.0]))
+    >>> rot.shape, pos[0].tolist()
+    ((1, 2, 3, 3), [[0.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
+    """
+
+    def __init__(self, objects: Sequence[ObjectSpec]) -> None:
+        self._objects = tuple(objects)
+        parts = [(k, part) for k, obj in enumerate(self._objects) for part in obj.parts]
+        self._owner = np.asarray([k for k, _ in parts], np.int64)
+        self._r0 = np.asarray([part.offset.rotation for _, part in parts], np.float64).reshape(-1, 1, 3, 3)
+        self._p0 = np.asarray([part.offset.position for _, part in parts], np.float64).reshape(-1, 1, 3)
+        self._swung = np.asarray([i for i, (_, part) in enumerate(parts) if part.swing is not None], np.int64)
+        swings = [parts[i][1].swing for i in self._swung]
+        self._axis = np.asarray([sw.axis for sw in swings], np.float64).reshape(-1, 1, 3)
+        self._pivot = np.asarray([sw.pivot_m for sw in swings], np.float64).reshape(-1, 3)
+        self._amp = np.radians(np.asarray([sw.amplitude_deg for sw in swings], np.float64)).reshape(-1, 1)
+        # Swing.transforms: amplitude * sin(2 pi f t + phase), evaluated in the same order.
+        self._omega = np.asarray([2.0 * math.pi * sw.frequency_hz for sw in swings], np.float64).reshape(-1, 1)
+        self._phase = np.asarray([sw.phase_rad for sw in swings], np.float64).reshape(-1, 1)
+
+    @property
+    def n_parts(self) -> int:
+        return int(self._owner.shape[0])
+
+    def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ts = np.atleast_1d(np.asarray(t, np.float64))
+        k = ts.shape[0]
+        if not self._objects:
+            return np.zeros((0, k, 3, 3)), np.zeros((0, k, 3))
+        poses = [obj.trajectory.poses(ts) for obj in self._objects]
+        r_obj = np.stack([r for r, _ in poses])[self._owner]  # (P, K, 3, 3)
+        p_obj = np.stack([p for _, p in poses])[self._owner]  # (P, K, 3)
+        r_loc = np.broadcast_to(self._r0, r_obj.shape).copy()
+        p_loc = np.broadcast_to(self._p0, p_obj.shape).copy()
+        if self._swung.size:
+            sw = self._swung
+            r_sw = rot_axes(self._axis, self._amp * np.sin(self._omega * ts[None, :] + self._phase))  # (S, K, 3, 3)
+            p_sw = self._pivot[:, None, :] - np.einsum("skij,sj->ski", r_sw, self._pivot)
+            p_loc[sw] = np.einsum("skij,skj->ski", r_sw, p_loc[sw]) + p_sw
+            r_loc[sw] = r_sw @ r_loc[sw]
+        return r_obj @ r_loc, np.einsum("pkij,pkj->pki", r_obj, p_loc) + p_obj
