@@ -117,6 +117,49 @@ def test_estimate_foe_on_a_radial_field():
     assert est is not None and np.hypot(est[0] - 200, est[1] - 90) < 1.0 and inl.mean() > 0.8
 
 
+def radial_field(foe, n, rng, *, rate=0.04, outlier_frac=0.0, noise_px=0.0):
+    """Points in a 320 x 240 image flowing along lines through ``foe`` (``rate`` < 0: toward it).
+
+    Outliers have the same speed but point 30 to 150 degrees off the radial, so none of them
+    can pass a 5 degree test against the true FOE.  Returns ``(points, flow, outlier mask)``.
+    """
+    pts = rng.uniform((0, 0), (320, 240), (n, 2))
+    flow = (pts - foe) * rate + rng.normal(0, noise_px, (n, 2))
+    out = np.arange(n) < round(outlier_frac * n)
+    turn = np.radians(rng.uniform(30, 150, out.sum()) * rng.choice([-1, 1], out.sum()))
+    c, s = np.cos(turn), np.sin(turn)
+    fx, fy = flow[out, 0].copy(), flow[out, 1].copy()
+    flow[out, 0], flow[out, 1] = c * fx - s * fy, s * fx + c * fy
+    return pts.astype(np.float32), flow.astype(np.float32), out
+
+
+@pytest.mark.parametrize("rate", [0.04, -0.04], ids=["forward", "backward"])
+def test_estimate_foe_recovers_an_off_centre_foe_despite_30_percent_outliers(rate):
+    pts, flow, out = radial_field(np.array([250.0, 60.0]), 200, np.random.default_rng(11), rate=rate,
+                                  outlier_frac=0.3, noise_px=0.01)
+    foe, inl = estimate_foe(pts, flow, rng=np.random.default_rng(3))
+    assert foe is not None and math.hypot(foe[0] - 250.0, foe[1] - 60.0) < 0.5
+    assert not inl[out].any()
+    # Inliers are the moving static points (those within ~7 px of the FOE barely move).
+    moving = np.linalg.norm(flow, axis=1) > 0.3
+    assert inl[~out & moving].mean() > 0.95
+    again, inl_again = estimate_foe(pts, flow, rng=np.random.default_rng(3))
+    assert again == foe and np.array_equal(inl_again, inl)
+
+
+@pytest.mark.parametrize("n_moving", [7, 8])
+def test_estimate_foe_needs_eight_moving_points(n_moving):
+    pts, flow, _ = radial_field(np.array([160.0, 120.0]), 100, np.random.default_rng(12))
+    assert (np.linalg.norm(flow[:8], axis=1) > 0.3).all()
+    flow[n_moving:] = 0.0  # the others are still (below min_flow_px)
+    foe, inl = estimate_foe(pts, flow, rng=np.random.default_rng(4))
+    if n_moving < 8:
+        assert foe is None and inl.shape == (100,) and not inl.any()
+    else:
+        assert foe is not None and math.hypot(foe[0] - 160.0, foe[1] - 120.0) < 1e-3
+        assert inl[:8].all() and not inl[8:].any()
+
+
 def test_homography_flow_and_foe_of_a_zoom():
     assert np.abs(homography_flow(np.eye(3), (4, 5))).max() == 0
     T = np.array([[1, 0, 2.5], [0, 1, -1], [0, 0, 1.0]])

@@ -165,33 +165,70 @@ def estimate_foe(points: np.ndarray, flow: np.ndarray, *, iterations: int = 64, 
     nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
     c = np.sum(nrm * p, axis=1)
     cos_thr = math.cos(math.radians(threshold_deg))
-    best, best_count = None, 0
-    for _ in range(iterations):
-        i, j = rng.choice(n, 2, replace=False)
-        A = np.stack([nrm[i], nrm[j]])
-        if abs(np.linalg.det(A)) < 1e-3:
-            continue
-        e = np.linalg.solve(A, np.array([c[i], c[j]]))
-        radial = p - e
-        rn = np.linalg.norm(radial, axis=1) + 1e-9
-        cosang = np.abs(np.sum(radial * d, axis=1)) / rn
-        count = int(np.count_nonzero(cosang > cos_thr))
-        if count > best_count:
-            best, best_count = e, count
-    if best is None or best_count < max(8, 0.3 * n):
+    # All hypotheses at once: pair i with a distinct j (uniform over ordered pairs, like
+    # choice(n, 2, replace=False)), one candidate per non-degenerate pair, scored in one array.
+    i = rng.integers(0, n, iterations)
+    j = (i + rng.integers(1, n, iterations)) % n
+    candidates = _line_intersections(nrm, c, i, j)
+    hits = _radial_hits(p, d, candidates, cos_thr)
+    counts = np.count_nonzero(hits, axis=1)
+    if counts.size == 0:
         return None, inliers
-    radial = p - best
-    rn = np.linalg.norm(radial, axis=1) + 1e-9
-    sel = np.abs(np.sum(radial * d, axis=1)) / rn > cos_thr
+    k = int(np.argmax(counts))  # the first of equal counts wins
+    if counts[k] < max(8, 0.3 * n):
+        return None, inliers
+    best, sel = candidates[k], hits[k]
     # Least-squares refinement on the consensus set.
-    A, b = nrm[sel], c[sel]
     try:
-        best = np.linalg.lstsq(A, b, rcond=None)[0]
+        best = np.linalg.lstsq(nrm[sel], c[sel], rcond=None)[0]
     except np.linalg.LinAlgError:
         pass
     idx = np.nonzero(usable)[0]
     inliers[idx[sel]] = True
     return (float(best[0]), float(best[1])), inliers
+
+
+def _line_intersections(nrm: np.ndarray, c: np.ndarray, i: np.ndarray, j: np.ndarray,
+                        *, min_det: float = 1e-3) -> np.ndarray:
+    """Where lines ``i`` and ``j`` (``nrm . x = c``) cross, ``(k, 2)``, near-parallel pairs dropped.
+
+    ``nrm`` is ``(n, 2)`` unit normals, ``c`` ``(n,)`` offsets in pixels, ``i`` and ``j`` ``(m,)``
+    indices; each 2x2 system is solved by Cramer's rule, and pairs whose determinant (the sine
+    of the angle between the lines) is below ``min_det`` are left out, so ``k <= m``.
+    """
+    ai, bi, ci = nrm[i, 0], nrm[i, 1], c[i]
+    aj, bj, cj = nrm[j, 0], nrm[j, 1], c[j]
+    det = ai * bj - bi * aj
+    ok = np.abs(det) >= min_det
+    det = det[ok]
+    x = (ci * bj - bi * cj)[ok] / det
+    y = (ai * cj - ci * aj)[ok] / det
+    return np.stack([x, y], axis=1)
+
+
+def _radial_hits(p: np.ndarray, d: np.ndarray, foes: np.ndarray, cos_thr: float) -> np.ndarray:
+    """``(k, n)`` bool: is unit flow direction ``d[n]`` at ``p[n]`` radial from candidate ``foes[k]``?
+
+    Radial means ``|cos|`` of the angle between ``d`` and ``p - e`` above ``cos_thr`` (pointing
+    away from or toward the candidate ``e``).  The test ``(d . (p - e))^2 > cos_thr^2 |p - e|^2``
+    is a quadratic in ``e``, so it is evaluated as one ``(k, 6) x (6, n)`` product of the
+    monomials ``1, ex, ey, ex^2, ex ey, ey^2`` with per-point coefficients: a single ``(k, n)``
+    temporary instead of one per elementwise step.
+    """
+    ex, ey = foes[:, 0], foes[:, 1]
+    monomials = np.stack([np.ones_like(ex), ex, ey, ex * ex, ex * ey, ey * ey], axis=1)
+    px, py, dx, dy = p[:, 0], p[:, 1], d[:, 0], d[:, 1]
+    dp = dx * px + dy * py
+    c2 = cos_thr * cos_thr
+    coefficients = np.stack([dp * dp - c2 * (px * px + py * py),
+                             2.0 * (c2 * px - dp * dx),
+                             2.0 * (c2 * py - dp * dy),
+                             dx * dx - c2,
+                             2.0 * dx * dy,
+                             dy * dy - c2])
+    # einsum, not @: this product is too small for BLAS threads, which on a busy two-core
+    # machine made it erratic (1.4 to 16 ms a call at n = 2000, against under 1 ms).
+    return np.einsum("km,mn->kn", monomials, coefficients) > 0.0
 
 
 class _Common(Settings):
