@@ -280,6 +280,23 @@ def test_a_held_box_does_not_grow_under_a_jittering_camera_roll():
         assert (zoom[2] - zoom[0]) == pytest.approx(2 * (start[2] - start[0]))
 
 
+def test_transform_boxes_is_transform_box_per_row():
+    """All the tracks' boxes move in one call: each row exactly as transform_box moves it alone,
+    a box that the homography sends behind the camera kept where it was beside ones that move."""
+    from flowavoid.tracking.kalman import transform_box, transform_boxes
+
+    boxes = np.array([[10, 20, 40, 60], [50, 5, 90, 30], [130, 40, 170, 90], [0, 0, 1, 1]], np.float32)
+    for H in (np.array([[1.02, 0.01, 3.0], [-0.01, 0.98, -2.0], [1e-4, 2e-4, 1.0]]),
+              np.array([[1, 0, 0], [0, 1, 0], [-1 / 120.0, 0, 1.0]])):  # w <= 0 from x = 120 on
+        moved = transform_boxes(boxes, H)
+        assert moved.dtype == np.float32 and moved.shape == (4, 4)
+        for row, box in zip(moved, boxes):
+            np.testing.assert_array_equal(row, transform_box(box, H))
+    np.testing.assert_array_equal(moved[2], boxes[2])  # behind the camera: unchanged
+    assert not np.array_equal(moved[0], boxes[0])
+    assert transform_boxes(np.zeros((0, 4)), H).shape == (0, 4)
+
+
 def test_held_tracks_keep_their_size_through_a_noisy_ego_motion():
     """A confirmed track held for 2 s while the ego-motion jitters (rotation and zoom noise):
     its box stays within a factor 2 of the last seen size, and it is never infinite."""

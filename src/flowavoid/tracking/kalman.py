@@ -36,7 +36,7 @@ from flowavoid.tracking.base import TRACKERS, Tracker
 from flowavoid.types import Detections, EgoMotion, Track
 
 __all__ = ["KalmanTracker", "box_to_state", "state_to_box", "iou_matrix", "appearance_histogram",
-           "appearance_similarity", "transform_box"]
+           "appearance_similarity", "transform_box", "transform_boxes"]
 
 _DIM = 7
 
@@ -113,23 +113,33 @@ def transform_box(box: np.ndarray, H: np.ndarray) -> np.ndarray:
     :data:`MAX_BOX_SCALE_STEP` per call; where ``H`` maps the centre to infinity or behind the
     camera or a million pixels away, or is not finite, the box stays where it was.
     """
-    x0, y0, x1, y1 = (float(v) for v in box)
+    return transform_boxes(np.asarray(box, np.float64).reshape(1, 4), H)[0]
+
+
+def transform_boxes(boxes: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """:func:`transform_box` of every row of ``boxes`` ``(N, 4)`` at once; ``(N, 4)`` float32."""
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    x0, y0, x1, y1 = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
+    corners = np.stack([np.stack([x0, y0], 1), np.stack([x1, y0], 1), np.stack([x1, y1], 1),
+                        np.stack([x0, y1], 1), np.stack([(x0 + x1) / 2.0, (y0 + y1) / 2.0], 1)], 1)  # (N, 5, 2)
     M = np.asarray(H, np.float64)
-    pts = np.array([[x0, y0, 1.0], [x1, y0, 1.0], [x1, y1, 1.0], [x0, y1, 1.0],
-                    [(x0 + x1) / 2.0, (y0 + y1) / 2.0, 1.0]]) @ M.T
-    if not np.isfinite(pts).all() or (pts[:, 2] <= 1e-9).any():
-        return np.array([x0, y0, x1, y1], np.float32)
-    xy = pts[:, :2] / pts[:, 2:3]
-    if np.abs(xy).max() > _FAR_PX:
-        return np.array([x0, y0, x1, y1], np.float32)
-    quad = xy[:4]
-    area = 0.5 * abs(float(np.dot(quad[:, 0], np.roll(quad[:, 1], -1)) - np.dot(quad[:, 1], np.roll(quad[:, 0], -1))))
-    before = max(1e-9, (x1 - x0) * (y1 - y0))
-    scale = math.sqrt(area / before) if area > 0 else 1.0
-    scale = min(MAX_BOX_SCALE_STEP, max(1.0 / MAX_BOX_SCALE_STEP, scale))
-    cx, cy = (float(v) for v in xy[4])
+    pts = corners @ M[:, :2].T + M[:, 2]  # (N, 5, 3)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        xy = pts[..., :2] / pts[..., 2:3]
+        broken = ~np.isfinite(pts).all(axis=(1, 2)) | (pts[..., 2] <= 1e-9).any(axis=1)
+        broken |= ~(np.abs(xy).max(axis=(1, 2)) <= _FAR_PX)
+    quad = xy[:, :4]
+    # Shoelace area of the mapped corners against the box's own.
+    area = 0.5 * np.abs(np.sum(quad[..., 0] * np.roll(quad[..., 1], -1, axis=1), axis=1)
+                        - np.sum(quad[..., 1] * np.roll(quad[..., 0], -1, axis=1), axis=1))
+    before = np.maximum(1e-9, (x1 - x0) * (y1 - y0))
+    with np.errstate(invalid="ignore"):
+        scale = np.where(area > 0, np.sqrt(np.where(area > 0, area, 1.0) / before), 1.0)
+    scale = np.clip(scale, 1.0 / MAX_BOX_SCALE_STEP, MAX_BOX_SCALE_STEP)
     hw, hh = 0.5 * (x1 - x0) * scale, 0.5 * (y1 - y0) * scale
-    return np.array([cx - hw, cy - hh, cx + hw, cy + hh], np.float32)
+    cx, cy = xy[:, 4, 0], xy[:, 4, 1]
+    out = np.stack([cx - hw, cy - hh, cx + hw, cy + hh], 1)
+    return np.where(broken[:, None], b, out).astype(np.float32)
 
 
 class _Looks:
@@ -302,19 +312,29 @@ class KalmanTracker(Tracker):
     def _predict(self, dt: float, ego: EgoMotion | None) -> None:
         F, Q = self._F(dt), self._Q(dt)
         move = ego is not None and ego.valid and ego.matrix is not None
+        if move:  # a stopped object stays put in the world: its image moves with the camera
+            assert ego is not None and ego.matrix is not None
+            self._move_boxes(ego.matrix)
         for t in self._tracks:
-            if move:  # a stopped object stays put in the world: its image moves with the camera
-                assert ego is not None and ego.matrix is not None
-                if t.last_box is not None:
-                    t.last_box = transform_box(t.last_box, ego.matrix)
-                if t.held_since is not None:
-                    t.x[:4] = box_to_state(transform_box(state_to_box(t.x), ego.matrix))
             if t.held_since is not None:
                 t.age += 1
                 continue
             t.x = F @ t.x
             t.P = F @ t.P @ F.T + Q
             t.age += 1
+
+    def _move_boxes(self, H: np.ndarray) -> None:
+        """Every track's last box, and the held tracks' states, moved with the camera (one call)."""
+        last = [t for t in self._tracks if t.last_box is not None]
+        held = [t for t in self._tracks if t.held_since is not None]
+        if not last and not held:
+            return
+        boxes = [t.last_box for t in last] + [state_to_box(t.x) for t in held]
+        moved = transform_boxes(np.asarray(boxes, np.float64).reshape(-1, 4), H)
+        for t, box in zip(last, moved[:len(last)]):
+            t.last_box = box
+        for t, box in zip(held, moved[len(last):]):
+            t.x[:4] = box_to_state(box)
 
     def _associate(self, detections: Detections, looks: _Looks) -> list[tuple[int, int]]:
         """Gated Hungarian assignment of detections to tracks (held ones: wider gate, same look)."""
