@@ -8,7 +8,8 @@ was seen on, less than 10 % of its box covers a moving object or a scene object 
 ``--near`` metres (the renderer's segmentation and depth). Per variant: threats and false
 threats per frame, and the fraction of frames whose false threats alone would keep the threat
 planner from calling the way ahead clear (forward cost >= ``clear_cost``) or would cap its speed
-(a corridor threat with a time to contact under ``caution_ttc_s``).
+(a corridor threat with a time to contact under ``caution_ttc_s``, or a frame-wide looming that
+short, from ``looming_caution_confidence``, over nothing near; and ``caution_hold_s`` after).
 
 Variants: ``ideal``; ``tello``; ``tello`` without one effect (``-h264``, ``-drift``, ``-noise``,
 ``-blur``, ``-gyro``, ``-latency``); one effect alone (``+h264``, ``+drift``).
@@ -27,6 +28,7 @@ import argparse
 import json
 import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -62,9 +64,8 @@ def is_false(box: tuple[float, float, float, float], truth: tuple[np.ndarray, np
 
 
 def fly_course(scenario: str, seed: int, pipeline: Any, sensors: tuple[str, dict[str, Any]], *,
-               seconds: float, speed_mps: float, difficulty: int) -> list[tuple[tuple, float, tuple]]:
-    """Each processed frame's ``(threats, scale, truth of that frame)`` along a straight course
-    (``scale``: source pixels per processing pixel, the threats' boxes are in the latter)."""
+               seconds: float, speed_mps: float, difficulty: int) -> list[CourseFrame]:
+    """Each processed frame along a straight course, with the truth of that frame."""
     from flowavoid.sim.env import SimEnv
     from flowavoid.types import Command, CommandLabel
 
@@ -86,7 +87,8 @@ def fly_course(scenario: str, seed: int, pipeline: Any, sensors: tuple[str, dict
                 last = frame.index
                 result = pipeline.process(frame, obs.telemetry, rotation=obs.info.get("rotation_since_previous"))
                 if result is not None and frame.timestamp_s > 0.5 and frame.index in truths:
-                    out.append((tuple(result.threats), float(result.scale), truths[frame.index]))
+                    out.append(CourseFrame(float(frame.timestamp_s), tuple(result.threats), result.looming,
+                                           float(result.scale), truths[frame.index]))
             for old in [i for i in truths if i < t.index - 30]:
                 del truths[old]
             step = env.step(command)
@@ -97,8 +99,40 @@ def fly_course(scenario: str, seed: int, pipeline: Any, sensors: tuple[str, dict
         env.close()
 
 
-def summarise(frames: list[tuple[tuple, float, tuple]], *, near_m: float, planner: Any) -> dict[str, Any]:
-    """Per-frame rates of threats and false threats, and what the false ones alone would do."""
+@dataclass(frozen=True)
+class CourseFrame:
+    """One processed frame of the course: its time, threats and frame-wide looming, ``scale``
+    (source pixels per processing pixel: the boxes are in the latter) and the truth
+    ``(segmentation, depth, moving labels)`` of that frame."""
+
+    time_s: float
+    threats: tuple
+    looming: Any
+    scale: float
+    truth: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def false_caution(frame: CourseFrame, settings: Any, near_m: float) -> bool:
+    """Whether a false cause calls for the planner's caution (speed cap) in this frame: a false
+    corridor threat with a short time to contact, or a frame-wide looming short and confident
+    enough for caution whose region covers nothing near."""
+    s = settings
+    for t in frame.threats:
+        if (t.in_corridor and math.isfinite(t.ttc_s) and t.ttc_s < s.caution_ttc_s
+                and is_false(tuple(v * frame.scale for v in t.box), frame.truth, near_m)):
+            return True
+    lo = frame.looming
+    if (lo is None or not lo.valid or not math.isfinite(lo.ttc_s) or lo.ttc_s >= s.caution_ttc_s
+            or lo.confidence < s.looming_caution_confidence):
+        return False
+    h, w = frame.truth[0].shape
+    region = lo.region if lo.region is not None else (0.0, 0.0, w / frame.scale - 1.0, h / frame.scale - 1.0)
+    return is_false(tuple(v * frame.scale for v in region), frame.truth, near_m)
+
+
+def summarise(frames: list[CourseFrame], *, near_m: float, planner: Any) -> dict[str, Any]:
+    """Per-frame rates of threats and false threats, and what the false ones alone would do
+    (capped: a false caution in the frame, or one within the planner's ``caution_hold_s`` before)."""
     from flowavoid.avoidance.planner import direction_costs
 
     s = planner.settings
@@ -106,14 +140,19 @@ def summarise(frames: list[tuple[tuple, float, tuple]], *, near_m: float, planne
               close_urgency=s.close_urgency, unknown_ttc_combine=s.unknown_ttc_combine)
     n = max(1, len(frames))
     counts = dict(threats=0, false=0, false_looming=0, false_corridor=0, blocked=0, caution=0)
-    for threats, scale, truth in frames:
-        fake = [t for t in threats if is_false(tuple(v * scale for v in t.box), truth, near_m)]
-        counts["threats"] += len(threats)
+    until = -math.inf
+    for k, frame in enumerate(frames):
+        fake = [t for t in frame.threats if is_false(tuple(v * frame.scale for v in t.box), frame.truth, near_m)]
+        counts["threats"] += len(frame.threats)
         counts["false"] += len(fake)
         counts["false_looming"] += sum(t.source == "looming" for t in fake)
         counts["false_corridor"] += sum(t.in_corridor for t in fake)
         counts["blocked"] += direction_costs(fake, {"forward": (0.0, 0.0)}, **kw)["forward"] >= s.clear_cost
-        counts["caution"] += any(t.in_corridor and math.isfinite(t.ttc_s) and t.ttc_s < s.caution_ttc_s for t in fake)
+        if k and frame.time_s < frames[k - 1].time_s:
+            until = -math.inf  # the next course
+        if false_caution(frame, s, near_m):
+            until = frame.time_s + s.caution_hold_s
+        counts["caution"] += frame.time_s <= until
     rates = {f"{k}_per_frame": round(v / n, 3) for k, v in counts.items() if k in ("threats", "false", "false_looming", "false_corridor")}
     return {"frames": len(frames), **rates, "frames_blocked_by_false": round(counts["blocked"] / n, 3),
             "frames_capped_by_false": round(counts["caution"] / n, 3)}

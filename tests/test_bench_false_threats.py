@@ -8,7 +8,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-from bench_false_threats import is_false, variant_sensors  # noqa: E402
+from bench_false_threats import CourseFrame, false_caution, is_false, summarise, variant_sensors  # noqa: E402
 
 
 def truth():
@@ -39,3 +39,25 @@ def test_variants_name_their_sensor_settings():
     assert variant_sensors("+h264")[0] == "ideal" and variant_sensors("+h264")[1]["h264_bitrate_kbps"] > 0
     with pytest.raises(SystemExit):
         variant_sensors("tello-wind")
+
+
+def test_a_frame_wide_looming_over_nothing_near_is_a_false_caution_and_it_holds():
+    from flowavoid.avoidance.planner import ThreatPlanner
+    from flowavoid.types import Looming
+
+    planner = ThreatPlanner()
+    s = planner.settings
+    sky = Looming(ttc_s=1.2, confidence=0.3, valid=True, region=(30.0, 0.0, 50.0, 20.0))  # on the sky
+    tree = Looming(ttc_s=1.2, confidence=0.3, valid=True, region=(10.0, 10.0, 19.0, 39.0))  # on the near tree
+    weak = Looming(ttc_s=1.2, confidence=0.1, valid=True, region=(30.0, 0.0, 50.0, 20.0))
+    t = truth()
+    assert false_caution(CourseFrame(0.0, (), sky, 1.0, t), s, 6.0)
+    assert not false_caution(CourseFrame(0.0, (), tree, 1.0, t), s, 6.0)
+    assert not false_caution(CourseFrame(0.0, (), weak, 1.0, t), s, 6.0)
+    assert false_caution(CourseFrame(0.0, (), Looming(ttc_s=1.2, confidence=0.3, valid=True, region=(15, 0, 25, 10)),
+                                     2.0, t), s, 6.0)  # (15, 0, 25, 10) x 2 is the sky box
+    # One false caution at 1.0 s caps the frames up to caution_hold_s later, not after; a new course starts free.
+    frames = [CourseFrame(1.0 + k / 15.0, (), sky if k == 0 else None, 1.0, t) for k in range(15)]
+    frames += [CourseFrame(0.6 + k / 15.0, (), None, 1.0, t) for k in range(5)]
+    held = sum(1 + k / 15.0 <= 1.0 + s.caution_hold_s for k in range(15))
+    assert summarise(frames, near_m=6.0, planner=planner)["frames_capped_by_false"] == round(held / 20, 3)

@@ -275,6 +275,27 @@ def test_occupied_corridor_escapes_sideways_where_a_way_is_free_and_brakes_where
     assert cmd.label is CommandLabel.BRAKE
 
 
+def test_sideways_speed_keeps_the_direction_of_travel_in_view():
+    big = Threat(**{**threat(bearing=-10.0, ttc=math.inf, size=30.0, confidence=1.0).__dict__, "close": True})
+    free = ThreatPlanner()
+    fast = [free.update(near_inp([big], k / FPS, occupancy=0.5)) for k in range(30)][-1]
+    assert fast.label is CommandLabel.RIGHT and fast.forward_mps == 0.0 and fast.lateral_mps > 0.4  # a blind slide
+    seen = ThreatPlanner(view_margin_deg=10.0, blind_lateral_mps=0.1)
+    cmds = [seen.update(near_inp([big], k / FPS, occupancy=0.5)) for k in range(30)]
+    assert all(c.label is CommandLabel.RIGHT for c in cmds)
+    assert max(c.lateral_mps for c in cmds) == pytest.approx(0.1)  # no forward speed: only the blind allowance
+    assert "inside the view" in cmds[-1].reason
+    # Moving forward at v, the slide may reach v tan(41.3 - 10 deg) + 0.1 (the Tello's 82.6 deg view).
+    from flowavoid.avoidance.planner import view_limited_lateral
+
+    kw = dict(margin_deg=10.0, blind_mps=0.1)
+    lateral, why = view_limited_lateral(0.5, 0.5, CAMERA, **kw)
+    assert lateral == pytest.approx(0.5 * math.tan(math.radians(CAMERA.hfov_deg / 2 - 10.0)) + 0.1) and why
+    assert view_limited_lateral(0.5, -0.2, CAMERA, **kw) == (-0.2, "")
+    assert view_limited_lateral(-0.5, -0.5, CAMERA, **kw)[0] == pytest.approx(-0.1)  # backing off: blind
+    assert view_limited_lateral(0.0, 0.5, CAMERA, margin_deg=90.0, blind_mps=0.1) == (0.5, "")  # off
+
+
 def test_close_threats_weigh_more_than_unknown_ones():
     far = threat(ttc=math.inf, size=30.0)
     close = Threat(**{**far.__dict__, "close": True})
@@ -297,6 +318,65 @@ def test_no_forward_faster_than_the_caution_speed_while_a_corridor_threat_is_nea
         cmd = planner.update(near_inp([side], 2.0 + (k + 1) / FPS))
         assert cmd.forward_mps <= s.caution_speed_mps + 1e-9
         assert "caution" in cmd.reason
+
+
+def test_a_short_frame_wide_ttc_too_weak_to_be_a_threat_still_caps_the_speed_for_a_while():
+    from flowavoid.types import Looming
+
+    assert ThreatPlanner.Settings().looming_caution_confidence == 1.0  # off by default (closed loop: no gain)
+    planner = ThreatPlanner(looming_caution_confidence=0.2, caution_hold_s=0.3)
+    s = planner.settings
+    for k in range(60):  # cruise first
+        planner.update(near_inp([], k / FPS))
+    weak = Looming(ttc_s=1.4, confidence=0.35, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=0.4)
+    assert s.looming_caution_confidence <= 0.35 < s.looming_min_confidence  # no threat, a caution
+    cmd = planner.update(near_inp([], 2.0, looming=weak))
+    assert cmd.label is CommandLabel.FORWARD and "caution: ttc 1.40 s" in cmd.reason
+    assert cmd.forward_mps <= s.caution_speed_mps + 1e-9
+    # The next frames read nothing: the cap holds for caution_hold_s, then the drone speeds up again.
+    t, held = 2.0, []
+    while t < 2.0 + s.caution_hold_s + 0.5:
+        t += 1 / FPS
+        cmd = planner.update(near_inp([], t))
+        held.append((t - 2.0, cmd.forward_mps <= s.caution_speed_mps + 1e-9, "caution" in cmd.reason))
+    assert all(capped and why for dt, capped, why in held if dt < s.caution_hold_s - 1e-6)
+    assert not any(why for dt, _, why in held if dt > s.caution_hold_s + 1e-6)
+    assert cmd.forward_mps > s.caution_speed_mps
+    # Below looming_caution_confidence, or with a long TTC, the looming calls for nothing.
+    for quiet in (Looming(ttc_s=1.4, confidence=0.1, valid=True), Looming(ttc_s=3.0, confidence=0.9, valid=True),
+                  Looming()):
+        fresh = ThreatPlanner(looming_caution_confidence=0.2, caution_hold_s=0.3)
+        assert "caution" not in fresh.update(near_inp([], 0.0, looming=quiet)).reason
+    assert "caution" not in ThreatPlanner().update(near_inp([], 0.0, looming=weak)).reason  # the default
+
+
+def test_keep_ttc_caution_slows_the_approach_in_proportion_to_the_time_to_contact():
+    tel = Telemetry(forward_mps=0.2)
+    near = threat(bearing=14.0, ttc=1.0, size=2.0, confidence=0.2)  # in the corridor, off to the side
+    kw = dict(threats=(near,), frame_shape=(240, 320), camera=CAMERA, telemetry=tel)
+    plain = ThreatPlanner()
+    keep = ThreatPlanner(caution_keep_ttc=True)
+    for k in range(90):
+        a = plain.update(PlannerInput(timestamp_s=k / FPS, **kw))
+        b = keep.update(PlannerInput(timestamp_s=k / FPS, **kw))
+    assert a.forward_mps == pytest.approx(plain.settings.caution_speed_mps, abs=1e-4)
+    assert b.forward_mps == pytest.approx(0.2 * 1.0 / keep.settings.caution_ttc_s, abs=1e-6)  # v ttc / 2 s
+    assert "forward <= 0.10 m/s" in b.reason
+
+
+def test_an_undeclared_frame_wide_looming_reaches_the_memory_only_when_asked():
+    from flowavoid.types import Looming
+
+    # Confident enough to time, not to declare (too few cells explained): 1.5 s at 0.3 m/s is 0.45 m.
+    wall = Looming(ttc_s=1.5, confidence=0.3, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=0.5)
+    tel = Telemetry(forward_mps=0.3, lateral_mps=0.0, yaw_deg=0.0)
+    step = dict(threats=(), frame_shape=(240, 320), camera=CAMERA, looming=wall, telemetry=tel)
+    default, low = ThreatPlanner(), ThreatPlanner(memory_looming_confidence=0.2)
+    for k in range(3):
+        default.update(PlannerInput(timestamp_s=k / FPS, **step))
+        low.update(PlannerInput(timestamp_s=k / FPS, **step))
+    assert not default.memory.obstacles
+    assert len(low.memory.obstacles) == 1 and low.memory.obstacles[0].depth_m == pytest.approx(0.45, abs=0.05)
 
 
 def test_frame_wide_looming_is_a_threat_until_a_tracked_one_takes_over():

@@ -19,7 +19,9 @@ time to contact, corridor membership, confidence):
    **Near field:** when confirmed obstacles cover ``occupied_frac`` of the corridor or more, the
    drone never goes forward: it escapes sideways with no forward speed where a way is free, and
    brakes otherwise; and no forward speed target exceeds ``caution_speed_mps`` while a threat
-   in the corridor is closer than ``caution_ttc_s``.
+   in the corridor is closer than ``caution_ttc_s``, or the frame-wide looming's time to contact
+   is (from ``looming_caution_confidence``, below the confidence it needs to be a threat), and
+   for ``caution_hold_s`` after.
 4. **Hysteresis.**  An escape is kept for at least ``min_hold_s`` and until another direction is
    cheaper by ``switch_margin`` (or the current one becomes blocked, which switches at once), so
    noise around a threat dead ahead does not flip the drone between left and right.
@@ -49,7 +51,8 @@ from flowavoid.avoidance.nearfield import NearFieldMemory, NearFieldSettings, Si
 from flowavoid.settings import Settings, tunable
 from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Threat
 
-__all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit", "looming_threat", "looming_threats"]
+__all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit", "looming_threat", "looming_threats",
+           "view_limited_lateral"]
 
 #: Escape directions and their labels.
 ESCAPES: dict[str, CommandLabel] = {
@@ -153,9 +156,10 @@ def rate_limit(previous: float, target: float, dt_s: float, *, accel: float, dec
     return previous + max(-limit, min(limit, delta))
 
 
-def looming_threats(looming: Looming | None, camera: CameraModel, *, min_confidence: float) -> tuple[Threat, ...]:
+def looming_threats(looming: Looming | None, camera: CameraModel, *, min_confidence: float,
+                    declared: bool = True) -> tuple[Threat, ...]:
     """:func:`looming_threat`, one threat per looming column run (a wall with a gap: one each side)."""
-    whole = looming_threat(looming, camera, min_confidence=min_confidence)
+    whole = looming_threat(looming, camera, min_confidence=min_confidence, declared=declared)
     if whole is None or looming is None or len(looming.columns) < 2:
         return () if whole is None else (whole,)
     x0, y0, x1, y1 = whole.box
@@ -166,6 +170,27 @@ def looming_threats(looming: Looming | None, camera: CameraModel, *, min_confide
                           in_corridor=whole.in_corridor and _overlaps_corridor(left, right), confidence=whole.confidence,
                           source="looming", track_id=-1, box=(float(c0), y0, float(c1), y1), size_deg=right - left))
     return tuple(out)
+
+
+def view_limited_lateral(forward: float, lateral: float, camera: CameraModel, *, margin_deg: float,
+                         blind_mps: float) -> tuple[float, str]:
+    """The sideways speed capped so that the direction of travel stays ``margin_deg`` inside the
+    camera's horizontal field of view, plus ``blind_mps``: ``(lateral, why)``, ``why`` empty
+    when nothing was capped (and always with ``margin_deg`` 90: no cap).
+
+    >>> view_limited_lateral(0.0, 0.5, CameraModel(320, 240, 90.0), margin_deg=15.0, blind_mps=0.1)[0]
+    0.1
+    >>> round(view_limited_lateral(1.0, 0.9, CameraModel(320, 240, 90.0), margin_deg=15.0, blind_mps=0.1)[0], 3)
+    0.677
+    """
+    if margin_deg >= 90.0:
+        return lateral, ""
+    half = max(0.0, camera.hfov_deg / 2.0 - margin_deg)
+    cap = max(0.0, forward) * math.tan(math.radians(half)) + blind_mps
+    if abs(lateral) <= cap:
+        return lateral, ""
+    return math.copysign(cap, lateral), (f"sideways {abs(lateral):.2f} -> {cap:.2f} m/s: the direction of travel "
+                                         f"stays {margin_deg:.0f} deg inside the view")
 
 
 def _iou(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:
@@ -180,9 +205,11 @@ def _overlaps_corridor(left_deg: float, right_deg: float, half_width_deg: float 
     return left_deg <= half_width_deg and right_deg >= -half_width_deg
 
 
-def looming_threat(looming: Looming | None, camera: CameraModel, *, min_confidence: float) -> Threat | None:
-    """The frame-wide looming as a threat in the corridor (None unless short, timed and confident)."""
-    if (looming is None or not looming.valid or not looming.source or looming.region is None
+def looming_threat(looming: Looming | None, camera: CameraModel, *, min_confidence: float,
+                   declared: bool = True) -> Threat | None:
+    """The frame-wide looming as a threat in the corridor (None unless short, timed and confident;
+    with ``declared`` False also one the estimator did not declare: unconfirmed, or beside its FOE)."""
+    if (looming is None or not looming.valid or (declared and not looming.source) or looming.region is None
             or not math.isfinite(looming.ttc_s) or looming.confidence < min_confidence):
         return None
     x0, y0, x1, y1 = looming.region
@@ -242,7 +269,13 @@ class ThreatPlanner(Planner):
         occupied_frac: float = Field(0.3, gt=0, le=1, description="obstacles covering this fraction of the corridor or more: never forward (escape with no forward speed, or brake)")
         caution_ttc_s: float = Field(2.0, ge=0, le=60, description="while a threat in the corridor is closer than this ...")
         caution_speed_mps: float = Field(0.2, ge=0, le=10, description="... no forward speed target exceeds this")
+        looming_caution_confidence: float = Field(1.0, ge=0, le=1, description="the frame-wide looming's time to contact alone also calls for caution, from this confidence (1: off; only as a threat, from looming_min_confidence). On the straight tuning course (seeds 0-1, 6 scenarios, tello) its TTC < 2 s at confidence >= 0.2 held back 4 % of the frames with nothing within 2.8 m ahead and 43 % of those with something within 1.4 m, where it never counted as a threat; but in closed loop (tuning seeds 6-9, levels 1-3, tello, texture gate on, 72 episodes) 0.2 with a 0.3 s hold reached 6 goals against 13 and collided 11 times against 8, so it is off")
+        caution_keep_ttc: bool = Field(False, description="under caution the forward speed is also capped at the current one x ttc / caution_ttc_s: the approach slows as the time to contact shrinks, where the fixed caution speed still closes on a surface. Off: on the tuning episodes above (texture gate on) 9 goals and 10 collisions against 13 and 8")
+        caution_hold_s: float = Field(0.0, ge=0, le=10, description="a caution lasts this long after the last frame that called for it (0: only while called for)")
         looming_min_confidence: float = Field(0.6, ge=0, le=1, description="the frame-wide looming counts as a threat from this confidence")
+        memory_looming_confidence: float = Field(0.6, ge=0, le=1, description="the near-field memory takes the frame-wide looming from this confidence, declared or not (from looming_min_confidence: only the declared one, the threat)")
+        view_margin_deg: float = Field(90.0, ge=0, le=90, description="the direction of travel stays this far inside the camera's horizontal field of view: the sideways speed is capped at forward speed x tan(half the field of view - this) + blind_lateral_mps (90: no cap). A forward camera does not see a sideways slide; but 10 deg cost more than it saved on the tuning episodes above (texture gate on: 9 goals and 10 collisions against 13 and 8; slower sidesteps met the crossing people)")
+        blind_lateral_mps: float = Field(0.1, ge=0, le=10, description="... the sideways speed allowed beyond what the camera sees (a drone blocked ahead still sidesteps, slowly)")
         near_field: NearFieldSettings = Field(default_factory=NearFieldSettings, description="memory of looming obstacles in a dead-reckoned frame (flowavoid.avoidance.nearfield)")
 
         @model_validator(mode="after")
@@ -266,6 +299,7 @@ class ThreatPlanner(Planner):
         self._escape_since_s = -math.inf
         self._last_t: float | None = None
         self._velocity = (0.0, 0.0, 0.0, 0.0)  # forward, lateral, vertical, yaw (last output)
+        self._caution = (-math.inf, math.inf, math.inf)  # caution holds until this time; its TTC; its speed cap
         self.debug = {}
 
     @property
@@ -323,15 +357,33 @@ class ThreatPlanner(Planner):
                            yaw_rate_dps=self._velocity[3], sightings=sightings)
 
     def _decide(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
-        """The target for this frame, its forward speed capped while a corridor threat is near."""
+        """The target for this frame, its forward speed capped while a corridor threat is near
+        (or the frame-wide looming reads near, or did within ``caution_hold_s``)."""
         s = self.settings
         target = self._choose(inp, threats, now_s)
         near = [t.ttc_s for t in threats if t.in_corridor and math.isfinite(t.ttc_s) and t.ttc_s < s.caution_ttc_s]
+        lo = inp.looming
+        if (s.looming_caution_confidence < 1.0 and lo is not None and lo.valid and math.isfinite(lo.ttc_s)
+                and lo.ttc_s < s.caution_ttc_s and lo.confidence >= s.looming_caution_confidence):
+            near.append(float(lo.ttc_s))
         if near:
-            target = replace(target, forward=min(target.forward, s.caution_speed_mps), forward_ceiling=s.caution_speed_mps,
-                             reason=f"{target.reason}; caution: ttc {min(near):.2f} s < {s.caution_ttc_s:.2f} s, "
-                                    f"forward <= {s.caution_speed_mps:.2f} m/s")
+            cap = s.caution_speed_mps
+            if s.caution_keep_ttc:
+                cap = min(cap, max(0.0, self._forward_speed(inp)) * min(near) / s.caution_ttc_s)
+            self._caution = (now_s + s.caution_hold_s, min(near), cap)
+        until, ttc, cap = self._caution
+        if near or now_s < until:
+            why = f"ttc {ttc:.2f} s < {s.caution_ttc_s:.2f} s" + ("" if near else f" {now_s - until + s.caution_hold_s:.2f} s ago")
+            target = replace(target, forward=min(target.forward, cap), forward_ceiling=cap,
+                             reason=f"{target.reason}; caution: {why}, forward <= {cap:.2f} m/s")
         return target
+
+    def _forward_speed(self, inp: PlannerInput) -> float:
+        """The vehicle's forward speed: its telemetry's, else the last command's."""
+        tel = inp.telemetry
+        if tel is not None and math.isfinite(tel.forward_mps):
+            return float(tel.forward_mps)
+        return self._velocity[0]
 
     def _choose(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
         s = self.settings
@@ -423,11 +475,15 @@ class ThreatPlanner(Planner):
                 # from hover again rather than from a stale speed.
                 self._velocity = (0.0, 0.0, 0.0, 0.0)
                 self._escape = None
+                self._caution = (-math.inf, math.inf, math.inf)
                 dt = DEFAULT_DT_S
         self._last_t = now_s
         frame_wide = looming_threats(inp.looming, inp.camera, min_confidence=s.looming_min_confidence)
         threats = self._threats(inp, frame_wide)
-        self._remember(inp, (*(t for t in inp.threats if t.source == "looming"), *frame_wide), now_s)
+        seen = frame_wide
+        if s.memory_looming_confidence < s.looming_min_confidence:
+            seen = looming_threats(inp.looming, inp.camera, min_confidence=s.memory_looming_confidence, declared=False)
+        self._remember(inp, (*(t for t in inp.threats if t.source == "looming"), *seen), now_s)
         target = self._decide(inp, threats, now_s)
         reason = target.reason
         scale = 1.0
@@ -449,6 +505,11 @@ class ThreatPlanner(Planner):
         forward, lateral, why = self.memory.limit(out[0], out[1])
         if why:
             out = (forward, lateral, *out[2:])
+            reason += f"; {why}"
+        lateral, why = view_limited_lateral(out[0], out[1], inp.camera, margin_deg=s.view_margin_deg,
+                                            blind_mps=s.blind_lateral_mps)
+        if why:
+            out = (out[0], lateral, *out[2:])
             reason += f"; {why}"
         out = tuple(0.0 if abs(v) < 1e-9 else v for v in out)
         self._velocity = out  # type: ignore[assignment]
