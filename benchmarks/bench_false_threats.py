@@ -122,8 +122,8 @@ def false_caution(frame: CourseFrame, settings: Any, near_m: float) -> bool:
                 and is_false(tuple(v * frame.scale for v in t.box), frame.truth, near_m)):
             return True
     lo = frame.looming
-    if (lo is None or not lo.valid or not math.isfinite(lo.ttc_s) or lo.ttc_s >= s.caution_ttc_s
-            or lo.confidence < s.looming_caution_confidence):
+    if (s.looming_caution_confidence >= 1.0 or lo is None or not lo.valid or not math.isfinite(lo.ttc_s)
+            or lo.ttc_s >= s.caution_ttc_s or lo.confidence < s.looming_caution_confidence):
         return False
     h, w = frame.truth[0].shape
     region = lo.region if lo.region is not None else (0.0, 0.0, w / frame.scale - 1.0, h / frame.scale - 1.0)

@@ -45,13 +45,14 @@ def test_a_frame_wide_looming_over_nothing_near_is_a_false_caution_and_it_holds(
     from flowavoid.avoidance.planner import ThreatPlanner
     from flowavoid.types import Looming
 
-    planner = ThreatPlanner()
+    planner = ThreatPlanner(looming_caution_confidence=0.2, caution_hold_s=0.3)
     s = planner.settings
     sky = Looming(ttc_s=1.2, confidence=0.3, valid=True, region=(30.0, 0.0, 50.0, 20.0))  # on the sky
     tree = Looming(ttc_s=1.2, confidence=0.3, valid=True, region=(10.0, 10.0, 19.0, 39.0))  # on the near tree
     weak = Looming(ttc_s=1.2, confidence=0.1, valid=True, region=(30.0, 0.0, 50.0, 20.0))
     t = truth()
     assert false_caution(CourseFrame(0.0, (), sky, 1.0, t), s, 6.0)
+    assert not false_caution(CourseFrame(0.0, (), sky, 1.0, t), ThreatPlanner().settings, 6.0)  # the default: off
     assert not false_caution(CourseFrame(0.0, (), tree, 1.0, t), s, 6.0)
     assert not false_caution(CourseFrame(0.0, (), weak, 1.0, t), s, 6.0)
     assert false_caution(CourseFrame(0.0, (), Looming(ttc_s=1.2, confidence=0.3, valid=True, region=(15, 0, 25, 10)),
