@@ -377,6 +377,12 @@ def test_an_undeclared_frame_wide_looming_reaches_the_memory_only_when_asked():
         low.update(PlannerInput(timestamp_s=k / FPS, **step))
     assert not default.memory.obstacles
     assert len(low.memory.obstacles) == 1 and low.memory.obstacles[0].depth_m == pytest.approx(0.45, abs=0.05)
+    # At 0.6 m/s the same reading puts the wall 0.9 m away, beyond memory_looming_max_m (0.6 m): not taken.
+    far = ThreatPlanner(memory_looming_confidence=0.2)
+    fast = {**step, "telemetry": Telemetry(forward_mps=0.6, lateral_mps=0.0, yaw_deg=0.0)}
+    for k in range(3):
+        far.update(PlannerInput(timestamp_s=k / FPS, **fast))
+    assert not far.memory.obstacles
 
 
 def test_frame_wide_looming_is_a_threat_until_a_tracked_one_takes_over():

@@ -273,7 +273,8 @@ class ThreatPlanner(Planner):
         caution_keep_ttc: bool = Field(False, description="under caution the forward speed is also capped at the current one x ttc / caution_ttc_s: the approach slows as the time to contact shrinks, where the fixed caution speed still closes on a surface. Off: on the tuning episodes above (texture gate on) 9 goals and 10 collisions against 13 and 8")
         caution_hold_s: float = Field(0.0, ge=0, le=10, description="a caution lasts this long after the last frame that called for it (0: only while called for)")
         looming_min_confidence: float = Field(0.6, ge=0, le=1, description="the frame-wide looming counts as a threat from this confidence")
-        memory_looming_confidence: float = Field(0.6, ge=0, le=1, description="the near-field memory takes the frame-wide looming from this confidence, declared or not (from looming_min_confidence: only the declared one, the threat)")
+        memory_looming_confidence: float = Field(0.6, ge=0, le=1, description="the near-field memory takes the frame-wide looming from this confidence, declared or not (from looming_min_confidence: only the declared one, the threat) ...")
+        memory_looming_max_m: float = Field(0.6, gt=0, le=50, description="... an undeclared one only within this distance (time to contact x own forward speed)")
         view_margin_deg: float = Field(90.0, ge=0, le=90, description="the direction of travel stays this far inside the camera's horizontal field of view: the sideways speed is capped at forward speed x tan(half the field of view - this) + blind_lateral_mps (90: no cap). A forward camera does not see a sideways slide; but 10 deg cost more than it saved on the tuning episodes above (texture gate on: 9 goals and 10 collisions against 13 and 8; slower sidesteps met the crossing people)")
         blind_lateral_mps: float = Field(0.1, ge=0, le=10, description="... the sideways speed allowed beyond what the camera sees (a drone blocked ahead still sidesteps, slowly)")
         near_field: NearFieldSettings = Field(default_factory=NearFieldSettings, description="memory of looming obstacles in a dead-reckoned frame (flowavoid.avoidance.nearfield)")
@@ -482,7 +483,10 @@ class ThreatPlanner(Planner):
         threats = self._threats(inp, frame_wide)
         seen = frame_wide
         if s.memory_looming_confidence < s.looming_min_confidence:
-            seen = looming_threats(inp.looming, inp.camera, min_confidence=s.memory_looming_confidence, declared=False)
+            speed = max(0.0, self._forward_speed(inp))
+            seen = frame_wide or tuple(t for t in looming_threats(inp.looming, inp.camera, declared=False,
+                                                                  min_confidence=s.memory_looming_confidence)
+                                       if t.ttc_s * speed < s.memory_looming_max_m)
         self._remember(inp, (*(t for t in inp.threats if t.source == "looming"), *seen), now_s)
         target = self._decide(inp, threats, now_s)
         reason = target.reason
