@@ -28,6 +28,10 @@ if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
 
+#: The pipelines every protocol run flies on the same worlds: the default, the tello preset, the study's.
+PLANNERS = ("default", "tello", "baseline")
+
+
 def fly(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None,
         failure_videos: str | None, executor: str = "process", partial: Path | None = None,
         stall_s: float | None = None, end_unreachable: bool = False) -> dict[str, Any]:
@@ -44,7 +48,7 @@ def fly(protocol: str, sensors: list[str], workers: int, trials: int | None, sce
             with open(partial, "a", encoding="utf-8") as f:
                 f.write(json.dumps(r.to_json(), allow_nan=False) + "\n")
 
-    return run_protocol(protocol, PipelineFactory("default"), planners=("default", "baseline"), sensors=sensors,
+    return run_protocol(protocol, PipelineFactory("default"), planners=PLANNERS, sensors=sensors,
                         trials=trials, scenarios=scenarios, workers=workers, executor=executor,
                         failure_video_dir=failure_videos, on_episode=show, stall_s=stall_s,
                         end_unreachable=end_unreachable)
@@ -65,9 +69,9 @@ def from_partial(path: Path, protocol: str, sensors: list[str], trials: int | No
         p = replace(p, trials=trials)
     if scenarios:
         p = replace(p, scenarios=tuple(scenarios))
-    planned = len(p.specs(("default", "baseline"), sensors))
+    planned = len(p.specs(PLANNERS, sensors))
     return {"protocol": {**p.to_json(), "planned_episodes": planned, "stopped_early": len(rows) < planned},
-            "planners": ["default", "baseline"], "sensors": sensors, "split": "validation", "episodes": len(rows),
+            "planners": list(PLANNERS), "sensors": sensors, "split": "validation", "episodes": len(rows),
             "wall_s": wall_s, "executor": "process", "rows": [r.to_json() for r in rows],
             "summary": protocol_summary(rows)}
 
@@ -75,7 +79,7 @@ def from_partial(path: Path, protocol: str, sensors: list[str], trials: int | No
 def _command(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None,
              stall_s: float | None = None, end_unreachable: bool = False) -> str:
     parts = ["flowavoid", "sim", "bench", "--protocol", protocol, "--sensors", ",".join(sensors),
-             "--workers", str(workers)]
+             "--also", ",".join(p for p in PLANNERS if p not in ("default", "baseline")), "--workers", str(workers)]
     if trials is not None:
         parts += ["--trials", str(trials)]
     if scenarios:

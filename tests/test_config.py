@@ -161,3 +161,26 @@ def test_every_registry_loads_all_its_builtins():
     assert sorted(FORMATS) == DATASET_FORMATS.names()
     assert sorted(FLOW_FORMATS) == sorted(n for n, c in DATASET_FORMATS.items() if c.kind in ("flow", "both"))
     assert sorted(MASK_FORMATS) == sorted(n for n, c in DATASET_FORMATS.items() if c.kind in ("mask", "both"))
+
+
+def test_tello_preset_is_the_default_with_its_three_near_field_settings(tmp_path):
+    from flowavoid.pipeline import Pipeline
+    from flowavoid.presets import DEFAULT, TELLO
+    from flowavoid.sim.executors import PipelineFactory
+
+    tello, default = Pipeline.from_preset("tello"), Pipeline.from_preset("default")
+    assert tello.detector.settings.looming_min_texture == 1.0 and default.detector.settings.looming_min_texture == 0.0
+    p, d = tello.planner.settings, default.planner.settings
+    assert (p.memory_looming_confidence, p.memory_looming_max_m, p.near_field.still_mps) == (0.2, 0.6, 0.05)
+    assert d.memory_looming_confidence == d.looming_min_confidence and d.near_field.still_mps == 0.0
+    # Everything else is the default's (its tuned values included), and the default is untouched by it.
+    assert {k: v for k, v in TELLO["detection"]["params"].items() if k != "looming_min_texture"} == DEFAULT["detection"]["params"]
+    assert TELLO["flow"] == DEFAULT["flow"] and TELLO["tracking"] == DEFAULT["tracking"]
+    assert "looming_min_texture" not in DEFAULT["detection"]["params"] and "params" not in DEFAULT["planner"]
+    # A config can start from it, and the simulator's factories fly it by name beside the default.
+    cfg = tmp_path / "t.toml"
+    cfg.write_text('base = "tello"\n[planner.params]\ncruise_speed_mps = 0.8\n')
+    from_file = Pipeline.from_file(cfg)
+    assert from_file.planner.settings.memory_looming_confidence == 0.2 and from_file.planner.settings.cruise_speed_mps == 0.8
+    assert PipelineFactory()("tello").planner.settings.near_field.still_mps == 0.05
+    assert PipelineFactory()("default").planner.settings.near_field.still_mps == 0.0

@@ -21,7 +21,7 @@ from typing import Any
 
 from flowavoid.errors import ConfigError
 
-__all__ = ["PRESETS", "BASELINE", "DEFAULT", "TUNED_PATH", "read_tuned"]
+__all__ = ["PRESETS", "BASELINE", "DEFAULT", "HOVER", "TELLO", "TUNED_PATH", "read_tuned"]
 
 #: The tuned values of the default preset (``[section.params]`` tables), written by benchmarks/tune.py.
 TUNED_PATH = Path(__file__).with_name("presets") / "tuned.toml"
@@ -100,4 +100,23 @@ HOVER: dict[str, Any] = {
     "planner": dict(DEFAULT["planner"]),
 }
 
-PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT, "hover": HOVER}
+def _tello(default: dict[str, Any]) -> dict[str, Any]:
+    """The default preset for a compressed, auto-exposed video link (the DJI Tello's): looming
+    only where the image has texture to measure flow on; the frame-wide looming's undeclared
+    readings within 0.6 m into the near-field memory; the memory held while the drone hovers."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in default.items()}
+    out["name"] = "tello"
+    out["detection"] = {**out["detection"], "params": {**out["detection"].get("params", {}), "looming_min_texture": 1.0}}
+    planner = dict(out["planner"].get("params", {}))
+    planner.update(memory_looming_confidence=0.2, memory_looming_max_m=0.6,
+                   near_field={**planner.get("near_field", {}), "still_mps": 0.05})
+    out["planner"] = {**out["planner"], "params": planner}
+    return out
+
+
+#: A drone on a DJI Tello's link (H.264 at a low bitrate, auto-exposure drift, noise): the default
+#: pipeline with three near-field settings chosen on simulator tuning seeds under the ``tello``
+#: sensor profile, where the default reached no goal (BENCHMARKS.md, closed loop).
+TELLO: dict[str, Any] = _tello(DEFAULT)
+
+PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT, "hover": HOVER, "tello": TELLO}

@@ -234,6 +234,7 @@ def bench(
     sensors: str = typer.Option("tello", "--sensors", help="sensor profiles, comma list: ideal, tello"),
     planner: str = typer.Option("default", "--planner", help="planner of the default pipeline, or 'default'"),
     baseline: bool = typer.Option(True, "--baseline/--no-baseline", help="also fly the study's baseline on the same worlds"),
+    also: str = typer.Option("", "--also", help="more presets flown on the same worlds, comma list (e.g. tello)"),
     preset: str = typer.Option("default", "--pipeline", help="pipeline preset the planner plugs into"),
     config: Optional[Path] = typer.Option(None, "--config", help="pipeline TOML config instead of a preset"),
     trials: Optional[int] = typer.Option(None, "--trials", min=1, max=1000, help="seeds per scenario and level (overrides the protocol's)"),
@@ -257,7 +258,8 @@ def bench(
 
     console = _console()
     names = None if scenario is None else tuple(t.strip() for t in scenario.split(",") if t.strip())
-    planners = [planner] + (["baseline"] if baseline and planner != "baseline" else [])
+    extra = [t.strip() for t in also.split(",") if t.strip()]
+    planners = [planner] + [p for p in extra if p != planner] + (["baseline"] if baseline and planner != "baseline" else [])
 
     def show(r: Any) -> None:
         console.print(f"  {r.scenario:<12} d{r.difficulty} seed {r.seed:<4} {r.planner:<9} {r.sensors:<6} "

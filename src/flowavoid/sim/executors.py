@@ -33,10 +33,10 @@ EXECUTORS = ("process", "ray")
 class PipelineFactory:
     """A picklable ``factory(planner_name) -> pipeline`` for worker processes and Ray tasks.
 
-    ``baseline`` is the study's pipeline (preset ``baseline``); ``default`` is ``preset`` (or
-    ``config``) as it is; a privileged pilot name (``oracle``, ``straight``, ``hover``) flies
-    from ground truth (:mod:`flowavoid.sim.pilots`); any other name is ``preset`` with that
-    avoidance planner.
+    ``default`` is ``preset`` (or ``config``) as it is; a privileged pilot name (``oracle``,
+    ``straight``, ``hover``) flies from ground truth (:mod:`flowavoid.sim.pilots`); another
+    preset's name is that preset (``baseline``: the study's pipeline; ``tello``); any other name
+    is ``preset`` with that avoidance planner.
     """
 
     preset: str = "default"
@@ -55,8 +55,10 @@ class PipelineFactory:
             raise ConfigError(f"planner {planner!r} needs the vision pipeline (flowavoid.pipeline), which is not "
                               f"part of this installation; use one of {', '.join(PRIVILEGED_PILOTS)}") from None
 
-        if planner == "baseline":
-            return Pipeline.from_preset("baseline")
+        from flowavoid.presets import PRESETS
+
+        if planner != "default" and planner in PRESETS:
+            return Pipeline.from_preset(planner)  # another whole pipeline on the same worlds (baseline, tello)
         overrides = None if planner == "default" else {"planner": {"name": planner}}
         if self.config is not None:
             return Pipeline.from_file(self.config, overrides=overrides)
