@@ -28,8 +28,8 @@ if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
 
-#: The pipelines every protocol run flies on the same worlds: the default, the tello preset, the study's.
-PLANNERS = ("default", "tello", "baseline")
+#: The pipelines every protocol run flies on the same worlds: the default and the study's.
+PLANNERS = ("default", "baseline")
 
 
 def fly(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None,
@@ -78,8 +78,9 @@ def from_partial(path: Path, protocol: str, sensors: list[str], trials: int | No
 
 def _command(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None,
              stall_s: float | None = None, end_unreachable: bool = False) -> str:
+    also = [p for p in PLANNERS if p not in ("default", "baseline")]
     parts = ["flowavoid", "sim", "bench", "--protocol", protocol, "--sensors", ",".join(sensors),
-             "--also", ",".join(p for p in PLANNERS if p not in ("default", "baseline")), "--workers", str(workers)]
+             *(["--also", ",".join(also)] if also else []), "--workers", str(workers)]
     if trials is not None:
         parts += ["--trials", str(trials)]
     if scenarios:

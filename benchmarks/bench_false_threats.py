@@ -18,8 +18,9 @@ Variants: ``ideal``; ``tello``; ``tello`` without one effect (``-h264``, ``-drif
     python benchmarks/bench_false_threats.py --config my.toml --variants ideal,tello
 
 Seeds 0-999 are the simulator's tuning split (where the diagnosis was made); report seeds >= 1000.
-``python benchmarks/run_all.py --only false_threats`` measures the default preset and the texture
-gate on looming (``benchmarks/configs/looming_texture.toml``) on validation seeds 1000-1002.
+``python benchmarks/run_all.py --only false_threats`` measures the default preset and the default
+as it was before the near-field settings (``benchmarks/configs/before_near_field.toml``: no
+texture gate on looming) on validation seeds 1000-1002.
 """
 
 from __future__ import annotations
@@ -191,8 +192,8 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-#: The configurations ``run_all.py`` compares: the default preset and the texture gate on looming.
-SUITE_CONFIGS = {"default": None, "looming_min_texture = 1.0": "benchmarks/configs/looming_texture.toml"}
+#: The configurations ``run_all.py`` compares: the default preset, and the default without its texture gate.
+SUITE_CONFIGS = {"default": None, "before the near-field settings (no texture gate)": "benchmarks/configs/before_near_field.toml"}
 
 
 def run_suite(suite: Any) -> None:

@@ -163,24 +163,18 @@ def test_every_registry_loads_all_its_builtins():
     assert sorted(MASK_FORMATS) == sorted(n for n, c in DATASET_FORMATS.items() if c.kind in ("mask", "both"))
 
 
-def test_tello_preset_is_the_default_with_its_three_near_field_settings(tmp_path):
+def test_default_preset_has_the_near_field_settings_and_a_config_undoes_them():
     from flowavoid.pipeline import Pipeline
-    from flowavoid.presets import DEFAULT, TELLO
     from flowavoid.sim.executors import PipelineFactory
 
-    tello, default = Pipeline.from_preset("tello"), Pipeline.from_preset("default")
-    assert tello.detector.settings.looming_min_texture == 1.0 and default.detector.settings.looming_min_texture == 0.0
-    p, d = tello.planner.settings, default.planner.settings
+    default = Pipeline.from_preset("default")
+    assert default.detector.settings.looming_min_texture == 1.0 and default.detector.settings.k_mad == 2.0  # tuned kept
+    p = default.planner.settings
     assert (p.memory_looming_confidence, p.memory_looming_max_m, p.near_field.still_mps) == (0.2, 0.6, 0.05)
-    assert d.memory_looming_confidence == d.looming_min_confidence and d.near_field.still_mps == 0.0
-    # Everything else is the default's (its tuned values included), and the default is untouched by it.
-    assert {k: v for k, v in TELLO["detection"]["params"].items() if k != "looming_min_texture"} == DEFAULT["detection"]["params"]
-    assert TELLO["flow"] == DEFAULT["flow"] and TELLO["tracking"] == DEFAULT["tracking"]
-    assert "looming_min_texture" not in DEFAULT["detection"]["params"] and "params" not in DEFAULT["planner"]
-    # A config can start from it, and the simulator's factories fly it by name beside the default.
-    cfg = tmp_path / "t.toml"
-    cfg.write_text('base = "tello"\n[planner.params]\ncruise_speed_mps = 0.8\n')
-    from_file = Pipeline.from_file(cfg)
-    assert from_file.planner.settings.memory_looming_confidence == 0.2 and from_file.planner.settings.cruise_speed_mps == 0.8
-    assert PipelineFactory()("tello").planner.settings.near_field.still_mps == 0.05
-    assert PipelineFactory()("default").planner.settings.near_field.still_mps == 0.0
+    before = Pipeline.from_file("benchmarks/configs/before_near_field.toml")
+    b = before.planner.settings
+    assert before.detector.settings.looming_min_texture == 0.0
+    assert b.memory_looming_confidence == b.looming_min_confidence and b.near_field.still_mps == 0.0
+    assert before.detector.settings.k_mad == default.detector.settings.k_mad
+    assert PipelineFactory()("default").planner.settings.near_field.still_mps == 0.05
+    assert PipelineFactory()("baseline").config.planner.name == "baseline"

@@ -21,7 +21,7 @@ from typing import Any
 
 from flowavoid.errors import ConfigError
 
-__all__ = ["PRESETS", "BASELINE", "DEFAULT", "HOVER", "TELLO", "TUNED_PATH", "read_tuned"]
+__all__ = ["PRESETS", "BASELINE", "DEFAULT", "HOVER", "TUNED_PATH", "read_tuned"]
 
 #: The tuned values of the default preset (``[section.params]`` tables), written by benchmarks/tune.py.
 TUNED_PATH = Path(__file__).with_name("presets") / "tuned.toml"
@@ -75,12 +75,19 @@ DEFAULT: dict[str, Any] = {
     # J and F per millisecond measured on the DAVIS and CDnet samples (BENCHMARKS.md, trade-off).
     "flow": {"name": "dis_fast", "params": {"finest_scale": 1, "patch_stride": 6, "variational_refinement_iterations": 0}},
     "egomotion": {"name": "auto"},
-    "detection": {"name": "residual"},
+    # Looming is timed only where the image has texture to measure flow on (flat sky and smooth
+    # gradients, where an exposure change passes for expansion, never loom).
+    "detection": {"name": "residual", "params": {"looming_min_texture": 1.0}},
     # Held through a stop only after 8 matches (about 0.5 s at 15 fps): under a compressed,
     # noisy stream, flickers confirmed by two frames were held 2 s each and filled the corridor
     # (issue 12; BENCHMARKS.md, closed loop).
     "tracking": {"name": "kalman", "params": {"hold_min_hits": 8}},
-    "planner": {"name": "threat"},
+    # Near field: the frame-wide looming's undeclared readings within 0.6 m go into the memory,
+    # which holds while the drone hovers.  With the texture gate, chosen on simulator tuning
+    # seeds 6-9 (levels 1-3, 72 episodes per sensor profile): tello 0 -> 5 goals and 5 -> 2
+    # collisions, ideal 34 -> 49 goals and 5 -> 0 collisions (issue 12; BENCHMARKS.md).
+    "planner": {"name": "threat", "params": {"memory_looming_confidence": 0.2, "memory_looming_max_m": 0.6,
+                                             "near_field": {"still_mps": 0.05}}},
 }
 
 DEFAULT = _with_tuned(DEFAULT, read_tuned(required=True))
@@ -100,23 +107,4 @@ HOVER: dict[str, Any] = {
     "planner": dict(DEFAULT["planner"]),
 }
 
-def _tello(default: dict[str, Any]) -> dict[str, Any]:
-    """The default preset for a compressed, auto-exposed video link (the DJI Tello's): looming
-    only where the image has texture to measure flow on; the frame-wide looming's undeclared
-    readings within 0.6 m into the near-field memory; the memory held while the drone hovers."""
-    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in default.items()}
-    out["name"] = "tello"
-    out["detection"] = {**out["detection"], "params": {**out["detection"].get("params", {}), "looming_min_texture": 1.0}}
-    planner = dict(out["planner"].get("params", {}))
-    planner.update(memory_looming_confidence=0.2, memory_looming_max_m=0.6,
-                   near_field={**planner.get("near_field", {}), "still_mps": 0.05})
-    out["planner"] = {**out["planner"], "params": planner}
-    return out
-
-
-#: A drone on a DJI Tello's link (H.264 at a low bitrate, auto-exposure drift, noise): the default
-#: pipeline with three near-field settings chosen on simulator tuning seeds under the ``tello``
-#: sensor profile, where the default reached no goal (BENCHMARKS.md, closed loop).
-TELLO: dict[str, Any] = _tello(DEFAULT)
-
-PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT, "hover": HOVER, "tello": TELLO}
+PRESETS: dict[str, dict[str, Any]] = {"baseline": BASELINE, "default": DEFAULT, "hover": HOVER}

@@ -35,7 +35,7 @@ class PipelineFactory:
 
     ``default`` is ``preset`` (or ``config``) as it is; a privileged pilot name (``oracle``,
     ``straight``, ``hover``) flies from ground truth (:mod:`flowavoid.sim.pilots`); another
-    preset's name is that preset (``baseline``: the study's pipeline; ``tello``); any other name
+    preset's name is that preset (``baseline``: the study's pipeline); any other name
     is ``preset`` with that avoidance planner.
     """
 
@@ -58,7 +58,7 @@ class PipelineFactory:
         from flowavoid.presets import PRESETS
 
         if planner != "default" and planner in PRESETS:
-            return Pipeline.from_preset(planner)  # another whole pipeline on the same worlds (baseline, tello)
+            return Pipeline.from_preset(planner)  # another whole pipeline on the same worlds (the baseline)
         overrides = None if planner == "default" else {"planner": {"name": planner}}
         if self.config is not None:
             return Pipeline.from_file(self.config, overrides=overrides)
