@@ -79,7 +79,7 @@ class NearFieldSettings(Settings):
     edge_extend_m: float = Field(0.3, ge=0, le=10, description="a looming run that touches the image border is extended by this")
     margin_m: float = Field(0.0, ge=0, le=10, description="every other run is extended by this (looming finds a surface's middle first, not its ends)")
     hold_s: float = Field(6.0, gt=0, le=600, description="a segment not seen again for this long (of flight, with still_mps) is forgotten (6 s: under the tello profile a creeping drone sees the wall loom only now and then)")
-    still_mps: float = Field(0.0, ge=0, le=5, description="below this speed the drone holds still and its memory does not age (0: it always ages). 0.05 keeps a wall in front of a hovering drone, which with the looming texture gate cut tello collisions 10 -> 7 of 36 on tuning seeds; without the gate it changed no count and lowered progress (0.43 -> 0.42; the drone also waits for good in front of a phantom), so it is off by default")
+    still_mps: float = Field(0.0, ge=0, le=5, description="below this speed the drone holds still and its memory does not age (0: it always ages; 0.05 in the default preset). 0.05 keeps a wall in front of a hovering drone, which with the looming texture gate cut tello collisions 10 -> 7 of 36 on tuning seeds; without the gate it changed no count and lowered progress (0.43 -> 0.42)")
     check_speed_mps: float = Field(0.2, ge=0, le=5, description="flying toward a segment at least this fast ...")
     check_ttc_s: float = Field(2.0, gt=0, le=60, description="... and predicted closer than this in time ...")
     miss_frames: int = Field(8, ge=1, le=1000, description="... for this many frames without any looming in its direction: it was not there")
