@@ -261,8 +261,7 @@ class Scene:
         self.moving_parts = np.asarray([i for i, (k, j) in enumerate(parts)
                                         if self.spec.objects[k].moving], np.int64)
         self.moving_objects = tuple(k for k, o in enumerate(self.spec.objects) if o.moving)
-        # The moving objects' parts, in the order of moving_parts (parts are stored object by object).
-        self._poser = PartPoser([self.spec.objects[k] for k in self.moving_objects])
+        self._poser = PartPoser([self.spec.objects[k] for k in self.moving_objects])  # parts as in moving_parts
         self._object_parts = [[i for i, (k2, _) in enumerate(parts) if k2 == k] for k in range(len(self.spec.objects))]
         #: First part index of each object (parts are stored object by object).
         self.object_first_part = np.asarray([ps[0] for ps in self._object_parts], np.int64)
