@@ -161,10 +161,11 @@ def test_cli_bench_and_run_options(tmp_path):
     runner = CliRunner()
     out = tmp_path / "bench.json"
     result = runner.invoke(sim_app, ["bench", "--protocol", "quick", "--scenario", "pole", "--planner", "straight",
-                                     "--no-baseline", "--sensors", "ideal,tello", "--json", str(out)])
+                                     "--also", "oracle", "--no-baseline", "--sensors", "ideal,tello", "--json", str(out)])
     assert result.exit_code == 0, result.output
     report = json.loads(out.read_text())
-    assert report["episodes"] == 2 and {r["sensors"] for r in report["rows"]} == {"ideal", "tello"}
+    assert report["episodes"] == 4 and {r["sensors"] for r in report["rows"]} == {"ideal", "tello"}
+    assert sorted(r["planner"] for r in report["rows"]) == ["oracle", "oracle", "straight", "straight"]  # same worlds
     assert all(r["seed"] >= 1000 for r in report["rows"])
     bad = runner.invoke(sim_app, ["run", "--scenario", "pole", "--sensors", "gopro"])
     assert bad.exit_code != 0 and isinstance(bad.exception, ConfigError)

@@ -234,7 +234,7 @@ def bench(
     sensors: str = typer.Option("tello", "--sensors", help="sensor profiles, comma list: ideal, tello"),
     planner: str = typer.Option("default", "--planner", help="planner of the default pipeline, or 'default'"),
     baseline: bool = typer.Option(True, "--baseline/--no-baseline", help="also fly the study's baseline on the same worlds"),
-    also: str = typer.Option("", "--also", help="more presets flown on the same worlds, comma list (e.g. tello)"),
+    also: str = typer.Option("", "--also", help="more presets (or planners) flown on the same worlds, comma list"),
     preset: str = typer.Option("default", "--pipeline", help="pipeline preset the planner plugs into"),
     config: Optional[Path] = typer.Option(None, "--config", help="pipeline TOML config instead of a preset"),
     trials: Optional[int] = typer.Option(None, "--trials", min=1, max=1000, help="seeds per scenario and level (overrides the protocol's)"),
