@@ -78,9 +78,8 @@ def from_partial(path: Path, protocol: str, sensors: list[str], trials: int | No
 
 def _command(protocol: str, sensors: list[str], workers: int, trials: int | None, scenarios: list[str] | None,
              stall_s: float | None = None, end_unreachable: bool = False) -> str:
-    also = [p for p in PLANNERS if p not in ("default", "baseline")]
     parts = ["flowavoid", "sim", "bench", "--protocol", protocol, "--sensors", ",".join(sensors),
-             *(["--also", ",".join(also)] if also else []), "--workers", str(workers)]
+             "--workers", str(workers)]
     if trials is not None:
         parts += ["--trials", str(trials)]
     if scenarios:

@@ -351,7 +351,7 @@ def test_a_short_frame_wide_ttc_too_weak_to_be_a_threat_still_caps_the_speed_for
 
 
 def test_keep_ttc_caution_slows_the_approach_in_proportion_to_the_time_to_contact():
-    tel = Telemetry(forward_mps=0.2)
+    tel = Telemetry(forward_mps=0.2, lateral_mps=0.0)  # the reported velocity, both components
     near = threat(bearing=14.0, ttc=1.0, size=2.0, confidence=0.2)  # in the corridor, off to the side
     kw = dict(threats=(near,), frame_shape=(240, 320), camera=CAMERA, telemetry=tel)
     plain = ThreatPlanner()

@@ -344,12 +344,8 @@ class ThreatPlanner(Planner):
         distance, and the tracker holds such objects itself.
         """
         tel = inp.telemetry
-        forward, lateral = self._velocity[0], self._velocity[1]
-        yaw = math.nan
-        if tel is not None:
-            if math.isfinite(tel.forward_mps) and math.isfinite(tel.lateral_mps):
-                forward, lateral = float(tel.forward_mps), float(tel.lateral_mps)
-            yaw = float(tel.yaw_deg)
+        forward, lateral = self._own_velocity(inp)
+        yaw = math.nan if tel is None else float(tel.yaw_deg)
         width = inp.camera.width
         sightings = [Sighting(float(inp.camera.bearing_deg(t.box[0])), float(inp.camera.bearing_deg(t.box[2])), float(t.ttc_s),
                               left_edge=t.box[0] <= 1.0, right_edge=t.box[2] >= width - 2.0)
@@ -370,7 +366,7 @@ class ThreatPlanner(Planner):
         if near:
             cap = s.caution_speed_mps
             if s.caution_keep_ttc:
-                cap = min(cap, max(0.0, self._forward_speed(inp)) * min(near) / s.caution_ttc_s)
+                cap = min(cap, max(0.0, self._own_velocity(inp)[0]) * min(near) / s.caution_ttc_s)
             self._caution = (now_s + s.caution_hold_s, min(near), cap)
         until, ttc, cap = self._caution
         if near or now_s < until:
@@ -379,12 +375,12 @@ class ThreatPlanner(Planner):
                              reason=f"{target.reason}; caution: {why}, forward <= {cap:.2f} m/s")
         return target
 
-    def _forward_speed(self, inp: PlannerInput) -> float:
-        """The vehicle's forward speed: its telemetry's, else the last command's."""
+    def _own_velocity(self, inp: PlannerInput) -> tuple[float, float]:
+        """The vehicle's forward and sideways speed: its telemetry's, else the last command's."""
         tel = inp.telemetry
-        if tel is not None and math.isfinite(tel.forward_mps):
-            return float(tel.forward_mps)
-        return self._velocity[0]
+        if tel is not None and math.isfinite(tel.forward_mps) and math.isfinite(tel.lateral_mps):
+            return float(tel.forward_mps), float(tel.lateral_mps)
+        return self._velocity[0], self._velocity[1]
 
     def _choose(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
         s = self.settings
@@ -483,7 +479,7 @@ class ThreatPlanner(Planner):
         threats = self._threats(inp, frame_wide)
         seen = frame_wide
         if s.memory_looming_confidence < s.looming_min_confidence:
-            speed = max(0.0, self._forward_speed(inp))
+            speed = max(0.0, self._own_velocity(inp)[0])
             seen = frame_wide or tuple(t for t in looming_threats(inp.looming, inp.camera, declared=False,
                                                                   min_confidence=s.memory_looming_confidence)
                                        if t.ttc_s * speed < s.memory_looming_max_m)

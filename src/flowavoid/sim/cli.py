@@ -259,7 +259,8 @@ def bench(
     console = _console()
     names = None if scenario is None else tuple(t.strip() for t in scenario.split(",") if t.strip())
     extra = [t.strip() for t in also.split(",") if t.strip()]
-    planners = [planner] + [p for p in extra if p != planner] + (["baseline"] if baseline and planner != "baseline" else [])
+    # Each pipeline once, in the order asked for (an --also baseline is not flown twice).
+    planners = list(dict.fromkeys([planner, *extra, *(["baseline"] if baseline else [])]))
 
     def show(r: Any) -> None:
         console.print(f"  {r.scenario:<12} d{r.difficulty} seed {r.seed:<4} {r.planner:<9} {r.sensors:<6} "
