@@ -169,3 +169,71 @@ def test_a_small_tracked_looming_box_is_not_remembered_a_wide_one_is():
     assert planner.memory.obstacles == []
     planner.update(_inp(None, 0.1, 0.5, threats=[trunk]))  # a wide one close ahead is kept
     assert len(planner.memory.obstacles) == 1
+
+
+def test_passing_says_how_far_to_slide_round_what_holds_the_way_ahead():
+    m = memory(margin_m=0.0)
+    assert m.passing(1.0, 0.15) is None  # nothing remembered
+    # 0.5 m ahead (ttc 1 s at 0.5 m/s), from 0.3 m left to 0.1 m right of the axis.
+    left_deg, right_deg = -math.degrees(math.atan(0.6)), math.degrees(math.atan(0.2))
+    m.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
+             sightings=[Sighting(left_deg, right_deg, ttc_s=1.0)])
+    left, right = m.passing(1.0, 0.15)
+    depth = 0.5 * math.cos(math.radians((left_deg + right_deg) / 2))  # the closing speed on the sighting's middle
+    assert left == pytest.approx(0.6 * depth + 0.4) and right == pytest.approx(0.2 * depth + 0.4)  # each end + the standoff
+    # 0.9 m ahead a cruise-speed command is only slowed (to 0.5 m/s), not held: nothing to pass.
+    far = memory(margin_m=0.0)
+    far.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
+               sightings=[Sighting(left_deg, right_deg, ttc_s=1.8)])
+    assert far.passing(1.0, 0.15) is None
+
+
+def _hover_in_front_of(planner, left_deg, right_deg, seconds, goal):
+    """A wall remembered 0.5 m ahead (seen looming at 1 s while flying 0.5 m/s), then frames with
+    nothing looming, the goal ``goal`` degrees off the axis; the drone moves as commanded
+    (telemetry = the last command, no heading). Returns the commands and the sideways offsets."""
+    planner.memory.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
+                          sightings=[Sighting(left_deg, right_deg, ttc_s=1.0)])
+    cmds, offsets, fwd, lat, y = [], [], 0.0, 0.0, 0.0
+    for k in range(1, int(seconds * FPS) + 1):
+        t = k / FPS
+        cmd = planner.update(PlannerInput(threats=(), frame_shape=(240, 320), camera=CAMERA, timestamp_s=t,
+                                          goal_bearing_deg=goal,
+                                          telemetry=Telemetry(timestamp_s=t, yaw_deg=math.nan, forward_mps=fwd,
+                                                              lateral_mps=lat)))
+        fwd, lat = cmd.forward_mps, cmd.lateral_mps
+        y += lat / FPS
+        cmds.append(cmd)
+        offsets.append(y)
+    return cmds, offsets
+
+
+#: No turning (toward the goal, or with a slide): the body frame stays the wall's frame.
+NO_YAW = {"max_goal_yaw_rate_dps": 0.0, "slide_yaw_deg": 0.0}
+
+
+def test_a_drone_held_by_a_remembered_wall_slides_toward_the_goal_and_goes_on_past_its_end():
+    # Without the slide the drone waits in front of the wall for good (the old behaviour).
+    cmds, offsets = _hover_in_front_of(ThreatPlanner(**NO_YAW), -30.0, 30.0, 4.0, goal=20.0)
+    assert max(abs(y) for y in offsets) < 0.01 and cmds[-1].forward_mps < 0.15
+    # With it: toward the goal's side (right), along the wall, then forward past its end.
+    cmds, offsets = _hover_in_front_of(ThreatPlanner(memory_slide=True, **NO_YAW), -30.0, 30.0, 6.0, goal=20.0)
+    first = next(c for c in cmds if c.reason.startswith("slide"))
+    assert first.label is CommandLabel.RIGHT and first.lateral_mps > 0.0
+    end = 0.5 * math.tan(math.radians(30.0)) + 0.4  # the segment's right end plus the standoff
+    assert offsets[-1] > end - 0.05
+    assert cmds[-1].label is CommandLabel.FORWARD and cmds[-1].forward_mps > 0.5
+    # The goal on the left: to the left; with slide_yaw_deg the slide also turns toward its side.
+    cmds, _ = _hover_in_front_of(ThreatPlanner(memory_slide=True), -30.0, 30.0, 1.0, goal=-20.0)
+    first = next(c for c in cmds if c.reason.startswith("slide"))
+    assert first.label is CommandLabel.LEFT and first.lateral_mps < 0.0 and first.yaw_rate_dps < 0.0
+
+
+def test_a_slide_turns_back_after_its_leg_and_the_next_leg_is_twice_as_long():
+    # A wall far wider than the leg: right for 0.6 m, then left (it would go 1.2 m).
+    planner = ThreatPlanner(memory_slide=True, slide_leg_m=0.6, **NO_YAW)
+    cmds, offsets = _hover_in_front_of(planner, -80.0, 80.0, 12.0, goal=20.0)
+    slides = [(c.lateral_mps, y) for c, y in zip(cmds, offsets) if c.reason.startswith("slide")]
+    turn = next(i for i, (lat, _) in enumerate(slides) if i > 0 and lat < 0.0 < slides[i - 1][0])
+    assert slides[turn][1] == pytest.approx(0.6, abs=0.1)
+    assert min(y for _, y in slides[turn:]) < -0.3  # well past where it started, to the left

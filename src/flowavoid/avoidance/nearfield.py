@@ -35,6 +35,9 @@ memory block the way ahead and steer round it cost most successes (the distances
 are within a factor of about two, and segments covered the gap), while the filter alone cut the
 collisions without costing successes (``wall_gap`` under the tello profile, tuning seeds 0-3 at
 levels 1-3: 10 collisions of 12 without the memory, 1 with it; the commit messages have the runs).
+A drone held in front of a segment it no longer sees loom waits there, though; the planner's
+``memory_slide`` option slides it along the segment instead (:meth:`NearFieldMemory.passing`
+says how far each way).
 
 >>> from flowavoid.avoidance.nearfield import NearFieldMemory, Sighting
 >>> m = NearFieldMemory()
@@ -240,6 +243,32 @@ class NearFieldMemory:
     def body_segments(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
         """Each segment's ends in the body frame ``(forward, right)``, metres."""
         return [(self._pose.to_body(o.a), self._pose.to_body(o.b)) for o in self.obstacles]
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """The drone's dead-reckoned ``(x, y, yaw_deg)`` in the memory's frame (metres, degrees clockwise)."""
+        return self._pose.x, self._pose.y, math.degrees(self._pose.yaw)
+
+    def passing(self, forward_mps: float, below_mps: float) -> tuple[float, float] | None:
+        """How far to slide ``(left, right)`` (metres) to pass what holds the way ahead, or None.
+
+        The way ahead is held when :meth:`limit` cuts a straight-ahead ``forward_mps`` below
+        ``below_mps``; a side's distance is the sideways travel until every segment within reach
+        (closer than the standoff plus ``forward_mps * approach_tau_s``) lies past the standoff
+        on the other side.
+        """
+        cfg = self.settings
+        if forward_mps <= 0.0 or self.limit(forward_mps, 0.0)[0] >= below_mps:
+            return None
+        reach = cfg.standoff_m + forward_mps * cfg.approach_tau_s
+        left = right = 0.0
+        for a, b in self.body_segments():
+            qx, qy = _closest(a, b)
+            if qx <= 0.0 or math.hypot(qx, qy) > reach:
+                continue
+            left = max(left, cfg.standoff_m - min(a[1], b[1]))
+            right = max(right, max(a[1], b[1]) + cfg.standoff_m)
+        return left, right
 
     def limit(self, forward_mps: float, lateral_mps: float) -> tuple[float, float, str]:
         """``(forward, lateral, reason)``: the velocity with its approach to every segment capped."""

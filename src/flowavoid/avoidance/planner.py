@@ -232,6 +232,16 @@ class _Target:
     forward_ceiling: float = math.inf  # applied after the rate limits: slowing near an obstacle is never delayed
 
 
+@dataclass(frozen=True)
+class _Slide:
+    side: int  # +1 right, -1 left
+    x0: float  # where this leg began, in the near-field memory's frame
+    y0: float
+    yaw0: float
+    leg_m: float
+    held_s: float  # the last time the way ahead was held
+
+
 @PLANNERS.register("threat", aliases=("default",))
 class ThreatPlanner(Planner):
     """Escape among left / right / up / down / brake by time to contact and bearing (module docstring)."""
@@ -277,6 +287,13 @@ class ThreatPlanner(Planner):
         memory_looming_max_m: float = Field(0.6, gt=0, le=50, description="... an undeclared one only within this distance (time to contact x own forward speed)")
         view_margin_deg: float = Field(90.0, ge=0, le=90, description="the direction of travel stays this far inside the camera's horizontal field of view: the sideways speed is capped at forward speed x tan(half the field of view - this) + blind_lateral_mps (90: no cap). A forward camera does not see a sideways slide; but 10 deg cost more than it saved on the tuning episodes above (texture gate on: 9 goals and 10 collisions against 13 and 8; slower sidesteps met the crossing people)")
         blind_lateral_mps: float = Field(0.1, ge=0, le=10, description="... the sideways speed allowed beyond what the camera sees (a drone blocked ahead still sidesteps, slowly)")
+        memory_slide: bool = Field(False, description="when the near-field memory holds the way ahead (the corridor clear, a remembered obstacle within reach), slide along it (toward the goal's side, see slide_goal_deg), and back the other way after slide_leg_m, each leg twice the last: without it a drone in front of a wall it no longer sees loom hovers there until the episode ends. Off: on the tuning episodes (seeds 6-9, 6 scenarios, levels 1-3, 72 episodes) it reached more goals (ideal 49 -> 53, tello 5 -> 6) but collided more (ideal 0 -> 2, tello 2 -> 4: climbing and sidestepping blind next to the trees it had slid to)")
+        slide_below_mps: float = Field(0.15, ge=0, le=10, description="the way ahead is held when the memory allows a cruise-speed forward command less than this")
+        slide_lateral_mps: float = Field(0.3, gt=0, le=10, description="sideways speed of a slide")
+        slide_leg_m: float = Field(2.5, gt=0, le=100, description="a slide turns back after this far, each later leg twice as long")
+        slide_yaw_deg: float = Field(30.0, ge=0, le=90, description="a slide also yaws toward its side (at escape_yaw_rate_dps), up to this far from the heading it began at, so the camera sees more of where it goes")
+        slide_goal_deg: float = Field(10.0, ge=0, le=180, description="a slide goes toward the goal's side when the goal is at least this far off the axis, else toward the remembered obstacle's nearer end")
+        slide_forget_s: float = Field(3.0, ge=0, le=60, description="a slide whose way ahead has been free this long is over (a new one chooses its side again)")
         near_field: NearFieldSettings = Field(default_factory=NearFieldSettings, description="memory of looming obstacles in a dead-reckoned frame (flowavoid.avoidance.nearfield)")
 
         @model_validator(mode="after")
@@ -301,6 +318,7 @@ class ThreatPlanner(Planner):
         self._last_t: float | None = None
         self._velocity = (0.0, 0.0, 0.0, 0.0)  # forward, lateral, vertical, yaw (last output)
         self._caution = (-math.inf, math.inf, math.inf)  # caution holds until this time; its TTC; its speed cap
+        self._slide: _Slide | None = None
         self.debug = {}
 
     @property
@@ -409,7 +427,7 @@ class ThreatPlanner(Planner):
         holding = self._escape is not None and now_s - self._escape_since_s < s.min_hold_s
         if forward_cost < s.clear_cost and not occupied and not (holding and self._escape in directions):
             self._escape = None
-            return self._forward(inp, forward_cost)
+            return self._slide_target(inp, now_s) or self._forward(inp, forward_cost)
 
         if not scored or min(costs.values()) >= s.blocked_cost:
             self._escape = None
@@ -445,6 +463,37 @@ class ThreatPlanner(Planner):
         return _Target(forward, 0.0, 0.0, yaw, CommandLabel.FORWARD,
                        f"clear: forward cost {forward_cost:.2f} < {s.clear_cost:.2f}; {where}")
 
+    def _slide_target(self, inp: PlannerInput, now_s: float) -> _Target | None:
+        """A slide along the remembered obstacle that holds the way ahead (``memory_slide``), or None."""
+        s = self.settings
+        need = self.memory.passing(s.cruise_speed_mps, s.slide_below_mps) if s.memory_slide else None
+        slide = self._slide
+        if need is None:
+            if slide is not None and now_s - slide.held_s > s.slide_forget_s:
+                self._slide = None
+            return None
+        x, y, yaw = self.memory.pose
+        if slide is None:
+            left, right = need
+            goal = inp.goal_bearing_deg
+            if goal is not None and math.isfinite(goal) and abs(goal) >= s.slide_goal_deg:
+                side = 1 if goal > 0.0 else -1  # toward the goal: a remembered segment ends where looming stopped, not where the obstacle does
+            else:
+                side = 1 if right < left else -1
+            slide = _Slide(side, x, y, yaw, s.slide_leg_m, now_s)
+        elif math.hypot(x - slide.x0, y - slide.y0) > slide.leg_m:
+            slide = _Slide(-slide.side, x, y, yaw, 2.0 * slide.leg_m, now_s)
+        else:
+            slide = replace(slide, held_s=now_s)
+        self._slide = slide
+        turned = slide.side * ((yaw - slide.yaw0 + 180.0) % 360.0 - 180.0)
+        yaw_rate = slide.side * s.escape_yaw_rate_dps if turned < s.slide_yaw_deg else 0.0
+        label = CommandLabel.RIGHT if slide.side > 0 else CommandLabel.LEFT
+        return _Target(s.escape_forward_speed_mps, slide.side * s.slide_lateral_mps, 0.0, yaw_rate, label,
+                       f"slide {label.value.lower()}: a remembered obstacle holds the way ahead (passing it: left "
+                       f"{need[0]:.2f} m, right {need[1]:.2f} m); leg {math.hypot(x - slide.x0, y - slide.y0):.1f} of "
+                       f"{slide.leg_m:.1f} m")
+
     def _escape_target(self, name: str, reason: str, forward_cost: float = 0.0) -> _Target:
         s = self.settings
         # Keep moving forward while sidestepping only as far as the way ahead allows: nothing
@@ -473,6 +522,7 @@ class ThreatPlanner(Planner):
                 self._velocity = (0.0, 0.0, 0.0, 0.0)
                 self._escape = None
                 self._caution = (-math.inf, math.inf, math.inf)
+                self._slide = None
                 dt = DEFAULT_DT_S
         self._last_t = now_s
         frame_wide = looming_threats(inp.looming, inp.camera, min_confidence=s.looming_min_confidence)
