@@ -91,3 +91,28 @@ def test_texture_strength_knows_corners_from_edges():
     assert t[45, 20] == pytest.approx(0.0, abs=1e-3)  # the vertical edge: one direction
     assert t[20, 45] == pytest.approx(0.0, abs=1e-3)  # the horizontal edge
     assert t[5, 5] == 0.0 and t[45, 45] == 0.0  # flat
+
+
+def _pole_with_blank_middle(blank_cols):
+    """The pole of the tests above (columns 150-189, 1.3 s away) on textured images, with the
+    image made blank (flat gray) over ``blank_cols``: a smooth pole with a textured rim."""
+    depth = np.full((H, W), 30.0, np.float32)
+    depth[40:220, 150:190] = 4.0
+    flow = _forward_flight(depth, tz=0.1)
+    f0, f1 = _synthetic_pair(flow, seed=2)
+    img0, img1 = f0.image.copy(), f1.image.copy()
+    for img in (img0, img1):
+        img[:, blank_cols] = 128
+    return flow, type(f0)(img0, f0.timestamp_s, f0.index), type(f1)(img1, f1.timestamp_s, f1.index)
+
+
+def test_the_region_gate_keeps_a_smooth_pole_whole_and_still_drops_a_blank_patch():
+    flow, f0, f1 = _pole_with_blank_middle(slice(156, 184))  # a textured rim of 6 px each side
+    widths = {gate: [b[2] - b[0] for b in looming_boxes(flow, f0, f1, looming_min_texture=1.0,
+                                                          looming_texture_gate=gate)[0]
+                     if 140 <= (b[0] + b[2]) / 2 <= 200] for gate in ("pixel", "region")}
+    assert all(w < 30 for w in widths["pixel"])  # per pixel: at most a rim, never the pole
+    assert len(widths["region"]) == 1 and widths["region"][0] >= 35  # per region: the whole pole
+    flow, f0, f1 = _pole_with_blank_middle(slice(140, 200))  # all of it blank: nothing to time
+    boxes, _ = looming_boxes(flow, f0, f1, looming_min_texture=1.0, looming_texture_gate="region")
+    assert not any(140 <= (b[0] + b[2]) / 2 <= 200 for b in boxes), boxes

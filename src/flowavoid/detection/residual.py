@@ -327,6 +327,8 @@ class ResidualDetector(Detector):
         looming_central_frac: float = Field(0.5, gt=0, le=1, description="looming only within this central fraction of the frame")
         looming_min_flow_px: float = Field(0.5, ge=0, description="radial flow below this is too small to time")
         looming_min_texture: float = Field(0.0, ge=0, description="... and only where the image has texture to measure flow on: the structure tensor's smaller eigenvalue, RMS, in gray levels per pixel (texture_strength); flat sky, blank surfaces and smooth gradients, where a brightness change passes for expansion, are then never timed (0 = off; 1.0 in the default preset, with the near-field settings it needs: alone it removed 9 in 10 false short times to contact under the tello profile, but the threat planner then flew faster and collided more on simulator tuning seeds, 17 against 5 collisions in 108 episodes; with the near-field memory taking the frame-wide looming's undeclared readings, 2 against 5 in 72)")
+        looming_texture_gate: Literal["pixel", "region"] = Field("pixel", description="where looming_min_texture applies: to every pixel ('pixel': a smooth object keeps only its textured rim, which the opening may remove) or to each looming region ('region': a region is kept when looming_min_textured_frac of it has texture, and timed on those pixels)")
+        looming_min_textured_frac: float = Field(0.2, ge=0, le=1, description="with looming_texture_gate 'region': the textured fraction a looming region needs")
         looming_noise_k: float = Field(3.0, ge=0, le=50, description="... and radial flow below this many robust standard deviations of the flow's noise (measured across the FOE lines, where static structure has no flow) is noise, not expansion (compressed or noisy video)")
 
     def __init__(self, settings=None, **overrides) -> None:  # type: ignore[no-untyped-def]
@@ -689,24 +691,41 @@ class ResidualDetector(Detector):
         near = (tau < limit_frames) & central
         if exclude is not None:
             near &= ~exclude
+        textured = None
         if s.looming_min_texture > 0 and near.any():
             window = max(3, int(round(s.photometric_window_frac * w)) | 1)
-            near &= texture_strength(inp.frame.gray, window) >= s.looming_min_texture
+            textured = texture_strength(inp.frame.gray, window) >= s.looming_min_texture
+            if s.looming_texture_gate == "pixel":
+                near &= textured
+                textured = None
         k = max(1, int(round(s.morph_frac * w)))
         m = cv2.morphologyEx(near.astype(np.uint8), cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
         labels, stats = self._components(m > 0, h, w)
         if not len(stats):
             return None
-        boxes, scores, masks, flows = [], [], [], []
+        return self._looming_regions(labels, stats, tau, textured, translational, limit_frames, dt)
+
+    def _looming_regions(self, labels: np.ndarray, stats: np.ndarray, tau: np.ndarray, textured: np.ndarray | None,
+                         translational: np.ndarray, limit_frames: float, dt: float) -> Detections | None:
+        """One looming detection per component, timed by its median ``tau`` (frames); with
+        ``textured`` (the region gate) only components textured enough, timed on those pixels."""
+        s = self.settings
+        boxes, scores, masks, flows, frames = [], [], [], [], []
         for i, (x, y, bw, bh, _) in enumerate(stats, start=1):
             mm = labels == i
-            t = float(np.median(tau[mm]))
+            timed = mm if textured is None else mm & textured
+            if textured is not None and (not timed.any() or timed.sum() < s.looming_min_textured_frac * mm.sum()):
+                continue
+            t = float(np.median(tau[timed]))
             boxes.append([x, y, x + bw - 1, y + bh - 1])
             scores.append(float(np.clip(1.0 - t / limit_frames, 0.05, 1.0)))
             masks.append(mm)
             flows.append(translational[mm].mean(axis=0))
-        self.debug["looming_ttc_frames"] = [float(np.median(tau[mk])) for mk in masks]
-        self.debug["looming_ttc_s"] = [t * dt for t in self.debug["looming_ttc_frames"]]
+            frames.append(t)
+        if not boxes:
+            return None
+        self.debug["looming_ttc_frames"] = frames
+        self.debug["looming_ttc_s"] = [t * dt for t in frames]
         return Detections(np.array(boxes, np.float32), np.array(scores, np.float32), np.stack(masks),
                           np.array(flows, np.float32), kinds=("looming",) * len(boxes),
                           ttc_s=np.array(self.debug["looming_ttc_s"], np.float32))
