@@ -171,10 +171,12 @@ def test_default_preset_has_the_near_field_settings_and_a_config_undoes_them():
     assert default.detector.settings.looming_min_texture == 1.0 and default.detector.settings.k_mad == 2.0  # tuned kept
     p = default.planner.settings
     assert (p.memory_looming_confidence, p.memory_looming_max_m, p.near_field.still_mps) == (0.2, 0.6, 0.05)
+    assert p.unknown_ttc_urgency == 0.08 < p.clear_cost < 2 * p.unknown_ttc_urgency  # one box alone no longer turns it
     before = Pipeline.from_file("benchmarks/configs/before_near_field.toml")
     b = before.planner.settings
     assert before.detector.settings.looming_min_texture == 0.0
     assert b.memory_looming_confidence == b.looming_min_confidence and b.near_field.still_mps == 0.0
+    assert b.unknown_ttc_urgency == 0.15
     assert before.detector.settings.k_mad == default.detector.settings.k_mad
     assert PipelineFactory()("default").planner.settings.near_field.still_mps == 0.05
     assert PipelineFactory()("baseline").config.planner.name == "baseline"

@@ -258,7 +258,7 @@ class ThreatPlanner(Planner):
         max_goal_yaw_rate_dps: float = Field(30.0, ge=0, le=360, description="largest yaw rate toward the goal")
         ttc_horizon_s: float = Field(4.0, gt=0, le=60, description="times to contact beyond this are not urgent")
         brake_ttc_s: float = tunable(0.8, low=0.4, high=1.5, ge=0, le=60, description="brake when a threat in the corridor is closer than this")
-        unknown_ttc_urgency: float = Field(0.15, ge=0, le=1, description="urgency of a threat in the corridor with unknown time to contact")
+        unknown_ttc_urgency: float = Field(0.15, ge=0, le=1, description="urgency of a threat in the corridor with unknown time to contact (0.08 in the default preset: under clear_cost one such box alone no longer turns the drone; on simulator tuning seeds 6-11, levels 1-3, 108 episodes per profile: tello 6 -> 13 goals and 7 -> 4 collisions, ideal 71 -> 78 goals and 0 -> 2 collisions)")
         unknown_ttc_combine: Literal["sum", "max"] = Field("sum", description="threats with unknown time to contact add up per direction ('sum') or count once, the largest ('max'): 'max' keeps a drone moving through a fragmented view of noise blobs, but under the tello sensor profile it also flew into walls and trees (tuning seeds 0-1, 12 episodes: 4 collisions against 1 for 'sum', same progress), so 'sum' is the default")
         escape_angle_deg: float = Field(25.0, gt=0, le=90, description="angle from the optical axis at which each escape direction is evaluated")
         proximity_sigma_deg: float = Field(15.0, gt=0, le=90, description="angular width of a threat's influence on a direction")
