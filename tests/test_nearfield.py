@@ -115,6 +115,60 @@ def test_with_still_mps_only_flight_ages_a_segment():
     assert m.obstacles == []
 
 
+def probe_memory(**kw) -> NearFieldMemory:
+    """A memory holding a wall 0.5 m ahead (seen once at 0.5 m/s, time to contact 1 s), then 3 s
+    of hovering in front of it: quiet long enough to be probed after 2 s."""
+    m = memory(**{**dict(still_mps=0.05, probe_after_s=2.0, probe_mps=0.25, probe_min_m=0.25, miss_frames=8,
+                         check_speed_mps=0.2, check_ttc_s=2.0, margin_m=0.0), **kw})
+    m.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
+             sightings=[Sighting(-20.0, 20.0, ttc_s=1.0)])
+    fly(m, 0.0, 1.5)
+    assert m.limit(1.0, 0.0)[0] < 0.25  # not probed yet: (0.5 - standoff) / tau 1 s
+    fly(m, 1.5, 1.5)
+    return m
+
+
+def test_a_quiet_segment_is_probed_a_phantom_goes_a_wall_that_looms_again_stays():
+    phantom = probe_memory()
+    forward, _, why = phantom.limit(1.0, 0.0)
+    assert forward == pytest.approx(0.25) and "probing" in why
+    fly(phantom, 3.0, 0.7, forward=0.25)  # creeping closer, nothing looms: 8 misses and it is gone
+    assert phantom.obstacles == []
+    wall = probe_memory()
+    fly(wall, 3.0, 0.7, forward=0.25, sightings=[Sighting(-20.0, 20.0, ttc_s=1.0)])  # 0.25 m away, looming
+    assert len(wall.obstacles) == 1
+    assert wall.obstacles[0].depth_m == pytest.approx(0.25)
+    assert wall.limit(1.0, 0.0)[0] < 0.0  # seen again: inside the standoff, it backs off, no probe
+
+
+def test_with_confirm_factor_only_a_sighting_that_fits_the_distance_confirms_a_segment():
+    noise = [Sighting(-20.0, 20.0, ttc_s=20.0)]  # 20 s at 0.25 m/s: 5 m, not the segment 0.45 m away
+    kept, refuted = probe_memory(), probe_memory(confirm_factor=2.0)
+    for m in (kept, refuted):
+        fly(m, 3.0, 0.7, forward=0.25, sightings=noise)
+    assert len(kept.obstacles) == 1  # any sighting in its direction confirms it
+    assert refuted.obstacles == []
+    hovering = probe_memory(confirm_factor=2.0)
+    fly(hovering, 3.0, 5.0, sightings=[Sighting(-20.0, 20.0, ttc_s=1.0)])  # no closing speed: no confirmation
+    assert hovering.obstacles[0].quiet_s == pytest.approx(8.0)
+    wall = probe_memory(confirm_factor=2.0)
+    fly(wall, 3.0, 0.7, forward=0.25, sightings=[Sighting(-20.0, 20.0, ttc_s=1.2)])  # 0.3 m: it fits
+    assert len(wall.obstacles) == 1 and wall.obstacles[0].quiet_s == 0.0
+
+
+def test_a_probe_stops_at_probe_min_m_and_is_off_by_default():
+    m = probe_memory(standoff_m=0.6, check_speed_mps=5.0)  # no miss check: the segment stays
+    assert m.limit(1.0, 0.0)[0] == pytest.approx(0.25)  # 0.5 m away: inside the standoff, probed all the same
+    fly(m, 3.0, 1.2, forward=0.25)  # 0.3 m closer: 0.2 m from it, below probe_min_m
+    assert len(m.obstacles) == 1
+    assert m.limit(1.0, 0.0)[0] == pytest.approx(-0.2)  # no probe there: it backs off at retreat_mps
+    off = memory(still_mps=0.05, margin_m=0.0)
+    off.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
+               sightings=[Sighting(-20.0, 20.0, ttc_s=1.0)])
+    fly(off, 0.0, 30.0)
+    assert off.limit(1.0, 0.0)[0] == pytest.approx(0.1)  # never probed: waits in front of it
+
+
 def test_disabled_memory_remembers_nothing():
     m = memory(enabled=False)
     m.update(0.0, forward_mps=0.5, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,

@@ -383,6 +383,11 @@ def test_an_undeclared_frame_wide_looming_reaches_the_memory_only_when_asked():
     for k in range(3):
         far.update(PlannerInput(timestamp_s=k / FPS, **fast))
     assert not far.memory.obstacles
+    # With memory_looming_max_ttc_s 1.2 s, the 1.5 s reading is not taken at any speed.
+    capped = ThreatPlanner(memory_looming_confidence=0.2, memory_looming_max_ttc_s=1.2)
+    for k in range(3):
+        capped.update(PlannerInput(timestamp_s=k / FPS, **step))
+    assert not capped.memory.obstacles
 
 
 def test_frame_wide_looming_is_a_threat_until_a_tracked_one_takes_over():

@@ -26,6 +26,13 @@ while, as a last filter on the velocity command:
   and the wall is still there), at the price of waiting for good in front of a phantom.  The
   hold is short on purpose: a much longer one (20 s was tried) kept the drone off the gap it
   had to find.
+* **Confirmation and probing.**  A sighting in a segment's direction confirms it; with
+  ``confirm_factor`` only one that fits it does (the drone closes on it and the sighting's
+  time to contact x closing speed is within that factor of its distance): a hovering drone's
+  noise (under the tello profile, looming at 1-90 s every few frames) no longer keeps a
+  phantom alive.  With ``probe_after_s`` a segment unconfirmed for that long is probed: the
+  drone may approach it at ``probe_mps`` down to ``probe_min_m``, so that the miss check above
+  runs, and a wall looms again (and stays) where a phantom does not (and goes).
 * **The filter** (:meth:`NearFieldMemory.limit`): the drone approaches no segment faster than
   ``(distance - standoff_m) / approach_tau_s``, backs off at up to ``retreat_mps`` inside the
   standoff, and keeps any motion along the segment (sliding along a wall toward its gap).
@@ -87,6 +94,10 @@ class NearFieldSettings(Settings):
     check_ttc_s: float = Field(2.0, gt=0, le=60, description="... and predicted closer than this in time ...")
     miss_frames: int = Field(8, ge=1, le=1000, description="... for this many frames without any looming in its direction: it was not there")
     max_obstacles: int = Field(8, ge=1, le=100, description="segments kept at most (the oldest go first)")
+    confirm_factor: float = Field(0.0, ge=0, le=100, description="a sighting in a segment's direction confirms it (resets its misses and its age) only if the drone closes on it at min_speed_mps or more and the sighting's time to contact x closing speed is within this factor of the segment's distance (0: any sighting in its direction confirms it, even one that gives no distance: under the tello profile a hovering drone sees noise loom at 1-90 s every few frames, which kept a phantom for good)")
+    probe_after_s: float = Field(0.0, ge=0, le=600, description="a segment not seen loom for this long (holding still included) is probed: the drone may approach it at probe_mps down to probe_min_m, so that the miss check can tell a wall (it looms again) from a phantom (it does not, and is forgotten). 0: never probed (a drone held in front of a phantom waits for good)")
+    probe_mps: float = Field(0.25, gt=0, le=5, description="approach speed of a probe (above check_speed_mps, so that the miss check runs)")
+    probe_min_m: float = Field(0.25, ge=0, le=5, description="a probe stops this far from the remembered segment")
 
 
 @dataclass(frozen=True)
@@ -112,6 +123,7 @@ class RememberedObstacle:
     depth_m: float
     misses: int = 0
     unseen_s: float = 0.0  # time since the last sighting (with still_mps: time spent moving)
+    quiet_s: float = 0.0  # time since the last sighting, holding still included (for probe_after_s)
 
 
 @dataclass
@@ -166,8 +178,10 @@ class NearFieldMemory:
         dt = 0.0 if self._last_t is None else max(0.0, min(1.0, now_s - self._last_t))
         self._last_t = now_s
         self._move(dt, forward_mps, lateral_mps, yaw_deg, yaw_rate_dps)
-        if math.hypot(forward_mps, lateral_mps) >= self.settings.still_mps:
-            for o in self.obstacles:
+        moving = math.hypot(forward_mps, lateral_mps) >= self.settings.still_mps
+        for o in self.obstacles:
+            o.quiet_s += dt
+            if moving:
                 o.unseen_s += dt  # dead reckoning drifts only while the drone moves
         sightings = tuple(sightings)
         for sighting in sightings:
@@ -228,10 +242,10 @@ class NearFieldMemory:
                 continue
             dist = math.hypot(qx, qy)
             closing = (forward * qx + lateral * qy) / max(dist, 1e-6)
-            seen = any(s.left_deg <= a1 and s.right_deg >= a0 for s in sightings)
+            seen = any(s.left_deg <= a1 and s.right_deg >= a0 and self._confirms(s, dist, closing) for s in sightings)
             if seen:
                 o.misses = 0
-                o.unseen_s = 0.0
+                o.unseen_s = o.quiet_s = 0.0
             elif closing >= cfg.check_speed_mps and dist / closing < cfg.check_ttc_s:
                 o.misses += 1
                 if o.misses >= cfg.miss_frames:
@@ -239,10 +253,25 @@ class NearFieldMemory:
             kept.append(o)
         self.obstacles = kept
 
+    def _confirms(self, s: Sighting, dist: float, closing: float) -> bool:
+        """Whether sighting ``s`` in a segment's direction says the segment ``dist`` away is there."""
+        cfg = self.settings
+        if cfg.confirm_factor <= 0.0:
+            return True
+        if closing < cfg.min_speed_mps or not (math.isfinite(s.ttc_s) and s.ttc_s > 0.0):
+            return False  # a static surface does not loom at a creeping speed: this is noise
+        depth = s.ttc_s * closing
+        return dist / cfg.confirm_factor <= depth <= dist * cfg.confirm_factor
+
     # ------------------------------------------------------------------------------------
     def body_segments(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
         """Each segment's ends in the body frame ``(forward, right)``, metres."""
         return [(self._pose.to_body(o.a), self._pose.to_body(o.b)) for o in self.obstacles]
+
+    def _probed(self, o: RememberedObstacle) -> bool:
+        """Whether ``o`` has been quiet long enough to be probed (``probe_after_s``)."""
+        after = self.settings.probe_after_s
+        return after > 0.0 and o.quiet_s >= after
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -276,7 +305,7 @@ class NearFieldMemory:
         f, r = float(forward_mps), float(lateral_mps)
         why = ""
         for _ in range(2):  # a second pass: a correction for one segment may push toward another
-            for a, b in self.body_segments():
+            for o, (a, b) in zip(self.obstacles, self.body_segments()):
                 qx, qy = _closest(a, b)
                 dist = math.hypot(qx, qy)
                 if dist <= 1e-6:
@@ -285,8 +314,11 @@ class NearFieldMemory:
                 allowed = (dist - cfg.standoff_m) / cfg.approach_tau_s
                 if allowed < 0.0:
                     allowed = max(allowed, -cfg.retreat_mps)
+                if self._probed(o) and dist > cfg.probe_min_m:
+                    allowed = max(allowed, cfg.probe_mps)
                 approach = f * nx + r * ny
                 if approach > allowed + 1e-9:
                     f, r = f - (approach - allowed) * nx, r - (approach - allowed) * ny
-                    why = f"near field: remembered obstacle {dist:.2f} m away, approach <= {allowed:+.2f} m/s"
+                    probe = " (probing it)" if self._probed(o) and dist > cfg.probe_min_m else ""
+                    why = f"near field: remembered obstacle {dist:.2f} m away, approach <= {allowed:+.2f} m/s{probe}"
         return f, r, why

@@ -285,6 +285,7 @@ class ThreatPlanner(Planner):
         looming_min_confidence: float = Field(0.6, ge=0, le=1, description="the frame-wide looming counts as a threat from this confidence")
         memory_looming_confidence: float = Field(0.6, ge=0, le=1, description="the near-field memory takes the frame-wide looming from this confidence, declared or not (from looming_min_confidence: only the declared one, the threat) ... (0.2 in the default preset: under the tello profile a wall 0.1-0.35 m ahead read 0.6-2.4 s at confidence 0.2-0.6, never declared, and the drone flew into it)")
         memory_looming_max_m: float = Field(0.6, gt=0, le=50, description="... an undeclared one only within this distance (time to contact x own forward speed)")
+        memory_looming_max_ttc_s: float = Field(math.inf, gt=0, description="... and only with a time to contact up to this (inf: near_field.max_ttc_s alone). At a creeping speed the looming of a distant scene under a compressed stream reads 2-3 s, which times the speed puts a phantom within memory_looming_max_m")
         view_margin_deg: float = Field(90.0, ge=0, le=90, description="the direction of travel stays this far inside the camera's horizontal field of view: the sideways speed is capped at forward speed x tan(half the field of view - this) + blind_lateral_mps (90: no cap). A forward camera does not see a sideways slide; but 10 deg cost more than it saved on the tuning episodes above (texture gate on: 9 goals and 10 collisions against 13 and 8; slower sidesteps met the crossing people)")
         blind_lateral_mps: float = Field(0.1, ge=0, le=10, description="... the sideways speed allowed beyond what the camera sees (a drone blocked ahead still sidesteps, slowly)")
         memory_slide: bool = Field(False, description="when the near-field memory holds the way ahead (the corridor clear, a remembered obstacle within reach), slide along it (toward the goal's side, see slide_goal_deg), and back the other way after slide_leg_m, each leg twice the last: without it a drone in front of a wall it no longer sees loom hovers there until the episode ends. Off: on the tuning episodes (seeds 6-9, 6 scenarios, levels 1-3, 72 episodes) it reached more goals (ideal 49 -> 53, tello 5 -> 6) but collided more (ideal 0 -> 2, tello 2 -> 4: climbing and sidestepping blind next to the trees it had slid to)")
@@ -532,7 +533,8 @@ class ThreatPlanner(Planner):
             speed = max(0.0, self._own_velocity(inp)[0])
             seen = frame_wide or tuple(t for t in looming_threats(inp.looming, inp.camera, declared=False,
                                                                   min_confidence=s.memory_looming_confidence)
-                                       if t.ttc_s * speed < s.memory_looming_max_m)
+                                       if t.ttc_s * speed < s.memory_looming_max_m
+                                       and t.ttc_s <= s.memory_looming_max_ttc_s)
         self._remember(inp, (*(t for t in inp.threats if t.source == "looming"), *seen), now_s)
         target = self._decide(inp, threats, now_s)
         reason = target.reason
