@@ -388,6 +388,13 @@ def test_an_undeclared_frame_wide_looming_reaches_the_memory_only_when_asked():
     for k in range(3):
         capped.update(PlannerInput(timestamp_s=k / FPS, **step))
     assert not capped.memory.obstacles
+    # With memory_looming_frames 3, the reading is taken on the third frame in a row, not before.
+    slow = ThreatPlanner(memory_looming_confidence=0.2, memory_looming_frames=3)
+    for k in range(2):
+        slow.update(PlannerInput(timestamp_s=k / FPS, **step))
+    assert not slow.memory.obstacles
+    slow.update(PlannerInput(timestamp_s=2 / FPS, **step))
+    assert len(slow.memory.obstacles) == 1
 
 
 def test_frame_wide_looming_is_a_threat_until_a_tracked_one_takes_over():

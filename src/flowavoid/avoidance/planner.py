@@ -285,6 +285,7 @@ class ThreatPlanner(Planner):
         looming_min_confidence: float = Field(0.6, ge=0, le=1, description="the frame-wide looming counts as a threat from this confidence")
         memory_looming_confidence: float = Field(0.6, ge=0, le=1, description="the near-field memory takes the frame-wide looming from this confidence, declared or not (from looming_min_confidence: only the declared one, the threat) ... (0.2 in the default preset: under the tello profile a wall 0.1-0.35 m ahead read 0.6-2.4 s at confidence 0.2-0.6, never declared, and the drone flew into it)")
         memory_looming_max_m: float = Field(0.6, gt=0, le=50, description="... an undeclared one only within this distance (time to contact x own forward speed)")
+        memory_looming_frames: int = Field(1, ge=1, le=30, description="... and only once it has read near for this many frames in a row (under the tello profile a hovering drone's noise looms near now and then, one frame at a time)")
         memory_looming_max_ttc_s: float = Field(math.inf, gt=0, description="... and only with a time to contact up to this (inf: near_field.max_ttc_s alone). At a creeping speed the looming of a distant scene under a compressed stream reads 2-3 s, which times the speed puts a phantom within memory_looming_max_m")
         view_margin_deg: float = Field(90.0, ge=0, le=90, description="the direction of travel stays this far inside the camera's horizontal field of view: the sideways speed is capped at forward speed x tan(half the field of view - this) + blind_lateral_mps (90: no cap). A forward camera does not see a sideways slide; but 10 deg cost more than it saved on the tuning episodes above (texture gate on: 9 goals and 10 collisions against 13 and 8; slower sidesteps met the crossing people)")
         blind_lateral_mps: float = Field(0.1, ge=0, le=10, description="... the sideways speed allowed beyond what the camera sees (a drone blocked ahead still sidesteps, slowly)")
@@ -320,6 +321,7 @@ class ThreatPlanner(Planner):
         self._velocity = (0.0, 0.0, 0.0, 0.0)  # forward, lateral, vertical, yaw (last output)
         self._caution = (-math.inf, math.inf, math.inf)  # caution holds until this time; its TTC; its speed cap
         self._slide: _Slide | None = None
+        self._near_streak = 0  # frames in a row with an undeclared looming near (memory_looming_frames)
         self.debug = {}
 
     @property
@@ -393,6 +395,17 @@ class ThreatPlanner(Planner):
             target = replace(target, forward=min(target.forward, cap), forward_ceiling=cap,
                              reason=f"{target.reason}; caution: {why}, forward <= {cap:.2f} m/s")
         return target
+
+    def _undeclared_near(self, inp: PlannerInput) -> tuple[Threat, ...]:
+        """The undeclared frame-wide looming that reads near (``memory_looming_*``), once it has
+        for ``memory_looming_frames`` frames in a row; else nothing."""
+        s = self.settings
+        speed = max(0.0, self._own_velocity(inp)[0])
+        near = tuple(t for t in looming_threats(inp.looming, inp.camera, declared=False,
+                                                min_confidence=s.memory_looming_confidence)
+                     if t.ttc_s * speed < s.memory_looming_max_m and t.ttc_s <= s.memory_looming_max_ttc_s)
+        self._near_streak = self._near_streak + 1 if near else 0
+        return near if self._near_streak >= s.memory_looming_frames else ()
 
     def _own_velocity(self, inp: PlannerInput) -> tuple[float, float]:
         """The vehicle's forward and sideways speed: its telemetry's, else the last command's."""
@@ -530,11 +543,7 @@ class ThreatPlanner(Planner):
         threats = self._threats(inp, frame_wide)
         seen = frame_wide
         if s.memory_looming_confidence < s.looming_min_confidence:
-            speed = max(0.0, self._own_velocity(inp)[0])
-            seen = frame_wide or tuple(t for t in looming_threats(inp.looming, inp.camera, declared=False,
-                                                                  min_confidence=s.memory_looming_confidence)
-                                       if t.ttc_s * speed < s.memory_looming_max_m
-                                       and t.ttc_s <= s.memory_looming_max_ttc_s)
+            seen = frame_wide or self._undeclared_near(inp)
         self._remember(inp, (*(t for t in inp.threats if t.source == "looming"), *seen), now_s)
         target = self._decide(inp, threats, now_s)
         reason = target.reason
