@@ -12,7 +12,8 @@ planner from calling the way ahead clear (forward cost >= ``clear_cost``) or wou
 short, from ``looming_caution_confidence``, over nothing near; and ``caution_hold_s`` after).
 
 Variants: ``ideal``; ``tello``; ``tello`` without one effect (``-h264``, ``-drift``, ``-noise``,
-``-blur``, ``-gyro``, ``-latency``); one effect alone (``+h264``, ``+drift``).
+``-blur``, ``-gyro``, ``-latency``, ``-image``: drift, noise and blur, ``-position``: the position
+reported, ``-imu``: exact velocity, yaw and gyro); one effect alone (``+h264``, ``+drift``).
 
     python benchmarks/bench_false_threats.py --seeds 0,1,2 --json false_threats.json
     python benchmarks/bench_false_threats.py --config my.toml --variants ideal,tello
@@ -38,7 +39,10 @@ import numpy as np
 #: Sensor settings per variant, on top of the named profile.
 _DROP = {"h264": {"h264_bitrate_kbps": 0.0}, "drift": {"exposure_drift": 0.0}, "noise": {"pixel_noise": 0.0},
          "blur": {"exposure_s": 0.0}, "gyro": {"gyro_noise_dps_rt_s": 0.0, "gyro_bias_dps": 0.0},
-         "latency": {"latency_s": 0.0, "latency_jitter_s": 0.0, "frame_drop_prob": 0.0}}
+         "latency": {"latency_s": 0.0, "latency_jitter_s": 0.0, "frame_drop_prob": 0.0},
+         "image": {"exposure_drift": 0.0, "pixel_noise": 0.0, "exposure_s": 0.0}, "position": {"position": True},
+         "imu": {"velocity_step_mps": 0.0, "velocity_delay_s": 0.0, "yaw_step_deg": 0.0, "gyro_noise_dps_rt_s": 0.0,
+                 "gyro_bias_dps": 0.0}}
 _ALONE = {"h264": {"h264_bitrate_kbps": 150.0, "h264_gop": 30}, "drift": {"exposure_drift": 0.12}}
 SCENARIOS = ("crossing", "forest", "kite", "park", "thrown_ball", "wall_gap")
 

@@ -15,6 +15,7 @@ keys, so re-running this on the same results gives the same bytes.  Sections:
 * the speed / accuracy trade-off (flow backend x processing width on DAVIS), with a J-vs-fps plot;
 * time to contact against the simulator's exact truth;
 * false threats per frame under each sensor effect (``false_threats.json``);
+* closed-loop goals under each sensor effect (``sensor_ablation.json``);
 * simulator speed (render + ground truth);
 * closed-loop success rates (``closed_loop.json``, and any older ``sim_*.json`` without a ``kind``).
 """
@@ -485,6 +486,24 @@ def _false_threats_section(doc: dict[str, Any]) -> list[str]:
     return lines + _failures(doc)
 
 
+def _sensor_ablation_section(doc: dict[str, Any]) -> list[str]:
+    """Closed-loop goals under each sensor effect (``bench_sensor_ablation.py``)."""
+    res = doc.get("result") or {}
+    lines = [f"### {doc.get('title', 'sensor ablation')}", ""] + _provenance(doc)
+    lines += ["The default pipeline in closed loop on every benchmark scenario at levels 1-3, the same worlds for "
+              "every variant: `tello` is the Tello profile, `tello-X` the same without X (latency: latency, jitter "
+              "and frame drops; image: exposure drift, pixel noise and motion blur; position: the position reported, "
+              "so the goal bearing is exact; imu: exact velocity, yaw and gyro).", ""]
+    lines += _table(["variant", "episodes", "success [95 % CI]", "collisions", "timeouts", "mean progress"],
+                    [[_cell(name), _cell(v.get("episodes")), _rate_text(v.get("success"), percent=True),
+                      _cell(v.get("collisions")), _cell(v.get("timeouts")), _num(v.get("mean_progress"), 2)]
+                     for name, v in (res.get("variants") or {}).items()]) + [""]
+    if _finite(res.get("wall_s")):
+        lines += [f"{sum(int(v.get('episodes') or 0) for v in (res.get('variants') or {}).values())} episodes in "
+                  f"{res['wall_s']:.0f} s wall.", ""]
+    return lines + _failures(doc)
+
+
 def _rate_text(r: dict[str, Any] | None, fallback: Any = None, *, percent: bool = False) -> str:
     """``0.778 [0.548-0.910]`` from a rate with its Wilson interval (``flowavoid.evaluation.stats.rate``)."""
     if not isinstance(r, dict) or not _finite(r.get("rate")):
@@ -942,6 +961,8 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
             lines += _looming_section(doc)
     for doc in by_kind.get("false_threats", []):
         lines += _false_threats_section(doc)
+    for doc in by_kind.get("sensor_ablation", []):
+        lines += _sensor_ablation_section(doc)
     if by_kind.get("sim_speed"):
         lines += ["## Simulator speed", ""]
         for doc in by_kind["sim_speed"]:
