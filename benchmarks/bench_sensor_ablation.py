@@ -99,6 +99,7 @@ def run_suite(suite: Any) -> None:
     command = "python benchmarks/bench_sensor_ablation.py " + " ".join(argv)
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items() if k != "json"}
     seeds = [int(v) for v in args.seeds.split(",")]
+    settings.update(seeds=seeds, levels=[int(v) for v in args.levels.split(",")], variants=args.variants.split(","))
     suite.write("sensor_ablation", "sensor_ablation", "Closed loop under each sensor effect (tello with one effect off)",
                 [command], settings, result, split=split_of_sim_seed(seeds[0]),
                 split_detail=f"simulator seeds {args.seeds}, levels {args.levels}, every benchmark scenario")
