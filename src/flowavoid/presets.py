@@ -88,7 +88,7 @@ DEFAULT: dict[str, Any] = {
     # collisions, ideal 34 -> 49 goals and 5 -> 0 collisions (issue 12; BENCHMARKS.md).
     # One box in the corridor with an unknown time to contact (under the tello profile often a
     # compression artefact) no longer turns the drone by itself: its urgency 0.08 is under the
-    # clear cost 0.1, two such boxes still are not.  Chosen on tuning seeds 6-11 (levels 1-3, 108
+    # clear cost 0.1 (at 0.15 it was over).  Chosen on tuning seeds 6-11 (levels 1-3, 108
     # episodes per profile): tello 6 -> 13 goals and 7 -> 4 collisions, ideal 71 -> 78 goals and
     # 0 -> 2 collisions (issue 12, sixth round; BENCHMARKS.md).
     "planner": {"name": "threat", "params": {"memory_looming_confidence": 0.2, "memory_looming_max_m": 0.6,

@@ -543,7 +543,8 @@ class ThreatPlanner(Planner):
         threats = self._threats(inp, frame_wide)
         seen = frame_wide
         if s.memory_looming_confidence < s.looming_min_confidence:
-            seen = frame_wide or self._undeclared_near(inp)
+            near = self._undeclared_near(inp)  # every frame: its streak counts frames in a row
+            seen = frame_wide or near
         self._remember(inp, (*(t for t in inp.threats if t.source == "looming"), *seen), now_s)
         target = self._decide(inp, threats, now_s)
         reason = target.reason
