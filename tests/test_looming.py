@@ -293,3 +293,100 @@ def test_a_wall_with_a_gap_looms_in_two_column_runs():
     (a0, a1), (b0, b1) = looming.columns
     assert a0 == 0.0 and 185.0 <= a1 <= 215.0 and 245.0 <= b0 <= 275.0 and b1 == W - 1.0
     assert LoomingEstimator(confirm_frames=1).estimate(FlowField(zoom_flow(20.0)), CAM, dt_s=1 / 30).columns == ((0.0, W - 1.0),)
+
+
+# --------------------------------------------------------------------------------------------
+# Long baseline: timing the expansion over more than one frame step
+
+
+def _ttc_errors(frames, ttc, fps, baseline_s):
+    """|TTC / truth - 1| per frame from the 10th on, per-frame flow or over ``baseline_s``."""
+    from flowavoid.egomotion.looming import LongBaseline
+
+    def backend():
+        return FLOW_BACKENDS.create(DEFAULT["flow"]["name"], DEFAULT["flow"]["params"])
+
+    flow, est = backend(), LoomingEstimator(confirm_frames=1)
+    long = LongBaseline(backend(), baseline_s, width=160) if baseline_s > 0 else None
+    errors = []
+    for i, image in enumerate(frames):
+        field = flow.update(Frame(image, i / fps, i))
+        pair = None if long is None else long.update(image, i / fps, np.eye(3))
+        if field is None:
+            continue
+        if pair is None:
+            looming = est.estimate(field, CAM, dt_s=1 / fps)
+        else:
+            looming = est.estimate(pair.flow, CAM, dt_s=pair.dt_s, derotation=pair.derotation, step_s=1 / fps)
+        if i >= 10:
+            errors.append(abs(looming.ttc_s / ttc[i] - 1.0))
+    return np.array(errors)
+
+
+def test_a_slow_approach_through_h264_is_timed_far_better_over_half_a_second():
+    # 8 s from a wall at 15 fps through a 150 kbit/s H.264 link: the expansion per frame is a
+    # fraction of a pixel, of the order of the compression's flow noise.
+    fps = 15.0
+    frames, ttc = zoom_sequence(make_texture("bark", size=512, seed=2), ttc0_s=8.0, fps=fps, n_frames=30,
+                                noise_std=2.0, h264_kbps=150.0, seed=1)
+    step = _ttc_errors(frames, ttc, fps, 0.0)
+    long = _ttc_errors(frames, ttc, fps, 0.5)
+    assert np.isfinite(long).all()
+    assert float(np.quantile(step, 0.9)) > 0.3  # the per-frame estimate is off by a third at times
+    assert float(np.quantile(long, 0.9)) < 0.1
+    assert float(np.median(long)) < 0.5 * float(np.median(step))
+
+
+def _rot_y(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+class _RecordingFlow:
+    """A dense backend stand-in: a constant flow of (1, 2) px at the size it is given."""
+
+    kind = "dense"
+
+    def __init__(self):
+        self.sizes = []
+
+    def compute(self, prev, nxt):
+        h, w = prev.shape[:2]
+        self.sizes.append((w, h))
+        return FlowField(np.dstack([np.ones((h, w)), 2 * np.ones((h, w))]).astype(np.float32))
+
+
+def test_long_baseline_spans_the_time_asked_for_and_composes_the_rotations():
+    from flowavoid.egomotion.looming import LongBaseline
+
+    fps, backend = 30.0, _RecordingFlow()
+    long = LongBaseline(backend, 0.2, width=160)
+    image = np.zeros((240, 320), np.uint8)
+    rots = [np.eye(3)] + [_rot_y(math.radians(0.5 * i)) for i in range(1, 12)]
+    steps = [rotation_homography(R, CAM) for R in rots]
+    pairs = [long.update(image, i / fps, steps[i]) for i in range(12)]
+    assert pairs[0] is None
+    assert [p.steps for p in pairs[1:]] == [1, 2, 3, 4, 5, 6, 6, 6, 6, 6, 6]  # 6 steps = 0.2 s
+    last = pairs[-1]
+    assert last.dt_s == pytest.approx(0.2)
+    assert backend.sizes[-1] == (160, 120)  # computed small, returned at the frame's size and scale
+    assert last.flow.shape == (240, 320) and np.allclose(last.flow.flow[120, 160], (2.0, 4.0))
+    composed = rotation_homography(rots[11] @ rots[10] @ rots[9] @ rots[8] @ rots[7] @ rots[6], CAM)
+    assert np.allclose(last.derotation, composed)
+    assert long.update(image, 12 / fps, None).derotation is None  # a step without a gyro: no derotation
+    long.reset()
+    assert long.update(image, 0.0, None) is None
+
+
+def test_the_pipeline_times_looming_over_its_baseline_when_asked():
+    from flowavoid.config import load_config
+    from flowavoid.pipeline import Pipeline
+
+    fps = 15.0
+    frames, ttc = zoom_sequence(make_texture("brick", size=512, seed=2), ttc0_s=4.0, fps=fps, n_frames=12, seed=1)
+    pipe = Pipeline(load_config(preset="default", overrides={"looming": {"params": {"baseline_s": 0.3}}}))
+    assert pipe.long_baseline is not None
+    results = [pipe.process(Frame(im, i / fps, i)) for i, im in enumerate(frames)]
+    last = results[-1].looming
+    assert last.ttc_s == pytest.approx(ttc[-1], rel=0.15)
+    assert Pipeline(load_config(preset="default")).long_baseline is None  # off by default

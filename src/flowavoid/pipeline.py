@@ -184,6 +184,8 @@ class Pipeline:
         corridor = {"corridor_half_width_deg": config.threat.corridor_half_width_deg,
                     "corridor_half_height_deg": config.threat.corridor_half_height_deg}
         self.looming = LoomingEstimator({**corridor, **config.looming.params}) if config.looming.enabled else None
+        #: Times looming over ``looming.params.baseline_s`` (None: over each frame step).
+        self.long_baseline = self._long_baseline()
         from flowavoid.frames.preprocess import Preprocessor
 
         self.preprocessor = Preprocessor(config.preprocess)
@@ -233,6 +235,8 @@ class Pipeline:
             part.reset()
         if self.looming is not None:
             self.looming.reset()
+        if self.long_baseline is not None:
+            self.long_baseline.reset()
         self._prev = None
         self._camera = None
         self.frames_seen = 0
@@ -276,7 +280,7 @@ class Pipeline:
         timings["egomotion"] = (t3 - t2) * 1e3
 
         detections = self.detector.update(DetectorInput(prev, proc, camera, flow, sparse, ego))
-        looming, detections = self._looming(flow, camera, proc.timestamp_s - prev.timestamp_s, ego, rotation,
+        looming, detections = self._looming(flow, camera, proc, proc.timestamp_s - prev.timestamp_s, ego, rotation,
                                             telemetry, detections)
         t4 = time.perf_counter()
         timings["detection"] = (t4 - t3) * 1e3
@@ -304,15 +308,36 @@ class Pipeline:
             debug=dict(getattr(self.detector, "debug", {}) or {}), looming=looming, corridor_occupancy=occupancy,
         )
 
-    def _looming(self, flow: FlowField | None, camera: CameraModel, dt_s: float, ego: EgoMotion,
+    def _long_baseline(self) -> Any:
+        """A :class:`~flowavoid.egomotion.looming.LongBaseline` when looming times over ``baseline_s``."""
+        if self.looming is None or self.looming.settings.baseline_s <= 0 or self.flow.kind != "dense":
+            return None
+        from flowavoid.egomotion.looming import LongBaseline
+
+        backend = FLOW_BACKENDS.create(self.config.flow.name, self.config.flow.params)
+        return LongBaseline(backend, self.looming.settings.baseline_s, self.looming.settings.baseline_width)
+
+    def _looming(self, flow: FlowField | None, camera: CameraModel, newest: Frame, dt_s: float, ego: EgoMotion,
                  rotation: np.ndarray | None, telemetry: Telemetry | None,
                  detections: Detections) -> tuple[Looming | None, Detections]:
-        """The frame-wide looming, and the detections with a looming one added when it is short."""
+        """The frame-wide looming, and the detections with a looming one added when it is short.
+
+        Timed on this step's ``flow``, or with ``looming.baseline_s`` over a longer span
+        (:class:`~flowavoid.egomotion.looming.LongBaseline`, fed the ``newest`` frame).
+        """
         if self.looming is None or flow is None:
             return None, detections
-        from flowavoid.egomotion.looming import looming_detection, with_detection
+        from flowavoid.egomotion.looming import derotation_homography, looming_detection, with_detection
 
-        looming = self.looming.estimate(flow, camera, dt_s=dt_s, ego=ego, rotation=rotation, telemetry=telemetry)
+        pair = None
+        if self.long_baseline is not None:
+            step = derotation_homography(camera, ego, rotation)
+            pair = self.long_baseline.update(newest.image, newest.timestamp_s, step)
+        if pair is not None:
+            looming = self.looming.estimate(pair.flow, camera, dt_s=pair.dt_s, derotation=pair.derotation,
+                                            step_s=dt_s, telemetry=telemetry)
+        else:
+            looming = self.looming.estimate(flow, camera, dt_s=dt_s, ego=ego, rotation=rotation, telemetry=telemetry)
         s = self.looming.settings
         extra = looming_detection(looming, (camera.height, camera.width), ttc_s=s.looming_ttc_s,
                                   min_confidence=s.min_confidence, existing=detections)

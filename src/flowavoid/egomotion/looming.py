@@ -51,7 +51,7 @@ from flowavoid.settings import Configurable, Settings
 from flowavoid.types import CameraModel, Detections, EgoMotion, FlowField, Looming, Telemetry
 
 __all__ = ["AffineFlowFit", "fit_affine_flow", "LoomingEstimator", "looming_detection", "corridor_box", "with_detection",
-           "open_arc_deg"]
+           "open_arc_deg", "derotation_homography", "LongBaseline"]
 
 
 @dataclass(frozen=True)
@@ -220,6 +220,8 @@ class LoomingEstimator(Configurable):
         region_max_residual: float = Field(0.25, gt=0, le=1, description="an expanding region's fit must explain its flow to within this fraction of the expansion flow at its edge")
         foe_margin_frac: float = Field(0.0, ge=0, le=5, description="an expanding region looms only when its expansion's centre lies within its box grown by this fraction")
         max_open_arc_deg: float = Field(210.0, ge=30, le=360, description="collision course: a looming surface surrounds its expansion's centre (FOE); an arc this wide around the FOE whose nearest cells are not the surface means the FOE lies outside it: motion past the camera, not toward it. 180 is the FOE on the surface's edge (a grazing course, which a body of any size still hits); one 30-degree sector more is clearly beside it (360: off)")
+        baseline_s: float = Field(0.0, ge=0.0, le=1.0, description="time the expansion over at least this many seconds (the flow from the newest frame at least that old to this one; 0: consecutive frames). Compression and sensor noise in the flow do not grow with the time between the frames, the expansion does: a slow approach is timed with less noise, and the time to contact is still the newest frame's")
+        baseline_width: int = Field(160, ge=0, le=4096, description="... that flow computed at this width (0: the processing width) and scaled back up: the grid has only cells_across cells")
         confirm_frames: int = Field(2, ge=1, le=10, description="a looming is declared once this many consecutive frames loom with agreeing times to contact (1: at once); the TTC is reported from the first")
         confirm_tolerance: float = Field(0.5, gt=0, le=5, description="... agreeing: within this fraction of the previous TTC, once the time between the frames is taken off it")
         surround_min_flow_px: float = Field(0.75, gt=0, description="frame-wide: the cells around the FOE are judged where the expansion predicts at least this flow (a still cell then misses the fit's tolerance)")
@@ -241,14 +243,23 @@ class LoomingEstimator(Configurable):
         self._streak = (0, math.inf)
 
     def estimate(self, flow: FlowField | None, camera: CameraModel, *, dt_s: float, ego: EgoMotion | None = None,
-                 rotation: np.ndarray | None = None, telemetry: Telemetry | None = None) -> Looming:
-        """The frame-wide looming of one flow field (``dt_s`` seconds between its frames)."""
+                 rotation: np.ndarray | None = None, telemetry: Telemetry | None = None,
+                 derotation: np.ndarray | None = None, step_s: float | None = None) -> Looming:
+        """The frame-wide looming of one flow field (``dt_s`` seconds between its frames).
+
+        ``derotation`` (a ``3 x 3`` homography, older to newer pixels) replaces the rotation
+        taken from ``rotation`` or ``ego``; ``step_s`` is the time since the previous call when
+        the flow spans more than one step (:class:`LongBaseline`), for the confirmation.
+        """
         self.debug = {}
         if flow is None:
             return Looming.invalid("no dense flow (looming needs a flow field)")
-        if not (0.0 < dt_s < 1.0) or not math.isfinite(dt_s):
+        if not (0.0 < dt_s < 2.0) or not math.isfinite(dt_s):
             dt_s = 1.0 / 30.0  # timestamps that do not advance: assume a video rate
-        pts, vec, wts, grid = self._grid(flow, camera, ego, rotation)
+        if derotation is None:
+            h, w = flow.shape
+            derotation = derotation_homography(camera.scaled(w, h), ego, rotation)
+        pts, vec, wts, grid = self._grid(flow, derotation)
         usable = wts > 0
         if int(usable.sum()) < self.settings.min_cells:
             return Looming.invalid(f"too few usable flow cells ({int(usable.sum())})")
@@ -257,7 +268,8 @@ class LoomingEstimator(Configurable):
             region = self._region(pts, vec, wts, grid, camera, dt_s, result.divergence_per_frame)
             if region is not None and region.ttc_s < result.ttc_s and region.confidence >= self.settings.min_confidence:
                 result = region
-        result = self._confirmed(result, dt_s)
+        step = dt_s if step_s is None or not (0.0 < step_s < dt_s) else step_s
+        result = self._confirmed(result, step)
         if telemetry is not None and math.isfinite(telemetry.forward_mps) and telemetry.forward_mps > 0.1 \
                 and math.isfinite(result.ttc_s):
             from dataclasses import replace
@@ -286,9 +298,8 @@ class LoomingEstimator(Configurable):
         return replace(result, source="", why=f"{result.why}; to be confirmed ({count} of {s.confirm_frames} frames)")
 
     # ------------------------------------------------------------------------------------
-    def _grid(self, flow: FlowField, camera: CameraModel, ego: EgoMotion | None,
-              rotation: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int, float, float]]:
-        """Cell centres ``(N, 2)``, derotated mean flow ``(N, 2)``, weights ``(N,)``, (gh, gw, cell w, cell h)."""
+    def _grid(self, flow: FlowField, H_rot: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, int, float, float]]:
+        """Cell centres ``(N, 2)``, mean flow less ``H_rot``'s ``(N, 2)``, weights ``(N,)``, (gh, gw, cell w, cell h)."""
         import cv2
 
         h, w = flow.shape
@@ -301,13 +312,6 @@ class LoomingEstimator(Configurable):
             self._cells = ((gh, gw, h, w), np.column_stack([gx.ravel(), gy.ravel()]))
         pts = self._cells[1]
         vec = coarse.reshape(-1, 2)
-        H_rot = None
-        if rotation is not None:
-            from flowavoid.egomotion.models import rotation_homography
-
-            H_rot = rotation_homography(np.asarray(rotation, np.float64), camera.scaled(w, h))
-        elif ego is not None and ego.valid and ego.model == "essential" and ego.matrix is not None:
-            H_rot = ego.matrix  # the essential model's matrix is its rotation part
         if H_rot is not None:
             hom = np.column_stack([pts, np.ones(len(pts))]) @ np.asarray(H_rot, np.float64).T
             vec = vec - (hom[:, :2] / hom[:, 2:3] - pts)
@@ -620,3 +624,98 @@ def with_detection(dets: Detections, extra: Detections | None) -> Detections:
     flow_b = extra.flow if extra.flow is not None else np.zeros((len(extra), 2), np.float32)
     return Detections(np.concatenate([dets.xyxy, extra.xyxy]), np.concatenate([dets.scores, extra.scores]), masks,
                       np.concatenate([flow_a, flow_b]), dets.kinds + extra.kinds, np.concatenate([ttc_a, ttc_b]))
+
+
+def derotation_homography(camera: CameraModel, ego: EgoMotion | None = None,
+                          rotation: np.ndarray | None = None) -> np.ndarray | None:
+    """The image motion the camera's rotation alone causes (older to newer pixels), or None.
+
+    From the gyro's ``rotation`` when there is one, else from an essential ego-motion model
+    (whose matrix is its rotation part); a homography model is *not* used (its zoom is the
+    looming signal).
+    """
+    if rotation is not None:
+        from flowavoid.egomotion.models import rotation_homography
+
+        return rotation_homography(np.asarray(rotation, np.float64), camera)
+    if ego is not None and ego.valid and ego.model == "essential" and ego.matrix is not None:
+        return np.asarray(ego.matrix, np.float64)
+    return None
+
+
+@dataclass(frozen=True)
+class BaselinePair:
+    """The flow from an older frame to the newest one, for :meth:`LoomingEstimator.estimate`.
+
+    ``flow`` is at the newest frame's size, ``dt_s`` the seconds between the two frames,
+    ``derotation`` the steps' rotation homographies composed (None when a step had none),
+    ``steps`` how many frame steps it spans.
+    """
+
+    flow: FlowField
+    dt_s: float
+    derotation: np.ndarray | None
+    steps: int
+
+
+class LongBaseline:
+    """Flow over a longer time than one frame step, to time slow expansions (``baseline_s``).
+
+    The noise of a flow estimate (H.264 blocks, exposure changes, pixel noise) hardly depends
+    on how far the image moved, while an approach's expansion grows with the time between the
+    frames: timed over ``k`` steps, a slow approach's divergence stands ``k`` times higher
+    above the noise.  Each :meth:`update` keeps the newest frame (at ``width`` pixels wide) and
+    returns the flow from the newest kept frame at least ``baseline_s`` old (the oldest while
+    there is none yet).  Derotation composes the per-step rotation homographies (newest on the
+    left), so the gyro's rotation over the whole span is taken off.
+    """
+
+    def __init__(self, backend: Any, baseline_s: float, width: int = 0, max_frames: int = 64) -> None:
+        self.backend = backend
+        self.baseline_s = float(baseline_s)
+        self.width = int(width)
+        self.max_frames = int(max_frames)
+        self._frames: list[tuple[np.ndarray, float, np.ndarray | None]] = []  # (image, time, step into it)
+
+    def reset(self) -> None:
+        self._frames = []
+
+    def _small(self, image: np.ndarray) -> np.ndarray:
+        import cv2
+
+        h, w = image.shape[:2]
+        if self.width <= 0 or w <= self.width:
+            return image
+        return cv2.resize(image, (self.width, max(8, int(round(h * self.width / w)))), interpolation=cv2.INTER_AREA)
+
+    def update(self, image: np.ndarray, timestamp_s: float, step: np.ndarray | None) -> BaselinePair | None:
+        """Add the newest frame (``step``: the rotation homography from the previous one to it)."""
+        frames = self._frames
+        frames.append((self._small(image), float(timestamp_s), None if step is None else np.asarray(step, np.float64)))
+        if len(frames) < 2:
+            return None
+        old = [i for i, f in enumerate(frames[:-1]) if timestamp_s - f[1] >= self.baseline_s - 1e-9]
+        start = old[-1] if old else 0
+        del frames[:start]
+        if len(frames) > self.max_frames:
+            del frames[:len(frames) - self.max_frames]
+        older, newest = frames[0], frames[-1]
+        H: np.ndarray | None = np.eye(3)
+        for f in frames[1:]:
+            H = None if H is None or f[2] is None else f[2] @ H
+        flow = self._full_size(self.backend.compute(older[0], newest[0]), image.shape[:2])
+        return BaselinePair(flow, newest[1] - older[1], H, len(frames) - 1)
+
+    @staticmethod
+    def _full_size(flow: FlowField, shape: tuple[int, int]) -> FlowField:
+        import cv2
+
+        h, w = shape
+        fh, fw = flow.shape
+        if (fh, fw) == (h, w):
+            return flow
+        big = cv2.resize(flow.flow, (w, h), interpolation=cv2.INTER_LINEAR)
+        big[..., 0] *= w / fw
+        big[..., 1] *= h / fh
+        conf = None if flow.confidence is None else cv2.resize(flow.confidence, (w, h), interpolation=cv2.INTER_LINEAR)
+        return FlowField(np.ascontiguousarray(big, np.float32), conf, flow.backend)
