@@ -438,3 +438,31 @@ def test_a_wall_with_a_gap_is_two_threats_one_per_side_of_the_gap():
     cmds = [planner.update(near_inp([tracked], k / FPS, looming=wall)) for k in range(10)]
     assert CommandLabel.BRAKE not in {c.label for c in cmds}
     assert all(c.forward_mps <= ThreatPlanner.Settings().caution_speed_mps + 1e-9 for c in cmds)
+
+
+def _creep(step_mps, seconds=5.0):
+    """A remembered wall 0.45 m ahead, then reports of 0.0 m/s in steps of ``step_mps``: metres crept."""
+    from flowavoid.types import Looming
+
+    wall = Looming(ttc_s=1.5, confidence=0.3, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=0.5)
+    planner = ThreatPlanner(memory_looming_confidence=0.2)
+    base = dict(threats=(), frame_shape=(240, 320), camera=CAMERA)
+    for k in range(3):
+        planner.update(PlannerInput(timestamp_s=k / FPS, looming=wall,
+                                    telemetry=Telemetry(forward_mps=0.3, lateral_mps=0.0, yaw_deg=0.0), **base))
+    assert len(planner.memory.obstacles) == 1
+    crept, t = 0.0, 3 / FPS
+    still = Telemetry(forward_mps=0.0, lateral_mps=0.0, yaw_deg=0.0, velocity_step_mps=step_mps)
+    while t < seconds:
+        cmd = planner.update(PlannerInput(timestamp_s=t, telemetry=still, **base))
+        crept += max(0.0, cmd.forward_mps) / FPS
+        t += 1 / FPS
+    return crept
+
+
+def test_a_drone_creeping_below_its_telemetry_step_still_closes_on_the_remembered_wall():
+    # A Tello reports whole dm/s: creeping at a few cm/s toward a wall reads 0.0. Taken as exact,
+    # the memory never sees the drone move and lets it creep on (0.4 m standoff, 0.45 m away).
+    # (5 s: within the memory's hold_s, 6 s, as the wall had just loomed again.)
+    assert _creep(0.0) > 0.2  # the report taken at its word: 5 s at 0.05 m/s, 0.25 m into the 0.45 m
+    assert _creep(0.1) < 0.05 + 0.01  # within the step the command counts: it stops at the standoff

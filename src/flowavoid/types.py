@@ -41,6 +41,7 @@ __all__ = [
     "CommandLabel",
     "Command",
     "Telemetry",
+    "fuse_velocity",
 ]
 
 
@@ -709,6 +710,9 @@ class Telemetry:
     percent, ``timestamp_s`` on the receiver's monotonic clock.  ``position_m`` is
     ``(x forward-at-reset / north, y right / east, z up)`` in metres from the take-off point, where
     the vehicle knows it (the simulator and dry-run: the heading at reset; MAVLink: north, east).
+    ``velocity_step_mps`` is the step the velocities are reported in (a Tello: whole dm/s, 0.1;
+    0: as exact as the vehicle measures them): a velocity read as ``v`` lies within half a step
+    of ``v``, so a drone creeping at 0.03 m/s reads 0.0 (:func:`fuse_velocity`).
     """
 
     timestamp_s: float = float("nan")
@@ -724,6 +728,7 @@ class Telemetry:
     armed: bool | None = None
     flying: bool | None = None
     mode: str = ""
+    velocity_step_mps: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -733,3 +738,26 @@ class Telemetry:
             else:
                 out[key] = value
         return out
+
+
+def fuse_velocity(reported_mps: float, commanded_mps: float, step_mps: float) -> float:
+    """The speed a vehicle most likely has, from a quantised report and the command it was given.
+
+    A report ``r`` in steps of ``step_mps`` says the speed lies in ``[r - step/2, r + step/2]``;
+    the command, where it lies in that interval, is the better estimate within it (a drone told
+    to creep at 0.03 m/s, reported at 0.0, creeps); outside it, the nearest end of the interval
+    (a drone still accelerating toward its command).  ``step_mps = 0`` (exact reports) or an
+    unknown report: the report, else the command.
+
+    Examples
+    --------
+    >>> fuse_velocity(0.0, 0.03, 0.1), fuse_velocity(0.3, 0.8, 0.1), fuse_velocity(0.3, 0.8, 0.0)
+    (0.03, 0.35, 0.3)
+    """
+    if not math.isfinite(reported_mps):
+        return commanded_mps
+    if not step_mps > 0 or not math.isfinite(commanded_mps):
+        return reported_mps
+    half = 0.5 * step_mps
+    return round(min(max(commanded_mps, reported_mps - half), reported_mps + half), 9)
+

@@ -49,7 +49,7 @@ from pydantic import Field, model_validator
 from flowavoid.avoidance.base import PLANNERS, Planner, PlannerInput
 from flowavoid.avoidance.nearfield import NearFieldMemory, NearFieldSettings, Sighting
 from flowavoid.settings import Settings, tunable
-from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Threat
+from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Threat, fuse_velocity
 
 __all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit", "looming_threat", "looming_threats",
            "view_limited_lateral"]
@@ -408,10 +408,17 @@ class ThreatPlanner(Planner):
         return near if self._near_streak >= s.memory_looming_frames else ()
 
     def _own_velocity(self, inp: PlannerInput) -> tuple[float, float]:
-        """The vehicle's forward and sideways speed: its telemetry's, else the last command's."""
+        """The vehicle's forward and sideways speed: its telemetry's, else the last command's.
+
+        A report quantised in ``velocity_step_mps`` steps is refined by the last command
+        (:func:`~flowavoid.types.fuse_velocity`): a Tello creeping at 0.03 m/s reports 0.0, and
+        the near-field memory would never see it close on a wall.
+        """
         tel = inp.telemetry
         if tel is not None and math.isfinite(tel.forward_mps) and math.isfinite(tel.lateral_mps):
-            return float(tel.forward_mps), float(tel.lateral_mps)
+            step = tel.velocity_step_mps
+            return (fuse_velocity(float(tel.forward_mps), self._velocity[0], step),
+                    fuse_velocity(float(tel.lateral_mps), self._velocity[1], step))
         return self._velocity[0], self._velocity[1]
 
     def _choose(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:

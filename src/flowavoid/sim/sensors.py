@@ -321,7 +321,7 @@ class SensorModel:
             timestamp_s=float(state.time_s), battery_pct=100.0, height_m=float(state.height_m), roll_deg=0.0,
             pitch_deg=0.0, yaw_deg=float(yaw), forward_mps=float(v[0]), lateral_mps=float(v[1]),
             vertical_mps=float(v[2]), position_m=state.position_m if s.position else None, armed=True, flying=True,
-            mode="sim")
+            mode="sim", velocity_step_mps=float(s.velocity_step_mps))
 
     def read(self, state: TrueState) -> SensorReading:
         """The report at ``state.time_s`` (call after :meth:`capture` of this step's frame)."""

@@ -126,6 +126,7 @@ def telemetry_from_state(fields: dict[str, float], *, timestamp_s: float, flying
         armed=flying,
         flying=flying,
         mode=mode,
+        velocity_step_mps=1.0 / DM_PER_M,  # vgx, vgy, vgz come in whole dm/s
     )
 
 
