@@ -466,3 +466,20 @@ def test_a_drone_creeping_below_its_telemetry_step_still_closes_on_the_remembere
     # (5 s: within the memory's hold_s, 6 s, as the wall had just loomed again.)
     assert _creep(0.0) > 0.2  # the report taken at its word: 5 s at 0.05 m/s, 0.25 m into the 0.45 m
     assert _creep(0.1) < 0.05 + 0.01  # within the step the command counts: it stops at the standoff
+
+
+def test_a_commanded_retreat_the_report_does_not_show_is_not_believed():
+    from flowavoid.types import Looming
+
+    # A wall taken 0.3 m ahead (1.0 s at 0.3 m/s), inside the 0.4 m standoff: the planner backs off.
+    wall = Looming(ttc_s=1.0, confidence=0.3, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=0.5)
+    planner = ThreatPlanner(memory_looming_confidence=0.2)
+    base = dict(threats=(), frame_shape=(240, 320), camera=CAMERA)
+    for k in range(3):
+        planner.update(PlannerInput(timestamp_s=k / FPS, looming=wall,
+                                    telemetry=Telemetry(forward_mps=0.3, lateral_mps=0.0, yaw_deg=0.0), **base))
+    before = planner.memory.limit(0.5, 0.0)[0]
+    still = Telemetry(forward_mps=0.0, lateral_mps=0.0, yaw_deg=0.0, velocity_step_mps=0.1)
+    commands = [planner.update(PlannerInput(timestamp_s=(3 + k) / FPS, telemetry=still, **base)) for k in range(30)]
+    assert min(c.forward_mps for c in commands) < -0.1  # told to back off ...
+    assert planner.memory.limit(0.5, 0.0)[0] == pytest.approx(before, abs=1e-6)  # ... but no report of it: as near as before

@@ -412,12 +412,15 @@ class ThreatPlanner(Planner):
 
         A report quantised in ``velocity_step_mps`` steps is refined by the last command
         (:func:`~flowavoid.types.fuse_velocity`): a Tello creeping at 0.03 m/s reports 0.0, and
-        the near-field memory would never see it close on a wall.
+        the near-field memory would never see it close on a wall.  Forward, the refinement only
+        ever adds speed: a commanded retreat that the report does not show is not believed (a
+        drone told to back off may still be drifting on; the memory must not think it farther
+        from the wall than it may be).
         """
         tel = inp.telemetry
         if tel is not None and math.isfinite(tel.forward_mps) and math.isfinite(tel.lateral_mps):
-            step = tel.velocity_step_mps
-            return (fuse_velocity(float(tel.forward_mps), self._velocity[0], step),
+            step, forward = tel.velocity_step_mps, float(tel.forward_mps)
+            return (max(forward, fuse_velocity(forward, self._velocity[0], step)),
                     fuse_velocity(float(tel.lateral_mps), self._velocity[1], step))
         return self._velocity[0], self._velocity[1]
 

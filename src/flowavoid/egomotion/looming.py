@@ -33,6 +33,15 @@ microseconds):
    time between them); a single frame of flow gone wrong does not.  The TTC is reported from
    the first frame either way.
 
+6. **Long baseline** (``baseline_s``, off by default).  The flow's noise under compression,
+   exposure changes and pixel noise hardly depends on how far the image moved, while an
+   approach's expansion grows with the time between the frames; at creeping speed a distant
+   scene's expansion per frame is a fraction of a pixel and the per-frame TTC is mostly noise.
+   :class:`LongBaseline` gives the flow from the newest frame at least ``baseline_s`` old to
+   this one (computed at ``baseline_width``), the gyro's rotations over the span composed; the
+   fitted expansion then times the newest frame (a surface ``Z`` away that was ``Z + v T``
+   away ``T`` earlier has expanded by ``v T / Z``: ``tau = Z / v``).
+
 The result is a :class:`~flowavoid.types.Looming` (``ttc_s``, ``confidence``, ``valid``,
 ``why``, ``region``); :func:`looming_detection` turns a short, confident one into a
 ``"looming"`` detection for the tracker and the planner.
