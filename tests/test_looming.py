@@ -390,3 +390,21 @@ def test_the_pipeline_times_looming_over_its_baseline_when_asked():
     last = results[-1].looming
     assert last.ttc_s == pytest.approx(ttc[-1], rel=0.15)
     assert Pipeline(load_config(preset="default")).long_baseline is None  # off by default
+
+
+def test_an_expansion_over_a_span_is_timed_at_the_speed_now():
+    # A wall 20 spans of 0.25 s away at the span's mean speed, 0.2 m/s (1 m): 5 s at that
+    # speed, but the drone flies 0.4 m/s now, so 2.5 s; stopped now, never; hovering through
+    # the span (the expansion is not its own doing), as measured.
+    est = LoomingEstimator(confirm_frames=1)
+    flow = FlowField(zoom_flow(20.0))
+    def ttc(span, now):
+        tel = None if now is None else Telemetry(forward_mps=now, lateral_mps=0.0, yaw_deg=0.0)
+        return est.estimate(flow, CAM, dt_s=0.25, span_speed_mps=span, telemetry=tel).ttc_s
+    assert ttc(None, None) == pytest.approx(5.0, rel=0.01)
+    assert ttc(0.2, 0.4) == pytest.approx(2.5, rel=0.01)
+    assert ttc(0.2, 0.2) == pytest.approx(5.0, rel=0.01)
+    assert ttc(0.2, 0.0) == pytest.approx(100.0, rel=0.01)  # at most 20 spans' worth: far beyond any threat
+    assert ttc(0.0, 0.4) == pytest.approx(5.0, rel=0.01)
+    looming = est.estimate(flow, CAM, dt_s=0.25, span_speed_mps=0.2, telemetry=Telemetry(forward_mps=0.4, lateral_mps=0.0))
+    assert looming.distance_m == pytest.approx(1.0, rel=0.01)  # ttc now x speed now: the wall's distance

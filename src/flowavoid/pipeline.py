@@ -332,10 +332,11 @@ class Pipeline:
         pair = None
         if self.long_baseline is not None:
             step = derotation_homography(camera, ego, rotation)
-            pair = self.long_baseline.update(newest.image, newest.timestamp_s, step)
+            speed = telemetry.forward_mps if telemetry is not None else float("nan")
+            pair = self.long_baseline.update(newest.image, newest.timestamp_s, step, speed)
         if pair is not None:
             looming = self.looming.estimate(pair.flow, camera, dt_s=pair.dt_s, derotation=pair.derotation,
-                                            step_s=dt_s, telemetry=telemetry)
+                                            step_s=dt_s, telemetry=telemetry, span_speed_mps=pair.mean_speed_mps)
         else:
             looming = self.looming.estimate(flow, camera, dt_s=dt_s, ego=ego, rotation=rotation, telemetry=telemetry)
         s = self.looming.settings

@@ -60,7 +60,7 @@ from flowavoid.settings import Configurable, Settings
 from flowavoid.types import CameraModel, Detections, EgoMotion, FlowField, Looming, Telemetry
 
 __all__ = ["AffineFlowFit", "fit_affine_flow", "LoomingEstimator", "looming_detection", "corridor_box", "with_detection",
-           "open_arc_deg", "derotation_homography", "LongBaseline"]
+           "open_arc_deg", "derotation_homography", "LongBaseline", "BaselinePair", "span_time_scale"]
 
 
 @dataclass(frozen=True)
@@ -253,18 +253,21 @@ class LoomingEstimator(Configurable):
 
     def estimate(self, flow: FlowField | None, camera: CameraModel, *, dt_s: float, ego: EgoMotion | None = None,
                  rotation: np.ndarray | None = None, telemetry: Telemetry | None = None,
-                 derotation: np.ndarray | None = None, step_s: float | None = None) -> Looming:
+                 derotation: np.ndarray | None = None, step_s: float | None = None,
+                 span_speed_mps: float | None = None) -> Looming:
         """The frame-wide looming of one flow field (``dt_s`` seconds between its frames).
 
         ``derotation`` (a ``3 x 3`` homography, older to newer pixels) replaces the rotation
         taken from ``rotation`` or ``ego``; ``step_s`` is the time since the previous call when
-        the flow spans more than one step (:class:`LongBaseline`), for the confirmation.
+        the flow spans more than one step (:class:`LongBaseline`), for the confirmation;
+        ``span_speed_mps`` the mean forward speed over that span (:func:`span_time_scale`).
         """
         self.debug = {}
         if flow is None:
             return Looming.invalid("no dense flow (looming needs a flow field)")
         if not (0.0 < dt_s < 2.0) or not math.isfinite(dt_s):
             dt_s = 1.0 / 30.0  # timestamps that do not advance: assume a video rate
+        dt_s *= span_time_scale(span_speed_mps, None if telemetry is None else telemetry.forward_mps)
         if derotation is None:
             h, w = flow.shape
             derotation = derotation_homography(camera.scaled(w, h), ego, rotation)
@@ -658,13 +661,15 @@ class BaselinePair:
 
     ``flow`` is at the newest frame's size, ``dt_s`` the seconds between the two frames,
     ``derotation`` the steps' rotation homographies composed (None when a step had none),
-    ``steps`` how many frame steps it spans.
+    ``steps`` how many frame steps it spans, ``mean_speed_mps`` the mean of the forward speeds
+    reported over it (NaN where unknown).
     """
 
     flow: FlowField
     dt_s: float
     derotation: np.ndarray | None
     steps: int
+    mean_speed_mps: float = math.nan
 
 
 class LongBaseline:
@@ -684,7 +689,7 @@ class LongBaseline:
         self.baseline_s = float(baseline_s)
         self.width = int(width)
         self.max_frames = int(max_frames)
-        self._frames: list[tuple[np.ndarray, float, np.ndarray | None]] = []  # (image, time, step into it)
+        self._frames: list[tuple[np.ndarray, float, np.ndarray | None, float]] = []  # (image, time, step into it, speed)
 
     def reset(self) -> None:
         self._frames = []
@@ -697,10 +702,13 @@ class LongBaseline:
             return image
         return cv2.resize(image, (self.width, max(8, int(round(h * self.width / w)))), interpolation=cv2.INTER_AREA)
 
-    def update(self, image: np.ndarray, timestamp_s: float, step: np.ndarray | None) -> BaselinePair | None:
-        """Add the newest frame (``step``: the rotation homography from the previous one to it)."""
+    def update(self, image: np.ndarray, timestamp_s: float, step: np.ndarray | None,
+               speed_mps: float = math.nan) -> BaselinePair | None:
+        """Add the newest frame (``step``: the rotation homography from the previous one to it;
+        ``speed_mps``: the forward speed reported with it)."""
         frames = self._frames
-        frames.append((self._small(image), float(timestamp_s), None if step is None else np.asarray(step, np.float64)))
+        frames.append((self._small(image), float(timestamp_s), None if step is None else np.asarray(step, np.float64),
+                       float(speed_mps)))
         if len(frames) < 2:
             return None
         old = [i for i, f in enumerate(frames[:-1]) if timestamp_s - f[1] >= self.baseline_s - 1e-9]
@@ -713,7 +721,7 @@ class LongBaseline:
         for f in frames[1:]:
             H = None if H is None or f[2] is None else f[2] @ H
         flow = self._full_size(self.backend.compute(older[0], newest[0]), image.shape[:2])
-        return BaselinePair(flow, newest[1] - older[1], H, len(frames) - 1)
+        return BaselinePair(flow, newest[1] - older[1], H, len(frames) - 1, _mean_speed(frames))
 
     @staticmethod
     def _full_size(flow: FlowField, shape: tuple[int, int]) -> FlowField:
@@ -728,3 +736,36 @@ class LongBaseline:
         big[..., 1] *= h / fh
         conf = None if flow.confidence is None else cv2.resize(flow.confidence, (w, h), interpolation=cv2.INTER_LINEAR)
         return FlowField(np.ascontiguousarray(big, np.float32), conf, flow.backend)
+
+
+def _mean_speed(frames: list[tuple[np.ndarray, float, np.ndarray | None, float]]) -> float:
+    """Time-weighted (trapezoid) mean of the frames' speeds over their span; NaN if any is unknown."""
+    t = np.array([f[1] for f in frames])
+    v = np.array([f[3] for f in frames])
+    if len(frames) < 2 or not np.isfinite(v).all() or t[-1] <= t[0]:
+        return math.nan
+    return float(np.sum(0.5 * (v[1:] + v[:-1]) * np.diff(t)) / (t[-1] - t[0]))
+
+
+def span_time_scale(span_speed_mps: float | None, speed_mps: float | None, *, min_mps: float = 0.05) -> float:
+    """How much longer than the span the drone needs, at its speed now, to cover the span's distance.
+
+    An expansion timed over a span ``T`` measures the distance flown in it, ``d = v_mean T``,
+    against the distance left: ``tau = Z / d`` spans.  The time to contact *at the speed now*
+    is ``Z / v_now = tau * T * v_mean / v_now``: a drone that sped up toward a wall during the
+    span meets it sooner than the span's mean says (and one that stopped, never).  Returns
+    ``v_mean / v_now`` (at most 20); 1 when either speed is unknown or the drone barely moved
+    during the span (an expansion then comes from something approaching it, not from its own
+    motion).
+
+    Examples
+    --------
+    >>> span_time_scale(0.2, 0.4), span_time_scale(0.4, 0.2), span_time_scale(0.01, 0.4), span_time_scale(None, 0.4)
+    (0.5, 2.0, 1.0, 1.0)
+    """
+    if span_speed_mps is None or speed_mps is None or not (math.isfinite(span_speed_mps) and math.isfinite(speed_mps)):
+        return 1.0
+    if span_speed_mps < min_mps:
+        return 1.0
+    return float(min(20.0, span_speed_mps / max(speed_mps, span_speed_mps / 20.0)))
+
