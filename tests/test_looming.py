@@ -408,3 +408,15 @@ def test_an_expansion_over_a_span_is_timed_at_the_speed_now():
     assert ttc(0.0, 0.4) == pytest.approx(5.0, rel=0.01)
     looming = est.estimate(flow, CAM, dt_s=0.25, span_speed_mps=0.2, telemetry=Telemetry(forward_mps=0.4, lateral_mps=0.0))
     assert looming.distance_m == pytest.approx(1.0, rel=0.01)  # ttc now x speed now: the wall's distance
+
+
+def test_long_baseline_reports_the_mean_speed_over_its_span():
+    from flowavoid.egomotion.looming import LongBaseline
+
+    long = LongBaseline(_RecordingFlow(), 0.2, width=0)
+    image = np.zeros((240, 320), np.uint8)
+    # 10 fps, speeds 0.0, 0.1, ... 0.5 m/s: the span is the last 2 steps (0.2 s).
+    pairs = [long.update(image, i / 10.0, np.eye(3), 0.1 * i) for i in range(6)]
+    assert pairs[-1].steps == 2 and pairs[-1].dt_s == pytest.approx(0.2)
+    assert pairs[-1].mean_speed_mps == pytest.approx(0.4)  # trapezoid over 0.3, 0.4, 0.5
+    assert math.isnan(long.update(image, 0.6, np.eye(3)).mean_speed_mps)  # a speed unknown: NaN
