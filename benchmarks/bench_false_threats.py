@@ -184,7 +184,7 @@ def measure(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--variants", default="ideal,tello,tello-h264,tello-drift,tello-noise,+h264,+drift")
+    p.add_argument("--variants", default="ideal,tello,tello-h264,tello-drift,tello-noise,tello-latency,+h264,+drift")
     p.add_argument("--scenarios", default=",".join(SCENARIOS))
     p.add_argument("--seeds", default="1000,1001,1002", help="simulator seeds (>= 1000: validation)")
     p.add_argument("--difficulty", type=int, default=1)

@@ -474,7 +474,9 @@ def _false_threats_section(doc: dict[str, Any]) -> list[str]:
               "nearer than 6 m. *Blocked*: frames whose false threats alone keep the threat planner from calling "
               "the way clear; *capped*: frames where a false threat in the corridor has a time to contact under "
               "2 s (forward speed capped at 0.2 m/s). Variants: `tello-X` is the tello profile without X, `+X` the "
-              "ideal camera with X alone (drift: exposure drift).", ""]
+              "ideal camera with X alone (drift: exposure drift; latency: latency, jitter and frame drops, whose "
+              "removal gives the pipeline every frame, closer together, and so less expansion per frame pair above "
+              "the flow's noise).", ""]
     for label, rows in configs.items():
         lines += [f"**{label}**", ""]
         lines += _table(["variant", "frames", "threats / frame", "false / frame", "false looming / frame",
