@@ -380,3 +380,26 @@ def test_simulated_flight_ends_after_one_land_when_the_episode_is_truncated():
     assert infos[-1]["progress"] > 0.0  # it flew forward along the course
     assert summary.vehicle_info["collided"] is False and summary.vehicle_info["progress"] == infos[-1]["progress"]
     assert env.is_closed
+
+
+class _SlowSupervisor(SafetySupervisor):
+    """Decides on a fresh frame, then takes longer than the frame-age limit to return."""
+
+    def update(self, command, **kw):
+        out = super().update(command, **kw)
+        time.sleep(0.06)
+        return out
+
+
+def test_motion_that_would_go_out_on_stale_video_is_a_hover_at_sending():
+    # The frame was fresh when the supervisor judged it and is 60 ms older (over the 40 ms
+    # limit) when the command is sent: no motion goes out on it.
+    vehicle = DryRunVehicle(source=demo(40), takeoff_height_m=0.1, land_speed_mps=3.0)
+    steps = []
+    summary = fly(vehicle, make_pipeline(), _SlowSupervisor(max_frame_age_s=0.04, land_after_stale_s=30.0),
+                  max_time_s=1.0, control_rate_hz=None, handle_signals=False, on_step=steps.append)
+    assert summary.motion_commands_on_stale_video == 0
+    assert not [s for s in steps if s.supervised.command.is_motion]
+    hovers = [s for s in steps if "old at sending" in s.supervised.command.reason]
+    assert hovers and all(s.supervised.command.label is CommandLabel.HOVER for s in hovers)
+    assert summary.interventions.get("stale_video", 0) >= len(hovers)

@@ -50,8 +50,10 @@ import numpy as np
 
 from flowavoid.avoidance.supervisor import (
     EmergencyStop,
+    Intervention,
     SafetySupervisor,
     SupervisedCommand,
+    SupervisorState,
     estop_signal_handlers,
 )
 from flowavoid.errors import ConfigError, VehicleError, VehicleTimeoutError
@@ -423,7 +425,8 @@ class FlightLoop:
         supervised = self.supervisor.update(seen.command, now_s=now, frame_age_s=frame_age, telemetry=obs.telemetry,
                                             ego=seen.ego, detector_state=seen.detector_state,
                                             link_warning=link_warning)
-        return supervised, obs.frame_age_s + max(0.0, self.clock() - obs_at)
+        sent_age = obs.frame_age_s + max(0.0, self.clock() - obs_at)
+        return _fresh_at_sending(supervised, sent_age, self.supervisor.settings.max_frame_age_s), sent_age
 
     def send(self, command: Command) -> tuple[StepResult, bool]:
         """``vehicle.step(command)`` and the keep-alive when one is due."""
@@ -565,6 +568,21 @@ class FlightLoop:
             self.gs.publish(state=final)
         if close_error is not None and raise_close_error:
             raise close_error
+
+
+def _fresh_at_sending(supervised: SupervisedCommand, sent_age_s: float, max_age_s: float) -> SupervisedCommand:
+    """``supervised``, or a hover when its motion would go out on a frame past the age limit.
+
+    The supervisor judged the frame's age when it decided; a loop slowed between that moment
+    and the send (a loaded machine, a long supervisor step) can carry the frame over the limit.
+    Motion never goes out on stale video, so the last check is made with the age at sending.
+    """
+    if not supervised.command.is_motion or sent_age_s <= max_age_s:
+        return supervised
+    reason = f"video {sent_age_s:.2f} s old at sending > {max_age_s:.2f} s: hover"
+    return SupervisedCommand(Command.hover(reason),
+                             supervised.interventions + (Intervention("stale_video", reason, supervised.command),),
+                             SupervisorState.HOVER, supervised.original)
 
 
 def fly(vehicle: Vehicle, pipeline: Any, supervisor: SafetySupervisor, *, record_dir: str | Path | None = None,
