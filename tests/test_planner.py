@@ -440,21 +440,29 @@ def test_a_wall_with_a_gap_is_two_threats_one_per_side_of_the_gap():
     assert all(c.forward_mps <= ThreatPlanner.Settings().caution_speed_mps + 1e-9 for c in cmds)
 
 
-def _creep(step_mps, seconds=5.0):
-    """A remembered wall 0.45 m ahead, then reports of 0.0 m/s in steps of ``step_mps``: metres crept."""
+WALL_INPUT = dict(threats=(), frame_shape=(240, 320), camera=CAMERA)
+
+
+def _remembering_a_wall(ttc_s):
+    """A planner that took an undeclared frame-wide looming of ``ttc_s`` at 0.3 m/s into its memory."""
     from flowavoid.types import Looming
 
-    wall = Looming(ttc_s=1.5, confidence=0.3, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=0.5)
+    wall = Looming(ttc_s=ttc_s, confidence=0.3, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=0.5)
     planner = ThreatPlanner(memory_looming_confidence=0.2)
-    base = dict(threats=(), frame_shape=(240, 320), camera=CAMERA)
     for k in range(3):
         planner.update(PlannerInput(timestamp_s=k / FPS, looming=wall,
-                                    telemetry=Telemetry(forward_mps=0.3, lateral_mps=0.0, yaw_deg=0.0), **base))
+                                    telemetry=Telemetry(forward_mps=0.3, lateral_mps=0.0, yaw_deg=0.0), **WALL_INPUT))
     assert len(planner.memory.obstacles) == 1
+    return planner
+
+
+def _creep(step_mps, seconds=5.0):
+    """A remembered wall 0.45 m ahead, then reports of 0.0 m/s in steps of ``step_mps``: metres crept."""
+    planner = _remembering_a_wall(1.5)
     crept, t = 0.0, 3 / FPS
     still = Telemetry(forward_mps=0.0, lateral_mps=0.0, yaw_deg=0.0, velocity_step_mps=step_mps)
     while t < seconds:
-        cmd = planner.update(PlannerInput(timestamp_s=t, telemetry=still, **base))
+        cmd = planner.update(PlannerInput(timestamp_s=t, telemetry=still, **WALL_INPUT))
         crept += max(0.0, cmd.forward_mps) / FPS
         t += 1 / FPS
     return crept
@@ -469,17 +477,11 @@ def test_a_drone_creeping_below_its_telemetry_step_still_closes_on_the_remembere
 
 
 def test_a_commanded_retreat_the_report_does_not_show_is_not_believed():
-    from flowavoid.types import Looming
-
     # A wall taken 0.3 m ahead (1.0 s at 0.3 m/s), inside the 0.4 m standoff: the planner backs off.
-    wall = Looming(ttc_s=1.0, confidence=0.3, valid=True, region=(0.0, 0.0, 319.0, 239.0), region_frac=0.5)
-    planner = ThreatPlanner(memory_looming_confidence=0.2)
-    base = dict(threats=(), frame_shape=(240, 320), camera=CAMERA)
-    for k in range(3):
-        planner.update(PlannerInput(timestamp_s=k / FPS, looming=wall,
-                                    telemetry=Telemetry(forward_mps=0.3, lateral_mps=0.0, yaw_deg=0.0), **base))
+    planner = _remembering_a_wall(1.0)
     before = planner.memory.limit(0.5, 0.0)[0]
     still = Telemetry(forward_mps=0.0, lateral_mps=0.0, yaw_deg=0.0, velocity_step_mps=0.1)
-    commands = [planner.update(PlannerInput(timestamp_s=(3 + k) / FPS, telemetry=still, **base)) for k in range(30)]
+    commands = [planner.update(PlannerInput(timestamp_s=(3 + k) / FPS, telemetry=still, **WALL_INPUT))
+                for k in range(30)]
     assert min(c.forward_mps for c in commands) < -0.1  # told to back off ...
     assert planner.memory.limit(0.5, 0.0)[0] == pytest.approx(before, abs=1e-6)  # ... but no report of it: as near as before

@@ -21,7 +21,7 @@ import logging
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -34,6 +34,9 @@ from flowavoid.tracking.base import TRACKERS, Tracker
 from flowavoid.types import (
     CameraModel, Command, Detections, EgoMotion, FlowField, Frame, Looming, SparseFlow, Telemetry, Threat, Track,
 )
+
+if TYPE_CHECKING:
+    from flowavoid.egomotion.looming import LongBaseline
 
 log = logging.getLogger(__name__)
 
@@ -308,7 +311,7 @@ class Pipeline:
             debug=dict(getattr(self.detector, "debug", {}) or {}), looming=looming, corridor_occupancy=occupancy,
         )
 
-    def _long_baseline(self) -> Any:
+    def _long_baseline(self) -> LongBaseline | None:
         """A :class:`~flowavoid.egomotion.looming.LongBaseline` when looming times over ``baseline_s``."""
         if self.looming is None or self.looming.settings.baseline_s <= 0 or self.flow.kind != "dense":
             return None
