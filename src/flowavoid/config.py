@@ -86,6 +86,13 @@ class LoomingConfig(_Strict):
     params: dict[str, Any] = Field(default_factory=dict)
 
 
+class NearnessConfig(_Strict):
+    """Nearness from motion parallax, beside the path too (see flowavoid.egomotion.nearness)."""
+
+    enabled: bool = Field(False, description="measure per column how soon the drone reaches what it passes (distance / own speed, from the derotated flow's parallax); the threat planner's near-field memory takes the near ones")
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
 class SupervisorConfig(_Strict):
     """The safety supervisor between planner and vehicle (see flowavoid.avoidance.supervisor)."""
 
@@ -104,6 +111,7 @@ class PipelineConfig(_Strict):
     tracking: StageConfig = Field(default_factory=lambda: StageConfig(name="none"))
     threat: ThreatConfig = Field(default_factory=ThreatConfig)
     looming: LoomingConfig = Field(default_factory=LoomingConfig)
+    nearness: NearnessConfig = Field(default_factory=NearnessConfig)
     planner: StageConfig
     supervisor: SupervisorConfig = Field(default_factory=SupervisorConfig)
 
@@ -141,6 +149,12 @@ class PipelineConfig(_Strict):
             LoomingEstimator.Settings.model_validate(self.looming.params)
         except ValidationError as exc:
             raise format_validation_error("looming.params", exc) from None
+        from flowavoid.egomotion.nearness import NearnessSettings
+
+        try:
+            NearnessSettings.model_validate(self.nearness.params)
+        except ValidationError as exc:
+            raise format_validation_error("nearness.params", exc) from None
         return self
 
 

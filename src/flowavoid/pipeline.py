@@ -32,7 +32,8 @@ from flowavoid.egomotion.base import EGOMOTION, EgoMotionEstimator, dense_corres
 from flowavoid.flow.base import FLOW_BACKENDS, FlowBackend
 from flowavoid.tracking.base import TRACKERS, Tracker
 from flowavoid.types import (
-    CameraModel, Command, Detections, EgoMotion, FlowField, Frame, Looming, SparseFlow, Telemetry, Threat, Track,
+    CameraModel, Command, Detections, EgoMotion, FlowField, Frame, Looming, Nearness, SparseFlow, Telemetry, Threat,
+    Track,
 )
 
 if TYPE_CHECKING:
@@ -75,6 +76,8 @@ class FrameResult:
         there is no dense flow).
     corridor_occupancy:
         Fraction of the flight corridor that confirmed obstacles cover, ``[0, 1]``.
+    nearness:
+        Motion parallax per column (None when nearness is off or there is no dense flow).
     """
 
     frame: Frame
@@ -93,6 +96,7 @@ class FrameResult:
     debug: dict[str, Any] = field(default_factory=dict)
     looming: Looming | None = None
     corridor_occupancy: float = 0.0
+    nearness: Nearness | None = None
 
     @property
     def source_index(self) -> int:
@@ -189,6 +193,10 @@ class Pipeline:
         self.looming = LoomingEstimator({**corridor, **config.looming.params}) if config.looming.enabled else None
         #: Times looming over ``looming.params.baseline_s`` (None: over each frame step).
         self.long_baseline = self._long_baseline()
+        from flowavoid.egomotion.nearness import NearnessSettings
+
+        #: How parallax becomes nearness (None: nearness is off).
+        self.nearness = NearnessSettings.model_validate(config.nearness.params) if config.nearness.enabled else None
         from flowavoid.frames.preprocess import Preprocessor
 
         self.preprocessor = Preprocessor(config.preprocess)
@@ -285,6 +293,7 @@ class Pipeline:
         detections = self.detector.update(DetectorInput(prev, proc, camera, flow, sparse, ego))
         looming, detections = self._looming(flow, camera, proc, proc.timestamp_s - prev.timestamp_s, ego, rotation,
                                             telemetry, detections)
+        nearness = self._nearness(flow, camera, proc.timestamp_s - prev.timestamp_s, ego, rotation, telemetry)
         t4 = time.perf_counter()
         timings["detection"] = (t4 - t3) * 1e3
 
@@ -300,7 +309,7 @@ class Pipeline:
         command = self.planner.update(PlannerInput(
             threats=threats, frame_shape=(proc.height, proc.width), camera=camera,
             timestamp_s=proc.timestamp_s, flow=flow, sparse=sparse, ego=ego, telemetry=telemetry,
-            goal_bearing_deg=goal_bearing_deg, looming=looming, corridor_occupancy=occupancy,
+            goal_bearing_deg=goal_bearing_deg, looming=looming, corridor_occupancy=occupancy, nearness=nearness,
         ))
         t7 = time.perf_counter()
         timings["planning"] = (t7 - t6) * 1e3
@@ -309,6 +318,7 @@ class Pipeline:
             detections=detections, tracks=tracks, threats=threats, command=command,
             planner_debug=dict(getattr(self.planner, "debug", {}) or {}), timings_ms=timings,
             debug=dict(getattr(self.detector, "debug", {}) or {}), looming=looming, corridor_occupancy=occupancy,
+            nearness=nearness,
         )
 
     def _long_baseline(self) -> LongBaseline | None:
@@ -346,6 +356,18 @@ class Pipeline:
         extra = looming_detection(looming, (camera.height, camera.width), ttc_s=s.looming_ttc_s,
                                   min_confidence=s.min_confidence, existing=detections)
         return looming, with_detection(detections, extra)
+
+    def _nearness(self, flow: FlowField | None, camera: CameraModel, dt_s: float, ego: EgoMotion,
+                  rotation: np.ndarray | None, telemetry: Telemetry | None) -> Nearness | None:
+        """Motion parallax per column (:func:`~flowavoid.egomotion.nearness.estimate_nearness`), or None."""
+        if self.nearness is None or flow is None:
+            return None
+        from flowavoid.egomotion.looming import derotation_homography
+        from flowavoid.egomotion.nearness import estimate_nearness, travel_direction
+
+        direction = travel_direction(telemetry, min_speed_mps=self.nearness.min_speed_mps)
+        return estimate_nearness(flow, camera, dt_s=dt_s, direction=direction,
+                                 derotation=derotation_homography(camera, ego, rotation), settings=self.nearness)
 
     def _estimate_ego(self, flow: FlowField | None, sparse: SparseFlow | None, camera: CameraModel,
                       rotation: np.ndarray | None, telemetry: Telemetry | None) -> EgoMotion:

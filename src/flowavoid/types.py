@@ -38,6 +38,7 @@ __all__ = [
     "Track",
     "Threat",
     "Looming",
+    "Nearness",
     "CommandLabel",
     "Command",
     "Telemetry",
@@ -557,6 +558,53 @@ class Threat:
             "source": self.source, "track_id": self.track_id,
             "box": [round(v, 1) for v in self.box], "size_deg": round(self.size_deg, 2), "close": self.close,
         }
+
+
+@dataclass(frozen=True, eq=False)
+class Nearness:
+    """Motion parallax per column bin: how soon the drone reaches what lies in each direction.
+
+    Attributes
+    ----------
+    tau_s:
+        ``(B,)`` float64: per column bin, distance / own speed in seconds for what the parallax
+        puts there (``inf``: far, or nothing measurable); metres are ``tau_s`` times the speed.
+    edges_deg:
+        ``(B + 1,)`` float64 bearings of the bins' edges, left to right (positive right).
+    valid:
+        Whether anything could be measured (a direction of travel and a time step); when
+        False, ``why`` says why.
+    """
+
+    tau_s: np.ndarray
+    edges_deg: np.ndarray
+    valid: bool = True
+    why: str = ""
+
+    def __post_init__(self) -> None:
+        _check_array("Nearness.tau_s", self.tau_s, ndim=1, dtype=np.float64)
+        _check_array("Nearness.edges_deg", self.edges_deg, shape=(self.tau_s.shape[0] + 1,), dtype=np.float64)
+
+    @property
+    def bins(self) -> int:
+        """Number of column bins."""
+        return int(self.tau_s.shape[0])
+
+    def runs(self, max_tau_s: float) -> list[tuple[float, float, float]]:
+        """Runs of neighbouring bins nearer than ``max_tau_s``: ``(left_deg, right_deg, min tau_s)``.
+
+        >>> Nearness(np.array([9.0, 1.0, 0.5, 9.0]), np.array([-40.0, -20.0, 0.0, 20.0, 40.0])).runs(2.0)
+        [(-20.0, 20.0, 0.5)]
+        """
+        out: list[tuple[float, float, float]] = []
+        start = None
+        for i, near in enumerate([*(self.tau_s < max_tau_s), False]):
+            if near and start is None:
+                start = i
+            elif not near and start is not None:
+                out.append((float(self.edges_deg[start]), float(self.edges_deg[i]), float(np.min(self.tau_s[start:i]))))
+                start = None
+        return out
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from typing import ClassVar
 
 from flowavoid.registry import Registry
 from flowavoid.settings import Configurable
-from flowavoid.types import CameraModel, Command, EgoMotion, FlowField, Looming, SparseFlow, Telemetry, Threat
+from flowavoid.types import CameraModel, Command, EgoMotion, FlowField, Looming, Nearness, SparseFlow, Telemetry, Threat
 
 __all__ = ["Planner", "PlannerInput", "PLANNERS"]
 
@@ -26,6 +26,7 @@ class PlannerInput:
     processing resolution.  ``looming`` is the frame-wide time to contact from the flow's
     expansion; ``corridor_occupancy`` the fraction of the flight corridor that confirmed obstacles
     cover (``[0, 1]``): a large one means "close" whatever the obstacles' time to contact.
+    ``nearness`` is the motion parallax per column (distance / own speed), where measured.
     """
 
     threats: tuple[Threat, ...]
@@ -39,6 +40,7 @@ class PlannerInput:
     goal_bearing_deg: float | None = None
     looming: Looming | None = None
     corridor_occupancy: float = 0.0
+    nearness: Nearness | None = None
 
 
 class Planner(Configurable, ABC):

@@ -105,6 +105,9 @@ class Sighting:
     """One looming observation: bearings of its left and right edges, its time to contact.
 
     ``left_edge`` / ``right_edge``: the run touches the image's left / right border.
+    ``depth_m``: where the sighting measured its distance itself (motion parallax: the
+    obstacle's depth along the optical axis, metres), it is used instead of ``ttc_s`` times the
+    closing speed, and no closing speed or width is asked for.
     """
 
     left_deg: float
@@ -112,6 +115,7 @@ class Sighting:
     ttc_s: float
     left_edge: bool = False
     right_edge: bool = False
+    depth_m: float = math.nan
 
 
 @dataclass
@@ -200,14 +204,17 @@ class NearFieldMemory:
 
     def _add(self, s: Sighting, forward: float, lateral: float) -> None:
         cfg = self.settings
-        mid = math.radians(0.5 * (s.left_deg + s.right_deg))
-        closing = forward * math.cos(mid) + lateral * math.sin(mid)
-        if not (math.isfinite(s.ttc_s) and 0.0 < s.ttc_s <= cfg.max_ttc_s) or closing < cfg.min_speed_mps:
-            return
-        if s.right_deg - s.left_deg < cfg.min_width_deg:
-            return
-        depth = s.ttc_s * closing
-        if depth > cfg.max_depth_m:
+        if math.isfinite(s.depth_m):
+            depth = s.depth_m
+        else:
+            mid = math.radians(0.5 * (s.left_deg + s.right_deg))
+            closing = forward * math.cos(mid) + lateral * math.sin(mid)
+            if not (math.isfinite(s.ttc_s) and 0.0 < s.ttc_s <= cfg.max_ttc_s) or closing < cfg.min_speed_mps:
+                return
+            if s.right_deg - s.left_deg < cfg.min_width_deg:
+                return
+            depth = s.ttc_s * closing
+        if not 0.0 < depth <= cfg.max_depth_m:
             return
         left = depth * math.tan(math.radians(max(-85.0, s.left_deg))) - (cfg.edge_extend_m if s.left_edge else cfg.margin_m)
         right = depth * math.tan(math.radians(min(85.0, s.right_deg))) + (cfg.edge_extend_m if s.right_edge else cfg.margin_m)
@@ -258,6 +265,8 @@ class NearFieldMemory:
         cfg = self.settings
         if cfg.confirm_factor <= 0.0:
             return True
+        if math.isfinite(s.depth_m):
+            return dist / cfg.confirm_factor <= s.depth_m <= dist * cfg.confirm_factor
         if closing < cfg.min_speed_mps or not (math.isfinite(s.ttc_s) and s.ttc_s > 0.0):
             return False  # a static surface does not loom at a creeping speed: this is noise
         depth = s.ttc_s * closing

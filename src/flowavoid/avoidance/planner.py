@@ -289,6 +289,9 @@ class ThreatPlanner(Planner):
         memory_looming_max_ttc_s: float = Field(math.inf, gt=0, description="... and only with a time to contact up to this (inf: near_field.max_ttc_s alone). At a creeping speed the looming of a distant scene under a compressed stream reads 2-3 s, which times the speed puts a phantom within memory_looming_max_m. inf: 2.5 with the memory's probe (near_field.probe_after_s 2, confirm_factor 2) reached 10 goals against 9 on tuning seeds 6-9 (72 episodes, tello) and collided 3 times against 2")
         view_margin_deg: float = Field(90.0, ge=0, le=90, description="the direction of travel stays this far inside the camera's horizontal field of view: the sideways speed is capped at forward speed x tan(half the field of view - this) + blind_lateral_mps (90: no cap). A forward camera does not see a sideways slide; but 10 deg cost more than it saved on the tuning episodes above (texture gate on: 9 goals and 10 collisions against 13 and 8; slower sidesteps met the crossing people)")
         blind_lateral_mps: float = Field(0.1, ge=0, le=10, description="... the sideways speed allowed beyond what the camera sees (a drone blocked ahead still sidesteps, slowly)")
+        nearness_max_m: float = Field(1.0, ge=0, le=50, description="with the pipeline's nearness on: a run of columns whose parallax puts something nearer than this (distance / own speed x the speed) goes to the near-field memory, so that the drone does not sidestep into a trunk at the edge of the view, nor after it has left the view (0: none)")
+        nearness_min_width_deg: float = Field(5.0, ge=0, le=180, description="... a narrower run does not")
+        nearness_frames: int = Field(2, ge=1, le=10, description="... and a run counts once near runs have overlapped it this many frames in a row (under the tello profile, tuning seeds, 6 scenarios: single frames read something within 0.8 m with nothing within 1.5 m on 1.7 % of the frames, two in a row on 0.1 %, while 25 of the 28 frames that saw a surface within 0.6 m kept it)")
         memory_slide: bool = Field(False, description="when the near-field memory holds the way ahead (the corridor clear, a remembered obstacle within reach), slide along it (toward the goal's side, see slide_goal_deg), and back the other way after slide_leg_m, each leg twice the last: without it a drone in front of a wall it no longer sees loom hovers there until the episode ends. Off: on the tuning episodes (seeds 6-9, 6 scenarios, levels 1-3, 72 episodes) it reached more goals (ideal 49 -> 53, tello 5 -> 6) but collided more (ideal 0 -> 2, tello 2 -> 4: climbing and sidestepping blind next to the trees it had slid to)")
         slide_below_mps: float = Field(0.15, ge=0, le=10, description="the way ahead is held when the memory allows a cruise-speed forward command less than this")
         slide_lateral_mps: float = Field(0.3, gt=0, le=10, description="sideways speed of a slide")
@@ -322,6 +325,7 @@ class ThreatPlanner(Planner):
         self._caution = (-math.inf, math.inf, math.inf)  # caution holds until this time; its TTC; its speed cap
         self._slide: _Slide | None = None
         self._near_streak = 0  # frames in a row with an undeclared looming near (memory_looming_frames)
+        self._near_runs: list[tuple[float, float, int]] = []  # last frame's near parallax runs and their streaks
         self.debug = {}
 
     @property
@@ -371,8 +375,32 @@ class ThreatPlanner(Planner):
         sightings = [Sighting(float(inp.camera.bearing_deg(t.box[0])), float(inp.camera.bearing_deg(t.box[2])), float(t.ttc_s),
                               left_edge=t.box[0] <= 1.0, right_edge=t.box[2] >= width - 2.0)
                      for t in looming]
+        sightings += self._parallax_sightings(inp, math.hypot(forward, lateral))
         self.memory.update(now_s, forward_mps=forward, lateral_mps=lateral, yaw_deg=yaw,
                            yaw_rate_dps=self._velocity[3], sightings=sightings)
+
+    def _parallax_sightings(self, inp: PlannerInput, speed_mps: float) -> list[Sighting]:
+        """The nearness runs nearer than ``nearness_max_m`` at ``speed_mps``, as sightings with their depth."""
+        s, near = self.settings, inp.nearness
+        tel = inp.telemetry
+        if tel is not None and math.isfinite(tel.vertical_mps):
+            speed_mps = math.hypot(speed_mps, float(tel.vertical_mps))
+        if near is None or not near.valid or s.nearness_max_m <= 0.0 or speed_mps <= 0.0:
+            self._near_runs = []
+            return []
+        runs = [(left, right, tau) for left, right, tau in near.runs(s.nearness_max_m / speed_mps)
+                if right - left >= s.nearness_min_width_deg]
+        streaks = [1 + max((n for l0, r0, n in self._near_runs if left < r0 and right > l0), default=0)
+                   for left, right, _ in runs]
+        self._near_runs = [(left, right, n) for (left, right, _), n in zip(runs, streaks)]
+        out = []
+        for (left, right, tau), n in zip(runs, streaks):
+            if n < s.nearness_frames:
+                continue
+            mid = math.radians(0.5 * (left + right))
+            out.append(Sighting(left, right, math.nan, left_edge=left <= float(near.edges_deg[0]),
+                                right_edge=right >= float(near.edges_deg[-1]), depth_m=tau * speed_mps * math.cos(mid)))
+        return out
 
     def _decide(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
         """The target for this frame, its forward speed capped while a corridor threat is near

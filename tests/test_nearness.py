@@ -1,0 +1,168 @@
+"""Nearness from motion parallax: exact flows of known scenes, the planner's use of it."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flowavoid.avoidance.base import PlannerInput
+from flowavoid.avoidance.planner import ThreatPlanner
+from flowavoid.egomotion.models import rotation_homography
+from flowavoid.egomotion.nearness import NearnessSettings, estimate_nearness, travel_direction
+from flowavoid.errors import ShapeError
+from flowavoid.types import CameraModel, FlowField, Nearness, Telemetry
+
+CAM = CameraModel(320, 240, 90.0)
+
+
+def _yaw(deg: float) -> np.ndarray:
+    a = math.radians(deg)
+    return np.array([[math.cos(a), 0.0, math.sin(a)], [0.0, 1.0, 0.0], [-math.sin(a), 0.0, math.cos(a)]])
+
+
+def _wall_flow(side_m: float, velocity: tuple[float, float, float], dt_s: float,
+               rotation: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Exact flow of a camera moving by ``velocity`` (camera frame) past a wall on its right
+    (the plane x = ``side_m``; nothing else: far), and the true distance / speed per pixel."""
+    ys, xs = np.mgrid[0:CAM.height, 0:CAM.width].astype(np.float64)
+    ray = np.stack([(xs - CAM.cx) / CAM.fx, (ys - CAM.cy) / CAM.fy, np.ones_like(xs)], axis=-1)
+    on_wall = ray[..., 0] > 1e-6
+    scale = np.where(on_wall, side_m / np.maximum(ray[..., 0], 1e-6), 1e6)
+    point = ray * scale[..., None] - np.asarray(velocity) * dt_s
+    if rotation is not None:
+        point = point @ rotation.T
+    u = CAM.fx * point[..., 0] / point[..., 2] + CAM.cx - xs
+    v = CAM.fy * point[..., 1] / point[..., 2] + CAM.cy - ys
+    tau = np.where(on_wall, np.linalg.norm(ray * scale[..., None], axis=-1) / np.linalg.norm(velocity), np.inf)
+    return np.stack([u, v], axis=-1).astype(np.float32), tau
+
+
+def _true_bins(tau: np.ndarray, near: Nearness, band_deg: float = 15.0) -> np.ndarray:
+    band = math.tan(math.radians(band_deg)) * CAM.fy
+    rows = tau[int(CAM.cy - band):int(CAM.cy + band) + 1]
+    cols = np.clip(np.searchsorted(np.linspace(0, CAM.width, near.bins + 1), np.arange(CAM.width), side="right") - 1,
+                   0, near.bins - 1)
+    return np.array([np.median(rows[:, cols == b]) for b in range(near.bins)])
+
+
+@pytest.mark.parametrize("velocity", [(0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.5, 0.0, 0.5)],
+                         ids=["forward", "sideways", "diagonal"])
+def test_a_wall_beside_the_path_is_timed_by_its_parallax(velocity):
+    flow, tau = _wall_flow(0.6, velocity, dt_s=1 / 15)
+    speed = float(np.linalg.norm(velocity))
+    near = estimate_nearness(FlowField(flow), CAM, dt_s=1 / 15, direction=np.asarray(velocity) / speed)
+    truth = _true_bins(tau, near)
+    ok = np.isfinite(truth) & np.isfinite(near.tau_s)
+    assert ok.sum() >= 6  # near the direction of travel the parallax is under its floor: far
+    np.testing.assert_allclose(near.tau_s[ok], truth[ok], rtol=0.1)
+    assert not np.isfinite(near.tau_s[: near.bins // 2 - 1]).any()  # the left half is far
+
+
+def test_the_gyros_rotation_is_taken_out():
+    velocity = (0.0, 0.0, 1.0)
+    plain, _ = _wall_flow(0.6, velocity, dt_s=1 / 15)
+    rotation = _yaw(2.0)  # 30 deg/s of yaw: 9 px per frame at the centre, more than most of the parallax
+    turned, _ = _wall_flow(0.6, velocity, dt_s=1 / 15, rotation=rotation)
+    a = estimate_nearness(FlowField(plain), CAM, dt_s=1 / 15, direction=velocity)
+    b = estimate_nearness(FlowField(turned), CAM, dt_s=1 / 15, direction=velocity,
+                          derotation=rotation_homography(rotation, CAM))
+    c = estimate_nearness(FlowField(turned), CAM, dt_s=1 / 15, direction=velocity)
+    both = np.isfinite(a.tau_s)
+    assert both.sum() >= 8
+    np.testing.assert_allclose(b.tau_s[both], a.tau_s[both], rtol=0.05)
+    assert not np.allclose(np.where(np.isfinite(c.tau_s), c.tau_s, 0), np.where(both, a.tau_s, 0), rtol=0.05)
+
+
+def test_motion_against_the_parallax_is_not_near():
+    flow = np.zeros((CAM.height, CAM.width, 2), np.float32)
+    flow[..., 0] = 6.0  # everything moves right while the drone sidesteps right: a moving scene, not a near one
+    near = estimate_nearness(FlowField(flow), CAM, dt_s=0.1, direction=(1.0, 0.0, 0.0))
+    assert near.valid and not np.isfinite(near.tau_s).any()
+
+
+def test_noise_under_the_parallax_floor_reads_far():
+    rng = np.random.default_rng(3)
+    flow = rng.normal(0.0, 0.3, (CAM.height, CAM.width, 2)).astype(np.float32)
+    near = estimate_nearness(FlowField(flow), CAM, dt_s=0.1, direction=(0.0, 0.0, 1.0),
+                             settings=NearnessSettings(min_parallax_px=1.0))
+    assert not np.isfinite(near.tau_s).any()
+
+
+def test_no_direction_of_travel_measures_nothing():
+    flow = np.full((CAM.height, CAM.width, 2), -4.0, np.float32)
+    near = estimate_nearness(FlowField(flow), CAM, dt_s=0.1, direction=None)
+    assert not near.valid and "direction" in near.why and not np.isfinite(near.tau_s).any()
+    assert travel_direction(Telemetry(forward_mps=0.05, lateral_mps=0.0, vertical_mps=0.0), min_speed_mps=0.1) is None
+    assert travel_direction(None, min_speed_mps=0.1) is None
+    assert travel_direction(Telemetry(forward_mps=0.0, lateral_mps=0.0, vertical_mps=0.5),
+                            min_speed_mps=0.1) == pytest.approx((0.0, -1.0, 0.0))
+
+
+def test_a_flow_of_another_size_is_refused():
+    with pytest.raises(ShapeError, match="320x240"):
+        estimate_nearness(FlowField(np.zeros((120, 160, 2), np.float32)), CAM, dt_s=0.1, direction=(0, 0, 1))
+
+
+# ---------------------------------------------------------------------------- the planner
+def _near_right(tau_s: float) -> Nearness:
+    edges = np.linspace(-45.0, 45.0, 9)
+    tau = np.full(8, np.inf)
+    tau[6:] = tau_s  # 22.5 to 45 deg right
+    return Nearness(tau, edges)
+
+
+def _step(planner: ThreatPlanner, t: float, nearness: Nearness | None, lateral: float = 0.5):
+    tel = Telemetry(timestamp_s=t, yaw_deg=0.0, forward_mps=0.0, lateral_mps=lateral, vertical_mps=0.0)
+    return planner.update(PlannerInput(threats=(), frame_shape=(240, 320), camera=CAM, timestamp_s=t,
+                                       telemetry=tel, nearness=nearness))
+
+
+def test_a_near_run_seen_twice_holds_the_drone_off_it():
+    planner = ThreatPlanner()
+    _step(planner, 0.0, _near_right(1.0))  # 0.5 m at 0.5 m/s: once is not enough
+    assert planner.memory.obstacles == []
+    _step(planner, 0.1, _near_right(1.0))
+    assert len(planner.memory.obstacles) == 1
+    (a, b), = planner.memory.body_segments()
+    assert 0.0 < min(a[1], b[1]) and max(a[0], b[0]) < 0.5  # to the right, within reach
+    # A sidestep right toward it at 0.5 m/s is cut to an approach of (distance - standoff) / tau.
+    forward, lateral, why = planner.memory.limit(0.0, 0.5)
+    assert why.startswith("near field")
+    pts = np.linspace(np.asarray(a), np.asarray(b), 501)
+    q = pts[np.argmin(np.hypot(pts[:, 0], pts[:, 1]))]
+    dist = float(np.hypot(*q))
+    cfg = planner.memory.settings
+    approach = (forward * q[0] + lateral * q[1]) / dist
+    assert approach == pytest.approx((dist - cfg.standoff_m) / cfg.approach_tau_s, abs=0.02)
+    assert approach < 0.5 * q[1] / dist - 0.05  # less than the sidestep would have closed
+
+
+def test_a_single_frame_of_near_parallax_is_not_remembered():
+    planner = ThreatPlanner()
+    for i, near in enumerate([_near_right(1.0), None, _near_right(1.0), _near_right(9.0)]):
+        _step(planner, 0.1 * i, near)
+    assert planner.memory.obstacles == []
+    off = ThreatPlanner(nearness_max_m=0.0)
+    for i in range(3):
+        _step(off, 0.1 * i, _near_right(1.0))
+    assert off.memory.obstacles == []
+
+
+def test_the_pipeline_measures_nearness_only_when_asked():
+    from flowavoid.pipeline import Pipeline
+    from flowavoid.testing import textured_image, shift_image
+    from flowavoid.types import Frame
+
+    img = textured_image(240, 320, seed=1)
+    frames = [Frame(shift_image(img, -3.0 * i, 0.0), i / 15, i) for i in range(3)]
+    tel = Telemetry(timestamp_s=0.0, yaw_deg=0.0, forward_mps=0.0, lateral_mps=0.5, vertical_mps=0.0)
+    for enabled in (False, True):
+        p = Pipeline.from_preset("default", {"nearness": {"enabled": enabled}})
+        out = [p.process(f, tel) for f in frames][-1]
+        assert (out.nearness is not None) is enabled
+        if enabled:  # 3 px per frame at 15 fps sideways at 0.5 m/s: f = 160 px, so about 3.6 s (1.8 m) away
+            assert out.nearness.valid
+            mid = out.nearness.tau_s[out.nearness.bins // 2 - 2: out.nearness.bins // 2 + 2]
+            np.testing.assert_allclose(mid, 160 / 3 / 15, rtol=0.2)
