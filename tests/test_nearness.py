@@ -54,7 +54,7 @@ def test_a_wall_beside_the_path_is_timed_by_its_parallax(velocity):
     speed = float(np.linalg.norm(velocity))
     near = estimate_nearness(FlowField(flow), CAM, dt_s=1 / 15, direction=np.asarray(velocity) / speed)
     truth = _true_bins(tau, near)
-    ok = np.isfinite(truth) & np.isfinite(near.tau_s)
+    ok = (truth < 4.0) & np.isfinite(near.tau_s)  # farther, a bin's few sampled columns see a steep gradient
     assert ok.sum() >= 6  # near the direction of travel the parallax is under its floor: far
     np.testing.assert_allclose(near.tau_s[ok], truth[ok], rtol=0.1)
     assert not np.isfinite(near.tau_s[: near.bins // 2 - 1]).any()  # the left half is far

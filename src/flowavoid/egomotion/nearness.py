@@ -133,8 +133,10 @@ def estimate_nearness(flow: FlowField, camera: CameraModel, *, dt_s: float,
     t = t / max(float(np.linalg.norm(t)), 1e-12)
     band = math.tan(math.radians(s.band_deg)) * camera.fy
     r0, r1 = max(0, int(camera.cy - band)), min(h, int(camera.cy + band) + 1)
-    ys, xs = np.mgrid[r0:r1:s.stride_px, 0:w:s.stride_px].astype(np.float64)
-    f = flow.flow[r0:r1:s.stride_px, 0:w:s.stride_px].astype(np.float64)
+    per_bin = max(1, int(round(w / s.bins / s.stride_px)))  # the same number of sampled columns in every bin
+    cols = ((edges[:-1, None] + (np.arange(per_bin) + 0.5) * (w / s.bins / per_bin)).ravel()).astype(np.intp)
+    ys, xs = np.meshgrid(np.arange(r0, r1, s.stride_px, dtype=np.float64), cols.astype(np.float64), indexing="ij")
+    f = flow.flow[r0:r1:s.stride_px][:, np.minimum(cols, w - 1)].astype(np.float64)
     ex, ey = _derotated_ends(xs, ys, f[..., 0], f[..., 1], derotation)
     start, end = _rays(xs, ys, camera), _rays(ex, ey, camera)
     along = start @ t
@@ -145,10 +147,6 @@ def estimate_nearness(flow: FlowField, camera: CameraModel, *, dt_s: float,
     ok = ((sin_alpha >= math.sin(math.radians(s.min_alpha_deg))) & (along > -0.99)
           & (parallax * camera.fx >= max(s.min_parallax_px, 1e-9)))
     tau[ok] = dt_s * sin_alpha[ok] / parallax[ok]
-    which = np.clip(np.searchsorted(edges, xs[0], side="right") - 1, 0, s.bins - 1)
-    out = far.copy()
-    for b in range(s.bins):
-        col = tau[:, which == b]
-        if col.size:
-            out[b] = float(np.quantile(col, s.quantile, method="lower"))
-    return Nearness(out, np.asarray(bearings, np.float64), valid=True, why="")
+    per = tau.reshape(tau.shape[0], s.bins, per_bin).transpose(1, 0, 2).reshape(s.bins, -1)
+    out = np.quantile(per, s.quantile, axis=1, method="lower") if per.shape[1] else far
+    return Nearness(np.asarray(out, np.float64), np.asarray(bearings, np.float64), valid=True, why="")
