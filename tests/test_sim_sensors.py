@@ -80,6 +80,28 @@ def test_latency_delivers_the_frame_captured_that_long_ago():
     assert obs[-1].frame_age_s == pytest.approx(0.2)
 
 
+def test_frames_stamped_on_arrival_carry_the_arrival_time_and_age():
+    settings = {"latency_s": 0.2, "latency_jitter_s": 0.05}
+    ages = {}
+    for stamps in ("capture", "arrival"):
+        with SimEnv(scenario="open", sensors="ideal", sensor_settings={**settings, "frame_timestamps": stamps},
+                    fps=10.0, **SMALL) as env:
+            obs = _fly(env, Command.hover(), 30)
+        later = [o for o in obs[5:] if o.frame.index > 0]
+        if stamps == "capture":
+            assert all(o.frame.timestamp_s == pytest.approx(o.frame.index * 0.1) for o in later)
+            captured = {o.frame.index: o for o in later}
+        else:  # the same frames (the draws do not depend on the stamps), later by the latency and its jitter
+            for o in later:
+                late = o.frame.timestamp_s - o.frame.index * 0.1
+                assert 0.2 - 1e-9 <= late <= 0.2 + 0.05 * 5 and o.frame.index in captured
+            assert len({round(o.frame.timestamp_s - o.frame.index * 0.1, 6) for o in later}) > 3  # jitter shows
+        ages[stamps] = [o.frame_age_s for o in later]
+    # The age a receiver can know from arrival stamps is the time since the frame arrived: shorter.
+    assert all(a <= c + 1e-9 for a, c in zip(ages["arrival"], ages["capture"]))
+    assert max(ages["arrival"]) < 0.1 + 1e-9 < min(ages["capture"])
+
+
 def test_dropped_frames_never_arrive_and_the_gyro_spans_the_gap():
     with SimEnv(scenario="open", sensor_settings={"frame_drop_prob": 0.4}, **SMALL) as env:
         obs = _fly(env, Command(yaw_rate_dps=30.0, label=CommandLabel.RIGHT), 40)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field
@@ -61,6 +61,13 @@ class SensorSettings(Settings):
     velocity_delay_s: float = Field(0.0, ge=0.0, le=2.0, description="Age of the reported velocity")
     yaw_step_deg: float = Field(0.0, ge=0.0, description="Reported yaw resolution (0 = exact)")
     position: bool = Field(True, description="Report the position (a Tello does not)")
+    frame_timestamps: Literal["capture", "arrival"] = Field(
+        "capture", description="What a delivered frame's timestamp_s (and its age) is counted from: its capture "
+        "(a drone that stamps its frames), or its arrival (a receiver that stamps frames as they come, as "
+        "flowavoid's Tello receiver must: the Tello's stream carries no capture time). Flying straight at walls "
+        "under the tello profile (wall, pole, wall_gap, seeds 0-1), arrival stamps put the time between frames "
+        "at 0.51-1.71 times the true one (5th-95th percentile) and doubled the frame-wide looming's median TTC "
+        "error (0.21 -> 0.49)")
 
 
 #: ``ideal``: today's perfect sensors. ``tello``: a DJI Tello streaming to a laptop over WiFi.
@@ -201,7 +208,9 @@ class SensorModel:
         self._rng = np.random.default_rng([int(seed), 0x5E750])
         self._bias = np.radians(self._rng.normal(0.0, s.gyro_bias_dps, 3)) if s.gyro_bias_dps > 0 else np.zeros(3)
         self._in_flight: list[tuple[float, Frame, np.ndarray]] = []  # (arrival, frame, camera rotation)
+        self._captured_s = math.nan
         self._delivered: tuple[Frame, np.ndarray] | None = None
+        self._delivered_arrival_s = math.nan
         self._previous_rotation: np.ndarray | None = None
         self._gyro = np.eye(3)
         self._velocities: deque[tuple[float, np.ndarray]] = deque()
@@ -290,14 +299,18 @@ class SensorModel:
         if not arrived:
             return
         self._in_flight = [item for item in self._in_flight if item[0] > now_s + 1e-9]
-        _, frame, rotation = max(arrived, key=lambda item: item[1].timestamp_s)
-        if self._delivered is not None and frame.timestamp_s <= self._delivered[0].timestamp_s:
+        arrival, frame, rotation = max(arrived, key=lambda item: item[1].index)
+        if self._delivered is not None and frame.index <= self._delivered[0].index:
             return  # nothing newer than what was shown
         prev = self._previous_rotation
         if self._delivered is None or prev is None:
             self._gyro = np.eye(3)
         else:
-            self._gyro = (rotation.T @ prev) @ self._gyro_error(frame.timestamp_s - self._delivered[0].timestamp_s)
+            self._gyro = (rotation.T @ prev) @ self._gyro_error(frame.timestamp_s - self._captured_s)
+        self._captured_s = frame.timestamp_s
+        self._delivered_arrival_s = arrival
+        if self.settings.frame_timestamps == "arrival":
+            frame = Frame(frame.image, arrival, frame.index)
         self._delivered = (frame, rotation)
         self._previous_rotation = rotation
 
@@ -327,5 +340,8 @@ class SensorModel:
         """The report at ``state.time_s`` (call after :meth:`capture` of this step's frame)."""
         self._deliver(state.time_s)
         frame = None if self._delivered is None else self._delivered[0]
-        age = math.inf if frame is None else max(0.0, state.time_s - frame.timestamp_s)
+        # The age a receiver can know: from the capture time where frames carry it, else from the arrival.
+        since = self._delivered_arrival_s if self.settings.frame_timestamps != "capture" else (
+            math.nan if frame is None else frame.timestamp_s)
+        age = math.inf if frame is None else max(0.0, state.time_s - since)
         return SensorReading(frame, self._telemetry(state), self._gyro, age)
