@@ -99,7 +99,9 @@ class _Measure:
                 import cv2
 
                 depth = cv2.resize(depth, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST)
-            est = np.where(np.isfinite(near.tau_s), near.tau_s * speed, np.inf)
+            est = np.full(near.bins, np.inf)
+            finite = np.isfinite(near.tau_s)
+            est[finite] = near.tau_s[finite] * speed
             self.rows.append((est, true_bins(depth, cam, near.edges_deg, band), near.valid))
         return out
 
