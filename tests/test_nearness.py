@@ -166,3 +166,22 @@ def test_the_pipeline_measures_nearness_only_when_asked():
             assert out.nearness.valid
             mid = out.nearness.tau_s[out.nearness.bins // 2 - 2: out.nearness.bins // 2 + 2]
             np.testing.assert_allclose(mid, 160 / 3 / 15, rtol=0.2)
+
+
+def test_a_moving_objects_bins_can_be_left_out():
+    from flowavoid.types import Threat
+
+    walker = Threat(bearing_deg=33.75, elevation_deg=0.0, ttc_s=math.inf, in_corridor=False, confidence=1.0,
+                    source="track", track_id=7, box=(float(CAM.width) * 0.75, 100.0, float(CAM.width) - 1.0, 140.0),
+                    size_deg=20.0)
+
+    def fly(**settings):
+        planner = ThreatPlanner(**settings)
+        for i in range(3):
+            tel = Telemetry(timestamp_s=0.1 * i, yaw_deg=0.0, forward_mps=0.0, lateral_mps=0.5, vertical_mps=0.0)
+            planner.update(PlannerInput(threats=(walker,), frame_shape=(240, 320), camera=CAM, timestamp_s=0.1 * i,
+                                        telemetry=tel, nearness=_near_right(1.0)))
+        return planner.memory.obstacles
+
+    assert len(fly()) == 1  # by default a near run is a near run
+    assert fly(nearness_skip_moving=True) == []  # inside the walker's box: its own motion, not its distance

@@ -49,7 +49,7 @@ from pydantic import Field, model_validator
 from flowavoid.avoidance.base import PLANNERS, Planner, PlannerInput
 from flowavoid.avoidance.nearfield import NearFieldMemory, NearFieldSettings, Sighting
 from flowavoid.settings import Settings, tunable
-from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Threat, fuse_velocity
+from flowavoid.types import CameraModel, Command, CommandLabel, Looming, Nearness, Threat, fuse_velocity
 
 __all__ = ["ThreatPlanner", "threat_urgency", "direction_costs", "ESCAPES", "rate_limit", "looming_threat", "looming_threats",
            "view_limited_lateral"]
@@ -291,6 +291,7 @@ class ThreatPlanner(Planner):
         blind_lateral_mps: float = Field(0.1, ge=0, le=10, description="... the sideways speed allowed beyond what the camera sees (a drone blocked ahead still sidesteps, slowly)")
         nearness_max_m: float = Field(1.0, ge=0, le=50, description="with the pipeline's nearness on: a run of columns whose parallax puts something nearer than this (distance / own speed x the speed) goes to the near-field memory, so that the drone does not sidestep into a trunk at the edge of the view, nor after it has left the view (0: none)")
         nearness_min_width_deg: float = Field(5.0, ge=0, le=180, description="... a narrower run does not")
+        nearness_skip_moving: bool = Field(False, description="... leaving out the bins inside a moving object's box (its parallax is its own motion, not its distance: on validation seeds under ideal sensors most false near runs that last two frames)")
         nearness_frames: int = Field(2, ge=1, le=10, description="... and a run counts once near runs have overlapped it this many frames in a row (under the tello profile, tuning seeds 6-10, one episode per scenario: a run within 0.8 m with nothing within 1.5 m all round on 1.7 % of the frames alone, on 0.1 % two frames in a row; of the 46 frames with a surface within 0.6 m in view, 28 had a run over it, 25 two frames in a row)")
         memory_slide: bool = Field(False, description="when the near-field memory holds the way ahead (the corridor clear, a remembered obstacle within reach), slide along it (toward the goal's side, see slide_goal_deg), and back the other way after slide_leg_m, each leg twice the last: without it a drone in front of a wall it no longer sees loom hovers there until the episode ends. Off: on the tuning episodes (seeds 6-9, 6 scenarios, levels 1-3, 72 episodes) it reached more goals (ideal 49 -> 53, tello 5 -> 6) but collided more (ideal 0 -> 2, tello 2 -> 4: climbing and sidestepping blind next to the trees it had slid to)")
         slide_below_mps: float = Field(0.15, ge=0, le=10, description="the way ahead is held when the memory allows a cruise-speed forward command less than this")
@@ -388,6 +389,8 @@ class ThreatPlanner(Planner):
         if near is None or not near.valid or s.nearness_max_m <= 0.0 or speed_mps <= 0.0:
             self._near_runs = []
             return []
+        if s.nearness_skip_moving:
+            near = self._without_movers(near, inp)
         runs = [(left, right, tau) for left, right, tau in near.runs(s.nearness_max_m / speed_mps)
                 if right - left >= s.nearness_min_width_deg]
         streaks = [1 + max((n for l0, r0, n in self._near_runs if left < r0 and right > l0), default=0)
@@ -401,6 +404,17 @@ class ThreatPlanner(Planner):
             out.append(Sighting(left, right, math.nan, left_edge=left <= float(near.edges_deg[0]),
                                 right_edge=right >= float(near.edges_deg[-1]), depth_m=tau * speed_mps * math.cos(mid)))
         return out
+
+    @staticmethod
+    def _without_movers(near: Nearness, inp: PlannerInput) -> Nearness:
+        """``near`` with the bins whose middle lies inside a moving object's box read far."""
+        mids = 0.5 * (near.edges_deg[:-1] + near.edges_deg[1:])
+        tau = near.tau_s.copy()
+        for t in inp.threats:
+            if t.source == "track":
+                left, right = (float(inp.camera.bearing_deg(x)) for x in (t.box[0], t.box[2]))
+                tau[(mids >= left) & (mids <= right)] = math.inf
+        return Nearness(tau, near.edges_deg, near.valid, near.why)
 
     def _decide(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
         """The target for this frame, its forward speed capped while a corridor threat is near
