@@ -91,8 +91,15 @@ DEFAULT: dict[str, Any] = {
     # clear cost 0.1 (at 0.15 it was over).  Chosen on tuning seeds 6-11 (levels 1-3, 108
     # episodes per profile): tello 6 -> 13 goals and 7 -> 4 collisions, ideal 71 -> 78 goals and
     # 0 -> 2 collisions (issue 12, sixth round; BENCHMARKS.md).
+    # Nearness from motion parallax: what the drone passes close by (a trunk at the edge of the
+    # view, which does not loom) goes into the memory too, without the bins of moving objects.
+    # Chosen on tuning seeds 6-11 (levels 1-3, 108 episodes per profile) by the rule declared
+    # before the run (collisions in all under 7, goals on each profile at most 2 fewer): tello
+    # 14 -> 13 goals and 5 -> 4 collisions, ideal 78 -> 76 goals and 2 -> 2 collisions (issue 12,
+    # eighth round; with the moving objects' bins kept it failed: ideal 74 goals).
+    "nearness": {"enabled": True},
     "planner": {"name": "threat", "params": {"memory_looming_confidence": 0.2, "memory_looming_max_m": 0.6,
-                                             "unknown_ttc_urgency": 0.08,
+                                             "unknown_ttc_urgency": 0.08, "nearness_skip_moving": True,
                                              "near_field": {"still_mps": 0.05}}},
 }
 
