@@ -210,7 +210,6 @@ class SensorModel:
         self._in_flight: list[tuple[float, Frame, np.ndarray]] = []  # (arrival, frame, camera rotation)
         self._captured_s = math.nan
         self._delivered: tuple[Frame, np.ndarray] | None = None
-        self._delivered_arrival_s = math.nan
         self._previous_rotation: np.ndarray | None = None
         self._gyro = np.eye(3)
         self._velocities: deque[tuple[float, np.ndarray]] = deque()
@@ -308,7 +307,6 @@ class SensorModel:
         else:
             self._gyro = (rotation.T @ prev) @ self._gyro_error(frame.timestamp_s - self._captured_s)
         self._captured_s = frame.timestamp_s
-        self._delivered_arrival_s = arrival
         if self.settings.frame_timestamps == "arrival":
             frame = Frame(frame.image, arrival, frame.index)
         self._delivered = (frame, rotation)
@@ -340,8 +338,6 @@ class SensorModel:
         """The report at ``state.time_s`` (call after :meth:`capture` of this step's frame)."""
         self._deliver(state.time_s)
         frame = None if self._delivered is None else self._delivered[0]
-        # The age a receiver can know: from the capture time where frames carry it, else from the arrival.
-        since = self._delivered_arrival_s if self.settings.frame_timestamps != "capture" else (
-            math.nan if frame is None else frame.timestamp_s)
-        age = math.inf if frame is None else max(0.0, state.time_s - since)
+        # The age a receiver can know: since the frame's stamp (its capture, or with arrival stamps its arrival).
+        age = math.inf if frame is None else max(0.0, state.time_s - frame.timestamp_s)
         return SensorReading(frame, self._telemetry(state), self._gyro, age)
