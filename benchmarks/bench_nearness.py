@@ -1,8 +1,9 @@
 """Nearness from motion parallax against the simulator's depth: is what it calls near, near?
 
-The default planner flies each episode (closed loop, so the flights are the default's: the
-nearness is measured on every frame, ``[nearness] enabled``, but not given to the planner,
-``planner.params.nearness_max_m = 0``). Per frame, each column bin's estimate (``tau_s`` x the
+The default planner flies each episode in closed loop with the nearness measured on every
+frame but not given to the planner (``planner.params.nearness_max_m = 0``), so the flights are
+the default's as they were before nearness reached the memory, and an estimate never steers the
+flight it is scored on. Per frame, each column bin's estimate (``tau_s`` x the
 speed the telemetry reports, as the planner converts it) is compared with the truth of the
 newest rendered frame: the median distance along the rays of the bin's pixels within
 ``band_deg`` of the horizon (the renderer's depth; under latency the delivered frame is a few
@@ -61,15 +62,11 @@ def true_bins(depth_m: np.ndarray, camera: Any, edges_deg: np.ndarray, band_deg:
 
 
 def _runs(mask: np.ndarray, edges_deg: np.ndarray) -> list[tuple[float, float]]:
-    out, start = [], None
-    for i, on in enumerate([*mask, False]):
-        if on and start is None:
-            start = i
-        elif not on and start is not None:
-            if edges_deg[i] - edges_deg[start] >= MIN_RUN_DEG:
-                out.append((float(edges_deg[start]), float(edges_deg[i])))
-            start = None
-    return out
+    """The runs of ``mask``'s bins at least ``MIN_RUN_DEG`` wide, ``(left_deg, right_deg)``."""
+    from flowavoid.types import Nearness
+
+    runs = Nearness(np.where(mask, 0.0, np.inf), np.asarray(edges_deg, np.float64)).runs(1.0)
+    return [(left, right) for left, right, _ in runs if right - left >= MIN_RUN_DEG]
 
 
 class _Measure:
@@ -78,6 +75,7 @@ class _Measure:
     def __init__(self, pipeline: Any) -> None:
         self.pipeline, self.env = pipeline, None
         self.rows: list[tuple[np.ndarray, np.ndarray, bool]] = []  # (estimate m, truth m, valid)
+        self.edges_deg: np.ndarray | None = None  # the bins' bearings, from the first measurement
 
     def bind(self, env: Any) -> None:
         self.env = env
@@ -103,6 +101,7 @@ class _Measure:
             finite = np.isfinite(near.tau_s)
             est[finite] = near.tau_s[finite] * speed
             self.rows.append((est, true_bins(depth, cam, near.edges_deg, band), near.valid))
+            self.edges_deg = near.edges_deg
         return out
 
 
@@ -147,19 +146,11 @@ def run(profiles: list[str], seeds: list[int], level: int) -> dict[str, Any]:
                 m = _Measure(pipe)
                 run_episode(scenario, seed, m, difficulty=level, sensors=profile, max_time_s=40.0)
                 rows += m.rows
-                if edges is None:
-                    edges = _edges(pipe)
+                if m.edges_deg is not None:
+                    edges = m.edges_deg
         out[profile] = summarise(rows, edges)
         print(profile, json.dumps(out[profile]), flush=True)
     return out
-
-
-def _edges(pipeline: Any) -> np.ndarray:
-    from flowavoid.types import CameraModel
-
-    cam = pipeline.camera or CameraModel(320, 240, pipeline.config.camera.hfov_deg)
-    bins = pipeline.nearness.bins
-    return np.asarray(cam.bearing_deg(np.linspace(0.0, float(cam.width), bins + 1)), np.float64)
 
 
 def main(argv: list[str] | None = None) -> int:
