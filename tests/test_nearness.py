@@ -185,3 +185,93 @@ def test_a_moving_objects_bins_can_be_left_out():
 
     assert len(fly()) == 1  # by default a near run is a near run
     assert fly(nearness_skip_moving=True) == []  # inside the walker's box: its own motion, not its distance
+
+
+# ---------------------------------------------------------------------------- reach and the memory's check
+def test_reach_is_where_a_static_point_moves_by_the_parallax_floor():
+    flow, _ = _wall_flow(0.6, (1.0, 0.0, 0.0), dt_s=1 / 15)
+    near = estimate_nearness(FlowField(flow), CAM, dt_s=1 / 15, direction=(1.0, 0.0, 0.0))
+    # Sideways travel: straight ahead alpha = 90 deg, so the reach is dt x f / 1 px (f = 160 px).
+    mid = near.reach_s[near.bins // 2 - 1: near.bins // 2 + 1]
+    np.testing.assert_allclose(mid, 160 / 15, rtol=0.05)
+    # Forward travel: no reach within min_alpha_deg of the axis, then growing outwards.
+    ahead = estimate_nearness(FlowField(flow), CAM, dt_s=1 / 15, direction=(0.0, 0.0, 1.0))
+    assert ahead.reach_s[near.bins // 2] == 0.0 and ahead.reach_s[0] > ahead.reach_s[near.bins // 2 - 4] > 0.0
+
+
+def _memory_with_wall_ahead(depth_m: float = 0.6, **settings):
+    from flowavoid.avoidance.nearfield import NearFieldMemory, NearFieldSettings, Sighting
+
+    memory = NearFieldMemory(NearFieldSettings(parallax_check=True, **settings))
+    memory.update(0.0, forward_mps=0.0, lateral_mps=0.0, yaw_deg=0.0, yaw_rate_dps=0.0,
+                  sightings=[Sighting(-30.0, 30.0, math.nan, depth_m=depth_m)])
+    assert len(memory.obstacles) == 1
+    return memory
+
+
+def _parallax(tau_of_bearing, reach_s: float = 10.0) -> Nearness:
+    edges = np.linspace(-45.0, 45.0, 19)
+    mids = np.radians(0.5 * (edges[:-1] + edges[1:]))
+    return Nearness(np.array([tau_of_bearing(m) for m in mids], np.float64), edges, reach_s=np.full(18, reach_s))
+
+
+def _sidestep(memory, near: Nearness, frames: int, t0: float = 0.1, speed: float = 0.3) -> None:
+    for i in range(frames):  # sliding right along the segment: its distance stays 0.6 m
+        memory.update(t0 + 0.1 * i, forward_mps=0.0, lateral_mps=speed, yaw_deg=0.0, yaw_rate_dps=0.0,
+                      sightings=[], nearness=near, speed_mps=speed)
+
+
+def test_a_segment_the_parallax_sees_through_is_forgotten():
+    memory = _memory_with_wall_ahead()
+    clear = _parallax(lambda m: math.inf)  # 0.6 m at 0.3 m/s is 2 s, well within a 10 s reach
+    _sidestep(memory, clear, 2)
+    assert len(memory.obstacles) == 1 and memory.obstacles[0].parallax_misses == 2
+    _sidestep(memory, clear, 1, t0=0.3)
+    assert memory.obstacles == []
+
+
+def test_a_segment_the_parallax_sees_is_confirmed_and_kept():
+    memory = _memory_with_wall_ahead()
+    memory.obstacles[0].quiet_s = memory.obstacles[0].unseen_s = 3.0
+    wall = _parallax(lambda m: 0.6 / math.cos(m) / 0.3 if abs(math.degrees(m)) < 40 else math.inf)
+    _sidestep(memory, wall, 5)
+    assert len(memory.obstacles) == 1 and memory.obstacles[0].quiet_s == 0.0
+
+
+def test_no_verdict_beyond_the_parallaxs_reach_or_without_the_check():
+    memory = _memory_with_wall_ahead()
+    _sidestep(memory, _parallax(lambda m: math.inf, reach_s=4.0), 6)  # 2 s x margin 3 > 4 s: could not see it
+    assert len(memory.obstacles) == 1 and memory.obstacles[0].parallax_misses == 0
+    off = _memory_with_wall_ahead()
+    off.settings = off.settings.model_copy(update={"parallax_check": False})
+    _sidestep(off, _parallax(lambda m: math.inf), 6)
+    assert len(off.obstacles) == 1
+
+
+def test_only_the_bins_over_the_segment_count():
+    memory = _memory_with_wall_ahead()  # -30 to +30 deg
+    inside = _parallax(lambda m: 2.0 / math.cos(m) if abs(math.degrees(m)) < 30 else math.inf)
+    _sidestep(memory, inside, 6)
+    assert len(memory.obstacles) == 1
+    outside = _parallax(lambda m: 2.0 if abs(math.degrees(m)) > 35 else math.inf)
+    _sidestep(memory, outside, 3, t0=1.0)
+    assert memory.obstacles == []
+
+
+def test_a_moving_objects_bins_say_nothing_about_a_segment():
+    from flowavoid.types import Threat
+
+    walker = Threat(bearing_deg=0.0, elevation_deg=0.0, ttc_s=math.inf, in_corridor=True, confidence=1.0,
+                    source="track", track_id=3, box=(40.0, 80.0, 280.0, 160.0), size_deg=60.0)
+    def remembered(threats):
+        planner = ThreatPlanner(near_field={"parallax_check": True})
+        planner.memory = _memory_with_wall_ahead()
+        for i in range(5):
+            t = 0.1 * (i + 1)
+            tel = Telemetry(timestamp_s=t, yaw_deg=0.0, forward_mps=0.0, lateral_mps=0.3, vertical_mps=0.0)
+            planner.update(PlannerInput(threats=threats, frame_shape=(240, 320), camera=CAM, timestamp_s=t,
+                                        telemetry=tel, nearness=_parallax(lambda m: math.inf)))
+        return planner.memory.obstacles
+
+    assert remembered(()) == []  # the planner's own check: the parallax sees through the segment
+    assert len(remembered((walker,))) == 1  # the walker fills its bins, which read far: its own motion

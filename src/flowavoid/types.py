@@ -574,16 +574,24 @@ class Nearness:
     valid:
         Whether anything could be measured (a direction of travel and a time step); when
         False, ``why`` says why.
+    reach_s:
+        ``(B,)`` float64 or None (unknown): per column bin, the longest ``tau_s`` it could have
+        measured (a static point that far moves by the smallest parallax counted); 0 where the
+        bin looks along the direction of travel.  ``tau_s`` reading far says a bin is clear
+        only for what lies well within its reach.
     """
 
     tau_s: np.ndarray
     edges_deg: np.ndarray
     valid: bool = True
     why: str = ""
+    reach_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         _check_array("Nearness.tau_s", self.tau_s, ndim=1, dtype=np.float64)
         _check_array("Nearness.edges_deg", self.edges_deg, shape=(self.tau_s.shape[0] + 1,), dtype=np.float64)
+        if self.reach_s is not None:
+            _check_array("Nearness.reach_s", self.reach_s, shape=self.tau_s.shape, dtype=np.float64)
 
     @property
     def bins(self) -> int:

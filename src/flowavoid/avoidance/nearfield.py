@@ -67,9 +67,11 @@ import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+import numpy as np
 from pydantic import Field
 
 from flowavoid.settings import Settings
+from flowavoid.types import Nearness
 
 __all__ = ["NearFieldMemory", "NearFieldSettings", "Sighting", "RememberedObstacle"]
 
@@ -98,6 +100,11 @@ class NearFieldSettings(Settings):
     probe_after_s: float = Field(0.0, ge=0, le=600, description="a segment not seen loom for this long (holding still included) is probed: the drone may approach it at probe_mps down to probe_min_m, so that the miss check can tell a wall (it looms again) from a phantom (it does not, and is forgotten). 0: never probed (a drone held in front of a phantom waits for good). Off: on tuning seeds 6-9 (6 scenarios, levels 1-3, 72 episodes, tello) 2 s with confirm_factor 2 reached 11 goals against 9 and progress 0.69 against 0.64, but collided 4 times against 2; with the planner's memory_looming_frames 2 as well, 13 goals, progress 0.72, and again 4 collisions (two of them walls in wall_gap, which a probe closes on)")
     probe_mps: float = Field(0.25, gt=0, le=5, description="approach speed of a probe (above check_speed_mps, so that the miss check runs)")
     probe_min_m: float = Field(0.25, ge=0, le=5, description="a probe stops this far from the remembered segment")
+    parallax_check: bool = Field(False, description="with the pipeline's nearness: a segment in view is checked against the motion parallax in its direction; where the parallax says clear (far) in the bins that could have seen it for parallax_miss_frames frames in a row, it was not there, and where it agrees the segment is confirmed. Looming times only what the drone closes on; a phantom ahead of a drone sidestepping or passing is seen through at once")
+    parallax_factor: float = Field(2.0, gt=1, le=100, description="a bin agrees with a segment when its parallax time is within this factor of the segment's (range along the bin / speed), and disagrees when it reads longer than that factor times it")
+    parallax_margin: float = Field(3.0, ge=1, le=100, description="a bin counts only if the segment lies within 1 / this of the bin's reach (its parallax would be this many times the smallest one measured)")
+    parallax_min_bins: int = Field(2, ge=1, le=64, description="a frame says something about a segment only with this many bins counted over it")
+    parallax_miss_frames: int = Field(3, ge=1, le=100, description="a segment that the parallax says is clear for this many frames in a row (frames without a verdict in between do not count) is forgotten")
 
 
 @dataclass(frozen=True)
@@ -126,6 +133,7 @@ class RememberedObstacle:
     b: tuple[float, float]
     depth_m: float
     misses: int = 0
+    parallax_misses: int = 0  # frames in a row in which the parallax said clear (parallax_check)
     unseen_s: float = 0.0  # time since the last sighting (with still_mps: time spent moving)
     quiet_s: float = 0.0  # time since the last sighting, holding still included (for probe_after_s)
 
@@ -155,6 +163,21 @@ def _closest(a: tuple[float, float], b: tuple[float, float]) -> tuple[float, flo
     return ax + t * dx, ay + t * dy
 
 
+def _ray_hits(a: tuple[float, float], b: tuple[float, float], cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+    """Range along each ray from the origin (direction ``(cx, cy)``) to segment ``a-b`` (inf: a miss).
+
+    >>> _ray_hits((1.0, -1.0), (1.0, 1.0), np.array([1.0, 0.0]), np.array([0.0, 1.0])).tolist()
+    [1.0, inf]
+    """
+    ex, ey = b[0] - a[0], b[1] - a[1]
+    den = cx * ey - cy * ex  # cross(ray, segment)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = (a[0] * ey - a[1] * ex) / den  # range along the ray
+        t = (a[0] * cy - a[1] * cx) / den  # position along the segment, 0..1
+    hit = (np.abs(den) > 1e-12) & (r > 0.0) & (t >= 0.0) & (t <= 1.0)
+    return np.where(hit, r, np.inf)
+
+
 @dataclass
 class NearFieldMemory:
     """Segments of looming obstacles in a dead-reckoned frame (module docstring)."""
@@ -172,10 +195,13 @@ class NearFieldMemory:
 
     # ------------------------------------------------------------------------------------
     def update(self, now_s: float, *, forward_mps: float, lateral_mps: float, yaw_deg: float,
-               yaw_rate_dps: float, sightings: Iterable[Sighting]) -> None:
+               yaw_rate_dps: float, sightings: Iterable[Sighting], nearness: Nearness | None = None,
+               speed_mps: float = 0.0) -> None:
         """Move the drone by its velocity since the last frame, then take this frame's sightings.
 
         ``yaw_deg`` is the reported heading (NaN: integrate ``yaw_rate_dps`` instead).
+        ``nearness`` (with ``parallax_check``): this frame's motion parallax, its times
+        turned into metres at ``speed_mps``, which checks the segments in view.
         """
         if not self.settings.enabled:
             return
@@ -191,6 +217,8 @@ class NearFieldMemory:
         for sighting in sightings:
             self._add(sighting, forward_mps, lateral_mps)
         self._forget(forward_mps, lateral_mps, sightings)
+        if self.settings.parallax_check and nearness is not None and nearness.valid and speed_mps > 0.0:
+            self._check_parallax(nearness, speed_mps)
 
     def _move(self, dt: float, forward: float, lateral: float, yaw_deg: float, yaw_rate_dps: float) -> None:
         pose = self._pose
@@ -271,6 +299,46 @@ class NearFieldMemory:
             return False  # a static surface does not loom at a creeping speed: this is noise
         depth = s.ttc_s * closing
         return dist / cfg.confirm_factor <= depth <= dist * cfg.confirm_factor
+
+    def _check_parallax(self, near: Nearness, speed_mps: float) -> None:
+        """Confirm the segments the parallax agrees with; forget those it has said clear for
+        ``parallax_miss_frames`` frames in a row."""
+        kept = []
+        for o in self.obstacles:
+            verdict = self._parallax_verdict(o, near, speed_mps)
+            if verdict > 0:
+                o.misses = o.parallax_misses = 0
+                o.unseen_s = o.quiet_s = 0.0
+            elif verdict < 0:
+                o.parallax_misses += 1
+                if o.parallax_misses >= self.settings.parallax_miss_frames:
+                    continue
+            kept.append(o)
+        self.obstacles = kept
+
+    def _parallax_verdict(self, o: RememberedObstacle, near: Nearness, speed_mps: float) -> int:
+        """+1: the parallax sees segment ``o`` where it is; -1: it sees through it; 0: no verdict.
+
+        A bin over the segment counts when the segment's time (range along the bin's middle /
+        ``speed_mps``) lies well within the bin's reach (``parallax_margin``); it agrees when
+        its own time is within ``parallax_factor`` of the segment's.  Half the counted bins
+        agreeing confirm it, under a quarter say it is clear.
+        """
+        cfg = self.settings
+        if near.reach_s is None:
+            return 0
+        a, b = (self._pose.to_body(p) for p in (o.a, o.b))
+        mids = np.radians(0.5 * (near.edges_deg[:-1] + near.edges_deg[1:]))
+        ranges = _ray_hits(a, b, np.cos(mids), np.sin(mids))
+        expected = ranges / speed_mps
+        counted = np.isfinite(expected) & (expected * cfg.parallax_margin <= near.reach_s)
+        n = int(np.count_nonzero(counted))
+        if n < cfg.parallax_min_bins:
+            return 0
+        agree = int(np.count_nonzero(counted & (near.tau_s <= expected * cfg.parallax_factor)))
+        if agree >= 0.5 * n:
+            return 1
+        return -1 if agree < 0.25 * n else 0
 
     # ------------------------------------------------------------------------------------
     def body_segments(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:

@@ -376,16 +376,25 @@ class ThreatPlanner(Planner):
         sightings = [Sighting(float(inp.camera.bearing_deg(t.box[0])), float(inp.camera.bearing_deg(t.box[2])), float(t.ttc_s),
                               left_edge=t.box[0] <= 1.0, right_edge=t.box[2] >= width - 2.0)
                      for t in looming]
-        sightings += self._parallax_sightings(inp, math.hypot(forward, lateral))
+        speed = self._travel_speed(inp, math.hypot(forward, lateral))
+        sightings += self._parallax_sightings(inp, speed)
+        near = inp.nearness
+        if near is not None and near.valid and self.settings.near_field.parallax_check:
+            near = self._without_movers(near, inp)  # a moving object's parallax is not its distance
         self.memory.update(now_s, forward_mps=forward, lateral_mps=lateral, yaw_deg=yaw,
-                           yaw_rate_dps=self._velocity[3], sightings=sightings)
+                           yaw_rate_dps=self._velocity[3], sightings=sightings, nearness=near, speed_mps=speed)
+
+    @staticmethod
+    def _travel_speed(inp: PlannerInput, horizontal_mps: float) -> float:
+        """The speed that turns nearness times into metres: ``horizontal_mps`` with the reported climb rate."""
+        tel = inp.telemetry
+        if tel is not None and math.isfinite(tel.vertical_mps):
+            return math.hypot(horizontal_mps, float(tel.vertical_mps))
+        return horizontal_mps
 
     def _parallax_sightings(self, inp: PlannerInput, speed_mps: float) -> list[Sighting]:
         """The nearness runs nearer than ``nearness_max_m`` at ``speed_mps``, as sightings with their depth."""
         s, near = self.settings, inp.nearness
-        tel = inp.telemetry
-        if tel is not None and math.isfinite(tel.vertical_mps):
-            speed_mps = math.hypot(speed_mps, float(tel.vertical_mps))
         if near is None or not near.valid or s.nearness_max_m <= 0.0 or speed_mps <= 0.0:
             self._near_runs = []
             return []
@@ -407,14 +416,19 @@ class ThreatPlanner(Planner):
 
     @staticmethod
     def _without_movers(near: Nearness, inp: PlannerInput) -> Nearness:
-        """``near`` with the bins whose middle lies inside a moving object's box read far."""
+        """``near`` with the bins whose middle lies inside a moving object's box read far (and
+        out of reach: they say nothing about what is there)."""
         mids = 0.5 * (near.edges_deg[:-1] + near.edges_deg[1:])
         tau = near.tau_s.copy()
+        reach = None if near.reach_s is None else near.reach_s.copy()
         for t in inp.threats:
             if t.source == "track":
                 left, right = (float(inp.camera.bearing_deg(x)) for x in (t.box[0], t.box[2]))
-                tau[(mids >= left) & (mids <= right)] = math.inf
-        return Nearness(tau, near.edges_deg, near.valid, near.why)
+                inside = (mids >= left) & (mids <= right)
+                tau[inside] = math.inf
+                if reach is not None:
+                    reach[inside] = 0.0
+        return Nearness(tau, near.edges_deg, near.valid, near.why, reach_s=reach)
 
     def _decide(self, inp: PlannerInput, threats: tuple[Threat, ...], now_s: float) -> _Target:
         """The target for this frame, its forward speed capped while a corridor threat is near

@@ -147,6 +147,17 @@ def estimate_nearness(flow: FlowField, camera: CameraModel, *, dt_s: float,
     ok = ((sin_alpha >= math.sin(math.radians(s.min_alpha_deg))) & (along > -0.99)
           & (parallax * camera.fx >= max(s.min_parallax_px, 1e-9)))
     tau[ok] = dt_s * sin_alpha[ok] / parallax[ok]
-    per = tau.reshape(tau.shape[0], s.bins, per_bin).transpose(1, 0, 2).reshape(s.bins, -1)
-    out = np.quantile(per, s.quantile, axis=1, method="lower") if per.shape[1] else far
-    return Nearness(np.asarray(out, np.float64), np.asarray(bearings, np.float64), valid=True, why="")
+    # The longest time each pixel could measure: a static point that far moves min_parallax_px.
+    reach = np.where((sin_alpha >= math.sin(math.radians(s.min_alpha_deg))) & (along > -0.99),
+                     dt_s * sin_alpha * camera.fx / max(s.min_parallax_px, 1e-9), 0.0)
+    out = _per_bin(tau, s.bins, per_bin, s.quantile, far)
+    reach_out = _per_bin(reach, s.bins, per_bin, s.quantile, np.zeros(s.bins))
+    return Nearness(out, np.asarray(bearings, np.float64), valid=True, why="", reach_s=reach_out)
+
+
+def _per_bin(values: np.ndarray, bins: int, per_bin: int, quantile: float, empty: np.ndarray) -> np.ndarray:
+    """The ``quantile`` of each column bin's samples (rows x ``bins * per_bin`` columns)."""
+    per = values.reshape(values.shape[0], bins, per_bin).transpose(1, 0, 2).reshape(bins, -1)
+    if not per.shape[1]:
+        return empty.copy()
+    return np.asarray(np.quantile(per, quantile, axis=1, method="lower"), np.float64)
