@@ -230,12 +230,15 @@ def test_a_segment_the_parallax_sees_through_is_forgotten():
     assert memory.obstacles == []
 
 
-def test_a_segment_the_parallax_sees_is_confirmed_and_kept():
+def test_a_segment_the_parallax_sees_is_kept_and_ages_as_before():
     memory = _memory_with_wall_ahead()
-    memory.obstacles[0].quiet_s = memory.obstacles[0].unseen_s = 3.0
     wall = _parallax(lambda m: 0.6 / math.cos(m) / 0.3 if abs(math.degrees(m)) < 40 else math.inf)
-    _sidestep(memory, wall, 5)
-    assert len(memory.obstacles) == 1 and memory.obstacles[0].quiet_s == 0.0
+    clear = _parallax(lambda m: math.inf)
+    _sidestep(memory, clear, 2)
+    _sidestep(memory, wall, 1, t0=0.3)  # agreeing restarts the count
+    _sidestep(memory, clear, 2, t0=0.4)
+    assert len(memory.obstacles) == 1 and memory.obstacles[0].parallax_misses == 2
+    assert memory.obstacles[0].unseen_s == pytest.approx(0.5)  # its age is the sightings' business
 
 
 def test_no_verdict_beyond_the_parallaxs_reach_or_without_the_check():

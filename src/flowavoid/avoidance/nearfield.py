@@ -100,7 +100,7 @@ class NearFieldSettings(Settings):
     probe_after_s: float = Field(0.0, ge=0, le=600, description="a segment not seen loom for this long (holding still included) is probed: the drone may approach it at probe_mps down to probe_min_m, so that the miss check can tell a wall (it looms again) from a phantom (it does not, and is forgotten). 0: never probed (a drone held in front of a phantom waits for good). Off: on tuning seeds 6-9 (6 scenarios, levels 1-3, 72 episodes, tello) 2 s with confirm_factor 2 reached 11 goals against 9 and progress 0.69 against 0.64, but collided 4 times against 2; with the planner's memory_looming_frames 2 as well, 13 goals, progress 0.72, and again 4 collisions (two of them walls in wall_gap, which a probe closes on)")
     probe_mps: float = Field(0.25, gt=0, le=5, description="approach speed of a probe (above check_speed_mps, so that the miss check runs)")
     probe_min_m: float = Field(0.25, ge=0, le=5, description="a probe stops this far from the remembered segment")
-    parallax_check: bool = Field(False, description="with the pipeline's nearness: a segment in view is checked against the motion parallax in its direction; where the parallax says clear (far) in the bins that could have seen it for parallax_miss_frames frames in a row, it was not there, and where it agrees the segment is confirmed. Looming times only what the drone closes on; a phantom ahead of a drone sidestepping or passing is seen through at once")
+    parallax_check: bool = Field(False, description="with the pipeline's nearness: a segment in view is checked against the motion parallax in its direction; where the parallax says clear (far) in the bins that could have seen it for parallax_miss_frames frames in a row, it was not there. Looming times only what the drone closes on; a phantom ahead of a drone sidestepping or passing is seen through at once")
     parallax_factor: float = Field(2.0, gt=1, le=100, description="a bin agrees with a segment when its parallax time is within this factor of the segment's (range along the bin / speed), and disagrees when it reads longer than that factor times it")
     parallax_margin: float = Field(3.0, ge=1, le=100, description="a bin counts only if the segment lies within 1 / this of the bin's reach (its parallax would be this many times the smallest one measured)")
     parallax_min_bins: int = Field(2, ge=1, le=64, description="a frame says something about a segment only with this many bins counted over it")
@@ -301,14 +301,18 @@ class NearFieldMemory:
         return dist / cfg.confirm_factor <= depth <= dist * cfg.confirm_factor
 
     def _check_parallax(self, near: Nearness, speed_mps: float) -> None:
-        """Confirm the segments the parallax agrees with; forget those it has said clear for
-        ``parallax_miss_frames`` frames in a row."""
+        """Forget the segments the parallax has said clear for ``parallax_miss_frames`` frames in a row.
+
+        Agreeing, the parallax only restarts that count: a segment's age is left to the
+        sightings (a wall that confirmed itself whenever the parallax saw it held the drone
+        for good in front of it: tuning episode ``wall_gap`` seed 7 level 2 under ``tello``,
+        progress 0.97 -> 0.43, where forgetting the wall after ``hold_s`` let it find the gap).
+        """
         kept = []
         for o in self.obstacles:
             verdict = self._parallax_verdict(o, near, speed_mps)
             if verdict > 0:
-                o.misses = o.parallax_misses = 0
-                o.unseen_s = o.quiet_s = 0.0
+                o.parallax_misses = 0
             elif verdict < 0:
                 o.parallax_misses += 1
                 if o.parallax_misses >= self.settings.parallax_miss_frames:
