@@ -16,7 +16,11 @@ Per sensor profile:
   in a row (overlapping), which is what the threat planner takes into its memory;
 * **seen**: bins whose truth is nearer than 1 m that read nearer than 1.5 m;
 * **error**: the median of ``|estimate / truth - 1|`` where both are finite and the truth is
-  under 2 m.
+  under 2 m;
+* **false clear**: of the bins whose truth is nearer than 1 m and lies within a third of the
+  bin's reach (``Nearness.reach_s`` x the speed: where the near-field memory's parallax check,
+  ``near_field.parallax_check``, takes a bin's word), those read farther than twice the truth:
+  how often the check would see through something that is there.
 
     python benchmarks/bench_nearness.py                      # validation seeds 1000-1001
     python benchmarks/bench_nearness.py --seeds 6,7 --json n.json
@@ -42,6 +46,7 @@ if str(HERE.parent / "src") not in sys.path:
 
 SCENARIOS = ("crossing", "forest", "kite", "park", "thrown_ball", "wall_gap")
 FALSE_NEAR_M, FAR_M, NEAR_M, SEEN_M, ERROR_BELOW_M, MIN_RUN_DEG = 0.8, 1.5, 1.0, 1.5, 2.0, 5.0
+CHECK_MARGIN, CHECK_FACTOR = 3.0, 2.0  # the parallax check's defaults (NearFieldSettings)
 
 
 def true_bins(depth_m: np.ndarray, camera: Any, edges_deg: np.ndarray, band_deg: float) -> np.ndarray:
@@ -74,7 +79,7 @@ class _Measure:
 
     def __init__(self, pipeline: Any) -> None:
         self.pipeline, self.env = pipeline, None
-        self.rows: list[tuple[np.ndarray, np.ndarray, bool]] = []  # (estimate m, truth m, valid)
+        self.rows: list[tuple[np.ndarray, np.ndarray, bool, np.ndarray]] = []  # (estimate m, truth m, valid, reach m)
         self.edges_deg: np.ndarray | None = None  # the bins' bearings, from the first measurement
 
     def bind(self, env: Any) -> None:
@@ -100,19 +105,22 @@ class _Measure:
             est = np.full(near.bins, np.inf)
             finite = np.isfinite(near.tau_s)
             est[finite] = near.tau_s[finite] * speed
-            self.rows.append((est, true_bins(depth, cam, near.edges_deg, band), near.valid))
+            reach = np.zeros(near.bins) if near.reach_s is None else near.reach_s * speed
+            self.rows.append((est, true_bins(depth, cam, near.edges_deg, band), near.valid, reach))
             self.edges_deg = near.edges_deg
         return out
 
 
-def summarise(rows: list[tuple[np.ndarray, np.ndarray, bool]], edges_deg: np.ndarray) -> dict[str, Any]:
+def summarise(rows: list[tuple[np.ndarray, np.ndarray, bool, np.ndarray]], edges_deg: np.ndarray) -> dict[str, Any]:
     from flowavoid.evaluation.stats import rate
 
     est = np.array([r[0] for r in rows])
     tru = np.array([r[1] for r in rows])
+    reach = np.array([r[3] for r in rows])
     measured = np.isfinite(est)
     false_bins = (est < FALSE_NEAR_M) & (tru > FAR_M)
     near = tru < NEAR_M
+    checked = near & (tru * CHECK_MARGIN <= reach)
     both = measured & np.isfinite(tru) & (tru < ERROR_BELOW_M)
     frames_false = frames_false2 = 0
     prev: list[tuple[float, float]] = []
@@ -128,6 +136,7 @@ def summarise(rows: list[tuple[np.ndarray, np.ndarray, bool]], edges_deg: np.nda
         "frames_false_near_run_twice": rate(frames_false2, len(rows)).as_dict(),
         "seen_bins": rate(int((near & (est < SEEN_M)).sum()), int(near.sum())).as_dict(),
         "median_rel_error": float(np.median(np.abs(est[both] / tru[both] - 1.0))) if both.any() else None,
+        "false_clear_bins": rate(int((checked & (est > CHECK_FACTOR * tru)).sum()), int(checked.sum())).as_dict(),
     }
 
 
@@ -137,7 +146,7 @@ def run(profiles: list[str], seeds: list[int], level: int) -> dict[str, Any]:
 
     out: dict[str, Any] = {}
     for profile in profiles:
-        rows: list[tuple[np.ndarray, np.ndarray, bool]] = []
+        rows: list[tuple[np.ndarray, np.ndarray, bool, np.ndarray]] = []
         edges = None
         for scenario in SCENARIOS:
             for seed in seeds:
@@ -151,6 +160,18 @@ def run(profiles: list[str], seeds: list[int], level: int) -> dict[str, Any]:
         out[profile] = summarise(rows, edges)
         print(profile, json.dumps(out[profile]), flush=True)
     return out
+
+
+def run_suite(suite: Any) -> None:
+    """``nearness.json`` through ``run_all.Suite`` (validation seeds 1000-1001; quick: seed 1000)."""
+    seeds = [1000] if suite.quick else [1000, 1001]
+    profiles = ["ideal", "tello"]
+    result = run(profiles, seeds, 2)
+    suite.write("nearness", "nearness", "Nearness from motion parallax against the simulator's depth",
+                ["python benchmarks/bench_nearness.py" + (" --seeds 1000" if suite.quick else "")],
+                {"profiles": profiles, "seeds": seeds, "level": 2, "scenarios": list(SCENARIOS)},
+                {"profiles": result}, split="validation",
+                split_detail=f"simulator seeds {seeds[0]}-{seeds[-1]} (the two-frame rule was set on seeds 6-10)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,6 +16,7 @@ keys, so re-running this on the same results gives the same bytes.  Sections:
 * time to contact against the simulator's exact truth;
 * false threats per frame under each sensor effect (``false_threats.json``);
 * closed-loop goals under each sensor effect (``sensor_ablation.json``);
+* nearness from motion parallax against the simulator's depth (``nearness.json``);
 * simulator speed (render + ground truth);
 * closed-loop success rates (``closed_loop.json``, and any older ``sim_*.json`` without a ``kind``).
 """
@@ -506,6 +507,28 @@ def _sensor_ablation_section(doc: dict[str, Any]) -> list[str]:
     return lines + _failures(doc)
 
 
+def _nearness_section(doc: dict[str, Any]) -> list[str]:
+    """Parallax nearness against the renderer's depth (``bench_nearness.py``)."""
+    profiles = (doc.get("result") or {}).get("profiles") or {}
+    lines = [f"### {doc.get('title', 'nearness')}", ""] + _provenance(doc)
+    lines += ["The default pipeline flies each benchmark scenario at level 2 with the nearness measured but not "
+              "given to the planner; per frame, each column bin's estimate (its time x the reported speed) against "
+              "the median depth along its rays within 15 deg of the horizon. *False near*: bins read under 0.8 m "
+              "where the truth is over 1.5 m, and frames with such a run at least 5 deg wide (two frames in a row: "
+              "what the planner's memory takes). *Seen*: bins with the truth under 1 m read under 1.5 m. *False "
+              "clear*: bins with the truth under 1 m within a third of their reach (where the memory's parallax "
+              "check takes a bin's word) read farther than twice the truth. *Error*: median |estimate / truth - 1| "
+              "with the truth under 2 m.", ""]
+    lines += _table(["sensors", "frames", "false near bins", "frames with a false near run (twice in a row)",
+                     "seen", "false clear", "median rel. error"],
+                    [[_cell(name), _cell(r.get("frames")), _rate_text(r.get("false_near_bins"), percent=True),
+                      f"{_rate_text(r.get('frames_false_near_run'), percent=True)} "
+                      f"({_rate_text(r.get('frames_false_near_run_twice'), percent=True)})",
+                      _rate_text(r.get("seen_bins"), percent=True), _rate_text(r.get("false_clear_bins"), percent=True),
+                      _num(r.get("median_rel_error"), 2)] for name, r in profiles.items()]) + [""]
+    return lines + _failures(doc)
+
+
 def _rate_text(r: dict[str, Any] | None, fallback: Any = None, *, percent: bool = False) -> str:
     """``0.778 [0.548-0.910]`` from a rate with its Wilson interval (``flowavoid.evaluation.stats.rate``)."""
     if not isinstance(r, dict) or not _finite(r.get("rate")):
@@ -965,6 +988,8 @@ def render(docs: list[tuple[str, dict[str, Any]]], out: Path, img_dir: Path, *, 
         lines += _false_threats_section(doc)
     for doc in by_kind.get("sensor_ablation", []):
         lines += _sensor_ablation_section(doc)
+    for doc in by_kind.get("nearness", []):
+        lines += _nearness_section(doc)
     if by_kind.get("sim_speed"):
         lines += ["## Simulator speed", ""]
         for doc in by_kind["sim_speed"]:

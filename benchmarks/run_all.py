@@ -40,6 +40,8 @@ Benchmarks (file in the results folder):
   effect, default preset and texture gate (``benchmarks/bench_false_threats.py``);
 * ``sensor_ablation.json``: closed-loop goals under the tello profile with one effect off at a
   time (``benchmarks/bench_sensor_ablation.py``);
+* ``nearness.json``: nearness from motion parallax per column against the renderer's depth on
+  the default's own flights (false near, seen, false clear, error; ``benchmarks/bench_nearness.py``);
 * ``looming.json``: near-field safety: frame-wide TTC on zoom sequences, looming detections in
   simulator approaches (validation seeds) and false looming on static scenes
   (``benchmarks/bench_looming.py``);
@@ -81,7 +83,7 @@ if str(REPO_ROOT / "src") not in sys.path:  # run from a checkout without instal
     sys.path.insert(0, str(REPO_ROOT / "src"))
 
 BENCHMARKS = ("flow", "detect", "bench", "speed", "sim_export", "sim_speed", "closed_loop", "tradeoff", "learned",
-              "closed_loop_protocol", "looming", "false_threats", "sensor_ablation")
+              "closed_loop_protocol", "looming", "false_threats", "sensor_ablation", "nearness")
 SPEED_SIZES = ((320, 240), (640, 480))
 
 #: The baseline at the default preset's processing width (``flowavoid bench`` takes config files).
@@ -770,6 +772,13 @@ def run_sensor_ablation(suite: Suite) -> None:
     run(suite)
 
 
+def run_nearness(suite: Suite) -> None:
+    """``nearness.json``: parallax nearness against the simulator's depth (``bench_nearness.py``)."""
+    from bench_nearness import run_suite as run
+
+    run(suite)
+
+
 def main(argv: list[str] | None = None) -> int:
     from flowavoid.evaluation.data import data_root
 
@@ -805,7 +814,8 @@ def main(argv: list[str] | None = None) -> int:
     steps = {"flow": run_flow, "detect": run_detect, "bench": run_bench, "speed": run_speed,
              "sim_export": run_sim_export, "sim_speed": run_sim_speed, "closed_loop": run_closed_loop,
              "tradeoff": run_tradeoff, "learned": run_learned, "closed_loop_protocol": run_closed_loop_protocol,
-             "looming": run_looming, "false_threats": run_false_threats, "sensor_ablation": run_sensor_ablation}
+             "looming": run_looming, "false_threats": run_false_threats, "sensor_ablation": run_sensor_ablation,
+             "nearness": run_nearness}
     for name in BENCHMARKS:
         if name in only:
             steps[name](suite)
