@@ -166,6 +166,12 @@ def test_the_pipeline_measures_nearness_only_when_asked():
             assert out.nearness.valid
             mid = out.nearness.tau_s[out.nearness.bins // 2 - 2: out.nearness.bins // 2 + 2]
             np.testing.assert_allclose(mid, 160 / 3 / 15, rtol=0.2)
+        event = out.to_event()  # the events file carries it
+        if enabled:
+            assert event["nearness"]["valid"] and len(event["nearness"]["tau_s"]) == out.nearness.bins
+            assert event["nearness"]["tau_s"][out.nearness.bins // 2] == pytest.approx(160 / 3 / 15, rel=0.2)
+        else:
+            assert event["nearness"] is None
 
 
 def test_a_moving_objects_bins_can_be_left_out():

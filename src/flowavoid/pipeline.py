@@ -164,6 +164,7 @@ class FrameResult:
                     "reason": self.ego.reason},
             "mean_displacement_px": None if mean_disp is None else round(mean_disp, 4),
             "looming": None if self.looming is None else self.looming.to_json(),
+            "nearness": None if self.nearness is None else self.nearness.to_json(),
             "corridor_occupancy": round(self.corridor_occupancy, 4),
             "timing_ms": {k: round(v, 3) for k, v in self.timings_ms.items()},
         }

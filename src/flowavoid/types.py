@@ -598,6 +598,18 @@ class Nearness:
         """Number of column bins."""
         return int(self.tau_s.shape[0])
 
+    def to_json(self) -> dict[str, Any]:
+        """The bins' times and reaches (None: far / unknown), edges and validity, for the events file.
+
+        >>> Nearness(np.array([np.inf, 1.25]), np.array([-10.0, 0.0, 10.0])).to_json()["tau_s"]
+        [None, 1.25]
+        """
+        def times(values: np.ndarray | None) -> list[float | None] | None:
+            return None if values is None else [round(float(v), 3) if math.isfinite(v) else None for v in values]
+
+        return {"valid": self.valid, "why": self.why, "edges_deg": [round(float(v), 2) for v in self.edges_deg],
+                "tau_s": times(self.tau_s), "reach_s": times(self.reach_s)}
+
     def runs(self, max_tau_s: float) -> list[tuple[float, float, float]]:
         """Runs of neighbouring bins nearer than ``max_tau_s``: ``(left_deg, right_deg, min tau_s)``.
 
