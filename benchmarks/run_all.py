@@ -396,7 +396,7 @@ def run_bench(suite: Suite) -> None:
         return
     result.update(processing_widths(result, size[0]))
     suite.write(f"bench_{size[0]}x{size[1]}", "bench", f"End-to-end speed at {size[0]}x{size[1]} (demo clip, H.264)",
-                [command], {"size": list(size), "frames": frames, "repeats": repeats, "threads": 1,
+                [command], {"size": list(size), "frames": frames, "repeats": repeats, "threads": 1, "read_ahead": 2,
                             "source": "demo (H.264)", "wall_s": round(time.perf_counter() - t0, 1)}, result,
                 **_split_kw(SPEED_SPLIT))
 

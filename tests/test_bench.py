@@ -72,10 +72,10 @@ def test_rounds_alternate_and_every_pass_decodes_the_h264_clip(configs, monkeypa
     calls = []
     original = bench_module._one_pass
 
-    def spy(pipeline, open_clip, size, n_frames, samples):
+    def spy(pipeline, open_clip, size, n_frames, samples, read_ahead=0):
         with open_clip() as src:
             calls.append((pipeline.name, samples is not None, type(src).__name__, getattr(src, "path", None)))
-        return original(pipeline, open_clip, size, n_frames, samples)
+        return original(pipeline, open_clip, size, n_frames, samples, read_ahead)
 
     monkeypatch.setattr(bench_module, "_one_pass", spy)
     bench(None, (96, 64), 4, configs, 3)

@@ -600,3 +600,68 @@ def test_ctrl_c_stops_the_wait_for_a_stream(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 42
+
+
+# ---------------------------------------------------------------------------- read-ahead
+def test_read_ahead_gives_the_frames_in_order_and_raises_the_readers_error_in_place():
+    from flowavoid.frames.base import ReadAhead
+
+    def frames():
+        yield from range(4)
+        raise SourceError("the stream broke")
+
+    got = []
+    with pytest.raises(SourceError, match="broke"):
+        with ReadAhead(frames(), depth=2) as ahead:
+            for item in ahead:
+                got.append(item)
+    assert got == [0, 1, 2, 3]  # every frame before the failure, then the failure
+    with pytest.raises(ValueError):
+        ReadAhead(range(3), depth=0)
+
+
+def test_read_ahead_reads_at_most_depth_frames_ahead_and_stops_when_closed():
+    import threading
+    import time
+
+    from flowavoid.frames.base import ReadAhead
+
+    read = []
+
+    def frames():
+        for i in range(1000):
+            read.append(i)
+            yield i
+
+    ahead = ReadAhead(frames(), depth=3)
+    first = next(iter(ahead))
+    time.sleep(0.2)
+    assert first == 0 and len(read) <= 1 + 3 + 1  # the one taken, the queue, one waiting to go in
+    ahead.close()
+    assert not any(t.name == "flowavoid-read-ahead" and t.is_alive() for t in threading.enumerate())
+    assert len(read) < 10
+
+
+def test_run_reads_a_recording_ahead_but_never_a_live_source(tmp_path):
+    from flowavoid.frames.base import ReadAhead
+    from flowavoid.pipeline import Pipeline
+    from flowavoid.runner import run_pipeline
+
+    used = []
+    original = ReadAhead.__init__
+
+    def spy(self, frames, depth=2):
+        used.append(depth)
+        original(self, frames, depth)
+
+    images = [np.full((48, 64, 3), 10 * i, np.uint8) for i in range(4)]
+    pipe = Pipeline.from_preset("default")
+    import unittest.mock as mock
+
+    with mock.patch.object(ReadAhead, "__init__", spy):
+        summary = run_pipeline(ArraySource(images, fps=10.0), pipe, progress=False)
+        assert used == [2] and summary["frames_read"] == 4
+        live = ArraySource(images, fps=10.0)
+        live.live = True
+        run_pipeline(live, pipe, progress=False)
+        assert used == [2]

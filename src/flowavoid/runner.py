@@ -12,7 +12,7 @@ import logging
 import math
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,6 +21,7 @@ import numpy as np
 
 from flowavoid.frames.base import FrameSource
 from flowavoid.pipeline import STAGES, FrameResult, Pipeline
+from flowavoid.types import Frame
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +57,7 @@ def summarise_timings(samples: dict[str, list[float]]) -> dict[str, dict[str, fl
 
 def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | None = None, *,
                  max_frames: int | None = None, progress: bool = True,
-                 on_result: Callable[[FrameResult], None] | None = None) -> dict[str, Any]:
+                 on_result: Callable[[FrameResult], None] | None = None, read_ahead: int = 2) -> dict[str, Any]:
     """Process every frame of ``source``; return the run summary (also written to ``outputs.summary``).
 
     The summary is written on every exit path: the end of the source, an error, Ctrl-C or
@@ -76,6 +77,9 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
         Show a progress bar on a terminal.
     on_result:
         Called with every :class:`FrameResult`.
+    read_ahead:
+        Frames a background thread decodes ahead of the pipeline
+        (:class:`~flowavoid.frames.base.ReadAhead`; 0: none).  Never for a live source.
     """
     from contextlib import ExitStack
 
@@ -85,8 +89,13 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
     with ExitStack() as stack:
         files = _RunFiles(outputs, stack, source.fps or 30.0)
         bar = stack.enter_context(ProgressBar(progress, _length(source, max_frames), source.name))
+        frames: Any = source
+        if read_ahead > 0 and not source.live:
+            from flowavoid.frames.base import ReadAhead
+
+            frames = stack.enter_context(ReadAhead(source, read_ahead))
         try:
-            _loop(source, pipeline, max_frames, tally, files, bar, on_result)
+            _loop(frames, source, pipeline, max_frames, tally, files, bar, on_result)
         except BaseException as exc:  # Ctrl-C and SIGTERM too: recorded in the summary, then re-raised
             _write_summary(outputs, _summary(source, pipeline, tally, outputs, _describe_stop(exc)))
             raise
@@ -99,10 +108,11 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
     return summary
 
 
-def _loop(source: FrameSource, pipeline: Pipeline, max_frames: int | None, tally: _Tally, files: _RunFiles,
-          bar: Callable[[int], None], on_result: Callable[[FrameResult], None] | None) -> None:
-    """Read, process, count and write frame by frame until the source ends or ``max_frames``."""
-    iterator = iter(source)
+def _loop(frames: Iterable[Frame], source: FrameSource, pipeline: Pipeline, max_frames: int | None, tally: _Tally,
+          files: _RunFiles, bar: Callable[[int], None], on_result: Callable[[FrameResult], None] | None) -> None:
+    """Read (``frames``: the source's, perhaps read ahead), process, count and write frame by
+    frame until the source ends or ``max_frames``."""
+    iterator = iter(frames)
     last_source = None  # the source-resolution frame the next result refers to
     while max_frames is None or tally.n_read < max_frames:
         t0 = time.perf_counter()

@@ -151,19 +151,28 @@ def _clip(source: str | Path | None, size: tuple[int, int], frames: int) -> Iter
 
 
 def _one_pass(pipeline: Pipeline, open_clip: Callable[[], Any], size: tuple[int, int], n_frames: int,
-              samples: dict[str, list[float]] | None) -> int:
-    """Run ``pipeline`` over the first ``n_frames`` frames; append times to ``samples``; return frames read."""
+              samples: dict[str, list[float]] | None, read_ahead: int = 0) -> int:
+    """Run ``pipeline`` over the first ``n_frames`` frames; append times to ``samples``; return frames read.
+
+    With ``read_ahead``, a background thread decodes (and resizes) that many frames ahead, as
+    ``flowavoid run`` does for a recording: the decode time is then the wait for the next frame.
+    """
+    from contextlib import ExitStack
+
+    from flowavoid.frames.base import ReadAhead
+
     pipeline.reset()
     read = 0
-    with open_clip() as src:
-        iterator = iter(src)
+    with ExitStack() as stack:
+        src = stack.enter_context(open_clip())
+        fitted = (_fit(frame, size) for frame in src)
+        iterator = iter(stack.enter_context(ReadAhead(fitted, read_ahead)) if read_ahead > 0 else fitted)
         while read < n_frames:
             t0 = time.perf_counter()
             try:
                 frame = next(iterator)
             except StopIteration:
                 break
-            frame = _fit(frame, size)
             t1 = time.perf_counter()
             result = pipeline.process(frame)
             t2 = time.perf_counter()
@@ -213,7 +222,7 @@ def _warm_up(built: dict[str, Pipeline], open_clip: Callable[[], Any], size: tup
 
 
 def _timed_rounds(built: dict[str, Pipeline], open_clip: Callable[[], Any], size: tuple[int, int], frames: int,
-                  repeats: int, samples: dict[str, dict[str, list[float]]], progress: bool) -> None:
+                  repeats: int, samples: dict[str, dict[str, list[float]]], progress: bool, read_ahead: int) -> None:
     """``repeats`` rounds, every pipeline once per round in alternating order; times go to ``samples``."""
     from flowavoid.runner import ProgressBar
 
@@ -223,7 +232,7 @@ def _timed_rounds(built: dict[str, Pipeline], open_clip: Callable[[], Any], size
             order = labels if round_index % 2 == 0 else labels[::-1]
             for label in order:
                 t0 = time.perf_counter()
-                n = _one_pass(built[label], open_clip, size, frames, samples[label])
+                n = _one_pass(built[label], open_clip, size, frames, samples[label], read_ahead)
                 advance(1)
                 if progress:
                     from rich.console import Console
@@ -255,7 +264,7 @@ def _report(samples: dict[str, dict[str, list[float]]], source: str | Path | Non
 
 def bench(source: str | Path | None = None, size: tuple[int, int] | str = (640, 480), frames: int = 120,
           pipelines: Sequence[str | Path | PipelineConfig] | str = ("default", "baseline"), repeats: int = 3, *,
-          threads: int = 1, progress: bool = False) -> dict[str, Any]:
+          threads: int = 1, progress: bool = False, read_ahead: int = 2) -> dict[str, Any]:
     """Frames per second and per-stage times of pipelines, measured in one alternating run.
 
     Parameters
@@ -276,6 +285,9 @@ def bench(source: str | Path | None = None, size: tuple[int, int] | str = (640, 
         OpenCV threads during the run (restored afterwards).
     progress:
         Print one line per pass to stderr.
+    read_ahead:
+        Frames decoded ahead by a background thread, as ``flowavoid run`` reads a recording
+        (0: decoding in line, between the pipeline's frames).
 
     Returns
     -------
@@ -303,7 +315,7 @@ def bench(source: str | Path | None = None, size: tuple[int, int] | str = (640, 
     try:
         with _clip(source, wh, frames) as open_clip:
             _warm_up(built, open_clip, wh, frames, source)
-            _timed_rounds(built, open_clip, wh, frames, repeats, samples, progress)
+            _timed_rounds(built, open_clip, wh, frames, repeats, samples, progress, read_ahead)
     finally:
         cv2.setNumThreads(saved_threads)
     return _report(samples, source)

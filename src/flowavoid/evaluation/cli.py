@@ -206,13 +206,16 @@ def bench_command(
     pipelines: str = typer.Option("default,baseline", "--pipelines", help="comma-separated presets or TOML config files"),
     repeats: int = typer.Option(3, "--repeats", min=1, help="rounds; each pipeline processes the clip once per round"),
     threads: int = typer.Option(1, "--threads", min=1, max=256, help="OpenCV threads"),
+    read_ahead: int = typer.Option(2, "--read-ahead", min=0, max=64,
+                                   help="frames a background thread decodes ahead, as flowavoid run reads a recording (0: in line)"),
     json: Optional[Path] = typer.Option(None, "--json", help="write the results to this JSON file"),
 ) -> None:
     """Frames per second of whole pipelines, side by side (alternating rounds, one thread)."""
     from flowavoid.evaluation.bench import BENCH_STAGES, bench, parse_size, write_json
 
     wh = parse_size(size)
-    result = bench(source, wh, frames, pipelines, repeats, threads=threads, progress=sys.stderr.isatty())
+    result = bench(source, wh, frames, pipelines, repeats, threads=threads, progress=sys.stderr.isatty(),
+                   read_ahead=read_ahead)
     table = Table(title=f"pipeline speed at {wh[0]}x{wh[1]} on {source or 'the demo clip (H.264)'}, "
                         f"{frames} frames x {repeats} rounds, {threads} thread(s)")
     table.add_column("pipeline")

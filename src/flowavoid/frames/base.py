@@ -15,8 +15,10 @@ raises :class:`~flowavoid.errors.FrameSizeError`.
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,7 @@ from flowavoid.types import Frame
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FrameSource", "SOURCES", "open_source", "to_bgr", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES",
+__all__ = ["FrameSource", "ReadAhead", "SOURCES", "open_source", "to_bgr", "VIDEO_SUFFIXES", "IMAGE_SUFFIXES",
            "MAX_CAMERA_INDEX"]
 
 SOURCES: Registry[FrameSource] = Registry(
@@ -96,6 +98,8 @@ class FrameSource(Configurable, ABC):
 
     #: Frames per second reported by the container or device (None when unknown).
     fps: float | None = None
+    #: Frames arrive in real time (a camera, a stream): reading ahead would queue stale frames.
+    live: bool = False
 
     def __init__(self, settings: Any = None, **overrides: Any) -> None:
         super().__init__(settings, **overrides)
@@ -157,6 +161,76 @@ class FrameSource(Configurable, ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class ReadAhead:
+    """The frames of ``frames`` read by a background thread, up to ``depth`` ahead of the consumer.
+
+    A recording's decoding (PyAV and OpenCV release the GIL while they decode) then overlaps
+    the pipeline's work on another core; the frames and their order are the source's own.  Not
+    for live sources (:attr:`FrameSource.live`): frames read ahead of a real-time stream are
+    stale frames.  An exception in the reader is raised in the consumer where the frame it
+    failed on would have come; :meth:`close` (or leaving a ``with`` block) stops the reader.
+
+    >>> with ReadAhead(range(5), depth=2) as frames:
+    ...     list(frames)
+    [0, 1, 2, 3, 4]
+    """
+
+    _END = object()
+
+    def __init__(self, frames: Iterable[Any], depth: int = 2) -> None:
+        if depth < 1:
+            raise ValueError(f"ReadAhead: expected depth >= 1, got {depth}")
+        self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, args=(frames,), name="flowavoid-read-ahead", daemon=True)
+        self._thread.start()
+
+    def _read(self, frames: Iterable[Any]) -> None:
+        try:
+            for item in frames:
+                if not self._put(item):
+                    return
+            self._put(self._END)
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer, raised there
+            self._put(_Failure(exc))
+
+    def _put(self, item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def __iter__(self) -> Iterator[Any]:
+        while True:
+            item = self._queue.get()
+            if item is self._END:
+                return
+            if isinstance(item, _Failure):
+                raise item.exc
+            yield item
+
+    def close(self) -> None:
+        """Stop the reader (frames it read but nobody took are dropped)."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def __enter__(self) -> ReadAhead:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _Failure:
+    """An exception raised in :class:`ReadAhead`'s reader, on its way to the consumer."""
+
+    def __init__(self, exc: BaseException) -> None:
+        self.exc = exc
 
 
 def open_source(spec: str | int | Path, **options: Any) -> FrameSource:

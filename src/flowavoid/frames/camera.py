@@ -41,6 +41,8 @@ class CameraSource(FrameSource):
     :meth:`close`; iterating again reopens it.
     """
 
+    live = True
+
     class Settings(Settings):
         index: int = Field(0, ge=0, le=MAX_CAMERA_INDEX, description="Camera index (0 is the first camera).")
         width: int | None = Field(None, ge=2, description="Requested frame width in pixels; None: the camera's default.")
