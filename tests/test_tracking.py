@@ -342,3 +342,20 @@ def test_colour_keeps_identities_apart_where_geometry_would_swap_them(weight, ke
     out = tr.update(moved, 4 * DT, image=_colour_frame([(b2, blue), (a2, red)]))
     now = {t.detection_index: t.track_id for t in out if t.detection_index >= 0}
     assert (now == ids) is keeps
+
+
+def test_young_tracks_are_threats_only_once_matched_min_hits_times_or_on_a_short_collision_course():
+    cam = CameraModel(320, 240)
+
+    def track(hits, ttc):
+        return Track(hits, np.array(box(160, 120, 60, 60), np.float32), np.zeros(2, np.float32), ttc_s=ttc, hits=hits,
+                     score=1.0, confirmed=True)
+
+    tracks = (track(2, math.inf), track(3, 5.0), track(4, math.inf), track(5, 1.2))
+    assessor = ThreatAssessor(ThreatConfig(min_hits=4))
+    assert [t.track_id for t in assessor.assess(tracks, cam)] == [4, 5]
+    # a young track on a short collision course is not kept waiting
+    assert [t.track_id for t in assessor.assess((track(2, 1.5), track(3, 2.5)), cam)] == [2]
+    assert assessor.corridor_occupancy((track(2, math.inf),), cam) == 0.0
+    assert assessor.corridor_occupancy((track(4, math.inf),), cam) > 0.0
+    assert len(ThreatAssessor(ThreatConfig()).assess(tracks, cam)) == 4  # 0: the tracker's confirmation alone

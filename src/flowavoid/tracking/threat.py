@@ -36,11 +36,21 @@ class ThreatAssessor:
 
         return corridor_box(camera, self.config.corridor_half_width_deg, self.config.corridor_half_height_deg)
 
+    def _counts(self, track: Track) -> bool:
+        """Whether ``track`` may be a threat: confirmed (``confirmed_only``) and matched
+        ``min_hits`` times, unless its time to contact is under ``min_hits_unless_ttc_s``."""
+        cfg = self.config
+        if cfg.confirmed_only and not track.confirmed:
+            return False
+        if track.hits >= cfg.min_hits:
+            return True
+        return 0.0 < track.ttc_s < cfg.min_hits_unless_ttc_s
+
     def corridor_occupancy(self, tracks: tuple[Track, ...], camera: CameraModel) -> float:
         """Fraction ``[0, 1]`` of the corridor covered by the union of the obstacles' boxes.
 
-        Counts the tracks that would be threats (confirmed ones when ``confirmed_only``),
-        including those coasting on their prediction (an object that stopped).
+        Counts the tracks that would be threats (confirmed ones when ``confirmed_only``, matched
+        ``min_hits`` times), including those coasting on their prediction (an object that stopped).
         """
         x0, y0, x1, y1 = self.corridor_box(camera)
         cx0, cy0 = int(math.floor(x0)), int(math.floor(y0))
@@ -49,7 +59,7 @@ class ThreatAssessor:
             return 0.0
         covered = np.zeros((ch, cw), bool)
         for track in tracks:
-            if self.config.confirmed_only and not track.confirmed:
+            if not self._counts(track):
                 continue
             bx0, by0, bx1, by1 = (float(v) for v in track.box)
             c0, c1 = max(0, int(math.floor(bx0)) - cx0), min(cw, int(math.ceil(bx1)) - cx0 + 1)
@@ -62,7 +72,7 @@ class ThreatAssessor:
         cfg = self.config
         threats = []
         for track in tracks:
-            if cfg.confirmed_only and not track.confirmed:
+            if not self._counts(track):
                 continue  # one-frame flickers are not obstacles; a real one is confirmed next frame
             x0, y0, x1, y1 = (float(v) for v in track.box)
             cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
