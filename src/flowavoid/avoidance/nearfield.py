@@ -33,6 +33,14 @@ while, as a last filter on the velocity command:
   phantom alive.  With ``probe_after_s`` a segment unconfirmed for that long is probed: the
   drone may approach it at ``probe_mps`` down to ``probe_min_m``, so that the miss check above
   runs, and a wall looms again (and stays) where a phantom does not (and goes).
+* **Checked by the parallax.**  With ``parallax_check`` and the pipeline's nearness, each
+  segment in view is compared with the motion parallax in its direction: a bin over it whose
+  reach (:attr:`~flowavoid.types.Nearness.reach_s`) is well beyond the segment's time (its
+  range along the bin / the speed) and which reads far says the segment is not there; three
+  frames of that in a row and it is forgotten.  Looming only times what the drone closes on,
+  so a phantom ahead of a hovering or sidestepping drone lived until ``hold_s`` of flight; the
+  parallax sees through it as soon as the drone moves across it (or passes it at an angle).
+  Agreeing, the parallax leaves the segment's age to the sightings.
 * **The filter** (:meth:`NearFieldMemory.limit`): the drone approaches no segment faster than
   ``(distance - standoff_m) / approach_tau_s``, backs off at up to ``retreat_mps`` inside the
   standoff, and keeps any motion along the segment (sliding along a wall toward its gap).
