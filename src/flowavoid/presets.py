@@ -98,9 +98,18 @@ DEFAULT: dict[str, Any] = {
     # 14 -> 13 goals and 5 -> 4 collisions, ideal 78 -> 76 goals and 2 -> 2 collisions (issue 12,
     # eighth round; with the moving objects' bins kept it failed: ideal 74 goals).
     "nearness": {"enabled": True},
+    # The memory's segments checked against the parallax in their direction (a phantom ahead of a
+    # hovering or sidestepping drone is seen through and forgotten), and tracks matched only twice
+    # kept out of the threats unless on a collision course within 2 s (under a compressed stream
+    # 62 % of the false track threats had two matches, against 26 % of the real ones). Chosen on
+    # tuning seeds 6-11 (levels 1-3, 108 episodes per profile) by the rule declared before the run
+    # (collisions in all <= 6, tello goals >= 16, ideal goals >= 74): tello 13 -> 37 goals and
+    # 4 -> 4 collisions, ideal 76 -> 84 goals and 2 -> 1 collisions (issue 12, ninth
+    # round; benchmarks/configs/parallax_check_young3.toml, the fourth candidate on these seeds).
+    "threat": {"min_hits": 3},
     "planner": {"name": "threat", "params": {"memory_looming_confidence": 0.2, "memory_looming_max_m": 0.6,
                                              "unknown_ttc_urgency": 0.08, "nearness_skip_moving": True,
-                                             "near_field": {"still_mps": 0.05}}},
+                                             "near_field": {"still_mps": 0.05, "parallax_check": True}}},
 }
 
 DEFAULT = _with_tuned(DEFAULT, read_tuned(required=True))
