@@ -1,9 +1,9 @@
 """Nearness from motion parallax against the simulator's depth: is what it calls near, near?
 
 The default planner flies each episode in closed loop with the nearness measured on every
-frame but not given to the planner (``planner.params.nearness_max_m = 0``), so the flights are
-the default's as they were before nearness reached the memory, and an estimate never steers the
-flight it is scored on. Per frame, each column bin's estimate (``tau_s`` x the
+frame but its near runs not given to the memory (``planner.params.nearness_max_m = 0``); the
+default's parallax check (``near_field.parallax_check``) still reads it, so since the ninth
+round an estimate can steer the flight it is scored on by making the memory forget a segment. Per frame, each column bin's estimate (``tau_s`` x the
 speed the telemetry reports, as the planner converts it) is compared with the truth of the
 newest rendered frame: the median distance along the rays of the bin's pixels within
 ``band_deg`` of the horizon (the renderer's depth; under latency the delivered frame is a few

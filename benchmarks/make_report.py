@@ -511,8 +511,8 @@ def _nearness_section(doc: dict[str, Any]) -> list[str]:
     """Parallax nearness against the renderer's depth (``bench_nearness.py``)."""
     profiles = (doc.get("result") or {}).get("profiles") or {}
     lines = [f"### {doc.get('title', 'nearness')}", ""] + _provenance(doc)
-    lines += ["The default pipeline flies each benchmark scenario at level 2 with the nearness measured but not "
-              "given to the planner; per frame, each column bin's estimate (its time x the reported speed) against "
+    lines += ["The default pipeline flies each benchmark scenario at level 2 with the nearness measured, its near runs "
+              "kept out of the near-field memory (the memory's parallax check still reads it); per frame, each column bin's estimate (its time x the reported speed) against "
               "the median depth along its rays within 15 deg of the horizon. *False near*: bins read under 0.8 m "
               "where the truth is over 1.5 m, and frames with such a run at least 5 deg wide (two frames in a row: "
               "what the planner's memory takes). *Seen*: bins with the truth under 1 m read under 1.5 m. *False "
