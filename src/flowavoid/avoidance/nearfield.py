@@ -334,7 +334,7 @@ class NearFieldMemory:
         A bin over the segment counts when the segment's time (range along the bin's middle /
         ``speed_mps``) lies well within the bin's reach (``parallax_margin``); it agrees when
         its own time is within ``parallax_factor`` of the segment's.  Half the counted bins
-        agreeing confirm it, under a quarter say it is clear.
+        agreeing see it (+1), under a quarter agreeing see through it (-1).
         """
         cfg = self.settings
         if near.reach_s is None:

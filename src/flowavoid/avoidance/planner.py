@@ -377,12 +377,14 @@ class ThreatPlanner(Planner):
                               left_edge=t.box[0] <= 1.0, right_edge=t.box[2] >= width - 2.0)
                      for t in looming]
         speed = self._travel_speed(inp, math.hypot(forward, lateral))
-        sightings += self._parallax_sightings(inp, speed)
-        near = inp.nearness
-        if near is not None and near.valid and self.settings.near_field.parallax_check:
-            near = self._without_movers(near, inp)  # a moving object's parallax is not its distance
+        s = self.settings
+        near = without = inp.nearness
+        if near is not None and near.valid and (s.nearness_skip_moving or s.near_field.parallax_check):
+            without = self._without_movers(near, inp)  # a moving object's parallax is not its distance
+        sightings += self._parallax_sightings(without if s.nearness_skip_moving else near, speed)
+        # the memory reads the nearness only with its parallax check on, and then without the movers
         self.memory.update(now_s, forward_mps=forward, lateral_mps=lateral, yaw_deg=yaw,
-                           yaw_rate_dps=self._velocity[3], sightings=sightings, nearness=near, speed_mps=speed)
+                           yaw_rate_dps=self._velocity[3], sightings=sightings, nearness=without, speed_mps=speed)
 
     @staticmethod
     def _travel_speed(inp: PlannerInput, horizontal_mps: float) -> float:
@@ -392,14 +394,13 @@ class ThreatPlanner(Planner):
             return math.hypot(horizontal_mps, float(tel.vertical_mps))
         return horizontal_mps
 
-    def _parallax_sightings(self, inp: PlannerInput, speed_mps: float) -> list[Sighting]:
-        """The nearness runs nearer than ``nearness_max_m`` at ``speed_mps``, as sightings with their depth."""
-        s, near = self.settings, inp.nearness
+    def _parallax_sightings(self, near: Nearness | None, speed_mps: float) -> list[Sighting]:
+        """The runs of ``near`` (the frame's nearness, without the movers' bins with
+        ``nearness_skip_moving``) nearer than ``nearness_max_m`` at ``speed_mps``, as sightings with their depth."""
+        s = self.settings
         if near is None or not near.valid or s.nearness_max_m <= 0.0 or speed_mps <= 0.0:
             self._near_runs = []
             return []
-        if s.nearness_skip_moving:
-            near = self._without_movers(near, inp)
         runs = [(left, right, tau) for left, right, tau in near.runs(s.nearness_max_m / speed_mps)
                 if right - left >= s.nearness_min_width_deg]
         streaks = [1 + max((n for l0, r0, n in self._near_runs if left < r0 and right > l0), default=0)

@@ -143,13 +143,13 @@ def estimate_nearness(flow: FlowField, camera: CameraModel, *, dt_s: float,
     away = along[..., None] * start - t  # the way a static point moves: -(T - (T.r) r)
     sin_alpha = np.linalg.norm(away, axis=-1)
     parallax = np.einsum("...k,...k->...", end - start, away) / np.maximum(sin_alpha, 1e-12)
+    floor_px = max(s.min_parallax_px, 1e-9)
+    measurable = (sin_alpha >= math.sin(math.radians(s.min_alpha_deg))) & (along > -0.99)
+    # The longest time each pixel could measure: a static point that far moves floor_px.
+    reach = np.where(measurable, dt_s * sin_alpha * camera.fx / floor_px, 0.0)
     tau = np.full(parallax.shape, np.inf)
-    ok = ((sin_alpha >= math.sin(math.radians(s.min_alpha_deg))) & (along > -0.99)
-          & (parallax * camera.fx >= max(s.min_parallax_px, 1e-9)))
+    ok = measurable & (parallax * camera.fx >= floor_px)
     tau[ok] = dt_s * sin_alpha[ok] / parallax[ok]
-    # The longest time each pixel could measure: a static point that far moves min_parallax_px.
-    reach = np.where((sin_alpha >= math.sin(math.radians(s.min_alpha_deg))) & (along > -0.99),
-                     dt_s * sin_alpha * camera.fx / max(s.min_parallax_px, 1e-9), 0.0)
     out = _per_bin(tau, s.bins, per_bin, s.quantile, far)
     reach_out = _per_bin(reach, s.bins, per_bin, s.quantile, np.zeros(s.bins))
     return Nearness(out, np.asarray(bearings, np.float64), valid=True, why="", reach_s=reach_out)
