@@ -662,6 +662,18 @@ def test_run_reads_a_recording_ahead_but_never_a_live_source(tmp_path):
         summary = run_pipeline(ArraySource(images, fps=10.0), pipe, progress=False)
         assert used == [2] and summary["frames_read"] == 4
         live = ArraySource(images, fps=10.0)
-        live.live = True
+        live.can_read_ahead = False
         run_pipeline(live, pipe, progress=False)
         assert used == [2]
+    from flowavoid.sim.source import SimSource
+
+    # a camera's frames would be stale, the simulator's truth would be a frame ahead
+    assert not CameraSource.can_read_ahead and not SimSource.can_read_ahead and ArraySource.can_read_ahead
+
+
+def test_read_ahead_iterated_again_after_its_end_gives_nothing_at_once():
+    from flowavoid.frames.base import ReadAhead
+
+    with ReadAhead(range(3), depth=1) as ahead:
+        assert list(ahead) == [0, 1, 2]
+        assert list(ahead) == []

@@ -79,7 +79,8 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
         Called with every :class:`FrameResult`.
     read_ahead:
         Frames a background thread decodes ahead of the pipeline
-        (:class:`~flowavoid.frames.base.ReadAhead`; 0: none).  Never for a live source.
+        (:class:`~flowavoid.frames.base.ReadAhead`; 0: none), where the source allows it
+        (``FrameSource.can_read_ahead``: not a live one).
     """
     from contextlib import ExitStack
 
@@ -90,7 +91,7 @@ def run_pipeline(source: FrameSource, pipeline: Pipeline, outputs: RunOutputs | 
         files = _RunFiles(outputs, stack, source.fps or 30.0)
         bar = stack.enter_context(ProgressBar(progress, _length(source, max_frames), source.name))
         frames: Any = source
-        if read_ahead > 0 and not source.live:
+        if read_ahead > 0 and source.can_read_ahead:
             from flowavoid.frames.base import ReadAhead
 
             frames = stack.enter_context(ReadAhead(source, read_ahead))

@@ -98,8 +98,10 @@ class FrameSource(Configurable, ABC):
 
     #: Frames per second reported by the container or device (None when unknown).
     fps: float | None = None
-    #: Frames arrive in real time (a camera, a stream): reading ahead would queue stale frames.
-    live: bool = False
+    #: Whether a background thread may read this source's frames ahead of the pipeline
+    #: (:class:`ReadAhead`): not a live one (a camera, a stream: frames read ahead are stale
+    #: frames) nor one that keeps side data of the newest frame it gave (the simulator's truth).
+    can_read_ahead: bool = True
 
     def __init__(self, settings: Any = None, **overrides: Any) -> None:
         super().__init__(settings, **overrides)
@@ -168,8 +170,8 @@ class ReadAhead:
 
     A recording's decoding (PyAV and OpenCV release the GIL while they decode) then overlaps
     the pipeline's work on another core; the frames and their order are the source's own.  Not
-    for live sources (:attr:`FrameSource.live`): frames read ahead of a real-time stream are
-    stale frames.  An exception in the reader is raised in the consumer where the frame it
+    for sources whose :attr:`FrameSource.can_read_ahead` is False: frames read ahead of a
+    real-time stream are stale frames.  An exception in the reader is raised in the consumer where the frame it
     failed on would have come; :meth:`close` (or leaving a ``with`` block) stops the reader.
 
     >>> with ReadAhead(range(5), depth=2) as frames:
@@ -184,6 +186,7 @@ class ReadAhead:
             raise ValueError(f"ReadAhead: expected depth >= 1, got {depth}")
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=depth)
         self._stop = threading.Event()
+        self._done = False
         self._thread = threading.Thread(target=self._read, args=(frames,), name="flowavoid-read-ahead", daemon=True)
         self._thread.start()
 
@@ -206,12 +209,13 @@ class ReadAhead:
         return False
 
     def __iter__(self) -> Iterator[Any]:
-        while True:
+        while not self._done:
             item = self._queue.get()
-            if item is self._END:
+            if item is self._END or isinstance(item, _Failure):
+                self._done = True  # the reader has stopped: a second pass must not wait on it
+                if isinstance(item, _Failure):
+                    raise item.exc
                 return
-            if isinstance(item, _Failure):
-                raise item.exc
             yield item
 
     def close(self) -> None:

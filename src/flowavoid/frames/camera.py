@@ -41,7 +41,7 @@ class CameraSource(FrameSource):
     :meth:`close`; iterating again reopens it.
     """
 
-    live = True
+    can_read_ahead = False  # live: frames read ahead would be stale
 
     class Settings(Settings):
         index: int = Field(0, ge=0, le=MAX_CAMERA_INDEX, description="Camera index (0 is the first camera).")

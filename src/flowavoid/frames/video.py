@@ -99,7 +99,7 @@ class VideoSource(FrameSource):
         spec = self.settings.path
         # A URL must reach FFmpeg as written: Path() would fold its "//".
         self.path: Path | str = spec if "://" in spec else Path(spec).expanduser()
-        self.live = isinstance(self.path, str)  # a stream URL arrives in real time; a file does not
+        self.can_read_ahead = not isinstance(self.path, str)  # a stream URL arrives in real time; a file does not
         self._container: Any = None
         self._stream: Any = None
         self._open()

@@ -25,6 +25,8 @@ __all__ = ["SimSource"]
 class SimSource(FrameSource):
     """Frames rendered by the simulator along a scripted flight."""
 
+    can_read_ahead = False  # truth and flow_truth are the newest frame's: read ahead, they would not match
+
     class Settings(Settings):
         scenario: str = Field("park", description="Scenario name (see `flowavoid sim list`)")
         seed: int = Field(0, ge=0, description="Scenario seed")
