@@ -76,7 +76,7 @@ class ThreatConfig(_Strict):
     min_confidence: float = Field(0.0, ge=0, le=1, description="drop threats below this confidence")
     max_ttc_s: float = Field(10.0, gt=0, description="ignore threats whose time to contact exceeds this")
     confirmed_only: bool = Field(True, description="only confirmed tracks are threats (the tracker's min_hits)")
-    min_hits: int = Field(0, ge=0, le=100, description="a track is a threat (and covers the corridor) only once matched this many times (0: the tracker's confirmation alone) ... Under the tello profile (straight course, tuning seeds 0-1) 80 % of the false track threats had been matched under 4 times, against 42 % of the real ones")
+    min_hits: int = Field(0, ge=0, le=100, description="a track is a threat (and covers the corridor) only once matched this many times (0: the tracker's confirmation alone; 3 in the default preset) ... Under the tello profile (straight course, tuning seeds 0-1) 80 % of the false track threats had been matched under 4 times, against 42 % of the real ones")
     min_hits_unless_ttc_s: float = Field(2.0, ge=0, le=60, description="... unless its time to contact is under this (a fast object on a collision course is not kept waiting)")
     close_size_deg: float = Field(25.0, gt=0, le=180, description="an obstacle in the corridor at least this wide with unknown time to contact is close, never clear")
 
